@@ -18,15 +18,28 @@ import ml_collections
 from gsj.errors import GsjError
 
 
+# The checkout's root, or site-packages for an installed wheel: the `configs` package ships
+# beside `gsj` there (pyproject's packages.find), so REPO_ROOT / "configs" is the checkout's
+# configs/ from a checkout and the installed copy otherwise.
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def resolve_config_path(path: str) -> Path:
-    """``path`` as given if it exists, else relative to the checkout (so ``configs/x.py`` works anywhere)."""
+    """``path`` as given if that file exists, else relative to the checkout / installed package.
+
+    So ``configs/x.py`` is the user's own file where one exists in the working directory, else
+    the checkout's ``configs/x.py`` (or the copy an installed wheel ships).
+    """
     p = Path(path)
     if not p.is_file() and not p.is_absolute() and (REPO_ROOT / p).is_file():
         return REPO_ROOT / p
     return p
+
+
+def shipped_configs() -> list[str]:
+    """The config files shipped with gsj, as ``configs/x.py`` (sorted)."""
+    d = REPO_ROOT / "configs"
+    return sorted(f"configs/{f.name}" for f in d.glob("*.py") if not f.name.startswith("_")) if d.is_dir() else []
 
 
 def load_config(spec: str) -> ml_collections.ConfigDict:
@@ -34,7 +47,8 @@ def load_config(spec: str) -> ml_collections.ConfigDict:
     path, _, preset = str(spec).partition(":")
     file = resolve_config_path(path)
     if not file.is_file():
-        raise GsjError(f"config file {path!r} does not exist (give e.g. configs/world.py:quick)")
+        known = ", ".join(shipped_configs()) or "none found"
+        raise GsjError(f"config file {path!r} does not exist (shipped configs: {known})")
     module_spec = importlib.util.spec_from_file_location(f"gsj_config_{file.stem}", file)
     module = importlib.util.module_from_spec(module_spec)
     try:

@@ -71,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     available = _available()
     parser = argparse.ArgumentParser(
         prog="gsj", description="grasp supervision in JAX: overconfidence supervisor and rectangle detector")
+    from gsj import __version__
+
+    parser.add_argument("--version", action="version", version=f"gsj {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = argv[0] if argv and argv[0] in available else None
     for name, (module_name, help_text) in available.items():

@@ -24,6 +24,7 @@ COMMANDS = {
     "train": ("gsj.cli.train", "train the supervisor network"),
     "eval": ("gsj.cli.evaluate", "per-grasp predictions of a trained supervisor"),
     "sweep": ("gsj.cli.sweep", "threshold sweeps, tables and plots from predictions"),
+    "filter": ("gsj.cli.filter", "a trained supervisor on views without ground truth: p per grasp, kept grasps"),
     "rect-prep": ("gsj.cli.rect_prep", "rectangle-grasp records (synthetic, Cornell, Jacquard, patches)"),
     "detector-train": ("gsj.cli.detector_train", "train the ZF rectangle detector"),
     "detector-eval": ("gsj.cli.detector_eval", "evaluate the detector and the HOG+SVM baseline"),

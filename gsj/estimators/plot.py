@@ -36,10 +36,13 @@ def gripper_segments(grasps: np.ndarray, gripper: GripperModel | None = None) ->
 
 def plot_grasps_on_depth(path, depth_m: np.ndarray, K: np.ndarray, grasps: np.ndarray, *,
                          title: str = "", gripper: GripperModel | None = None,
-                         max_grasps: int | None = None) -> None:
+                         max_grasps: int | None = None, values: np.ndarray | None = None,
+                         values_label: str = "", values_centre: float | None = None) -> None:
     """Writes a PNG (atomic) of the depth image with the grasps drawn on it, best on top.
 
     depth_m (H, W) metres (0 = no reading, drawn black); K (3, 3); grasps (N, 17) camera frame.
+    values (N,) in [0, 1], optional: colour by these instead of the score, green at or
+    below ``values_centre`` and red above it (NaN grey), the colour bar labelled ``values_label``.
     """
     import matplotlib
     matplotlib.use("Agg")
@@ -51,6 +54,7 @@ def plot_grasps_on_depth(path, depth_m: np.ndarray, K: np.ndarray, grasps: np.nd
     if max_grasps is not None:
         order = order[-max_grasps:]
     g = g[order]
+    colour = g[:, SCORE].astype(np.float64) if values is None else np.asarray(values, np.float64)[order]
     H, W = depth_m.shape
     # Zoom on the grasps (with a margin) and stretch the grey levels over the depths seen there.
     u0, u1, v0, v1 = 0, W - 1, 0, H - 1
@@ -74,12 +78,20 @@ def plot_grasps_on_depth(path, depth_m: np.ndarray, K: np.ndarray, grasps: np.nd
     cmap = matplotlib.colormaps["gray"].with_extremes(bad="black")
     ax.imshow(shown, cmap=cmap, vmin=vmin, vmax=vmax)
     if len(g):
-        score = np.repeat(g[:, SCORE].astype(np.float64), 4)
-        lc = LineCollection(uv[keep], cmap="viridis", linewidths=1.5)
-        lc.set_array(score[keep])
-        lc.set_clim(0.0, 1.0)
+        score = np.repeat(colour, 4)
+        if values is None:
+            lc = LineCollection(uv[keep], cmap="viridis", linewidths=1.5)
+            lc.set_clim(0.0, 1.0)
+        else:
+            from matplotlib.colors import BoundaryNorm, ListedColormap
+            centre = float(np.clip(0.5 if values_centre is None else values_centre, 1e-6, 1 - 1e-6))
+            # Two colours split just above the centre (v <= centre green, v > centre red), NaN grey.
+            edge = float(np.nextafter(np.float32(centre), np.float32(2.0)))
+            lc = LineCollection(uv[keep], cmap=ListedColormap(["tab:green", "tab:red"]).with_extremes(bad="0.6"),
+                                norm=BoundaryNorm([0.0, edge, 1.0], 2), linewidths=1.5)
+        lc.set_array(np.ma.masked_invalid(score[keep]))
         ax.add_collection(lc)
-        fig.colorbar(lc, ax=ax, fraction=0.03, pad=0.01, label="estimated score")
+        fig.colorbar(lc, ax=ax, fraction=0.03, pad=0.01, label=values_label or "estimated score")
     ax.set_xlim(u0 - 0.5, u1 + 0.5)
     ax.set_ylim(v1 + 0.5, v0 - 0.5)
     ax.set_axis_off()

@@ -7,7 +7,8 @@ prints a progress bar over views and then a summary line such as
   depth holes (of the surface the noise-free depth sees, views rendered now): kinect 1.7 %, realsense 4.4 %
 (about 20 s on 2 shared CPU cores, ~20 MB). Presets:
   quick     8 scenes x 5 views, resolution 0.5, 30 models, 5-8 objects (tests and the demo)
-  graspnet  100 scenes x 256 views at 1280x720, 88 models, 5-10 objects (as GraspNet-1Billion)
+  graspnet  190 scenes (0-99 train, 100-189 test) x 256 views at 1280x720, 88 models, 5-10
+            objects (as GraspNet-1Billion; graspnet-baseline's loader asserts 1280x720, 256 views)
   tiny      2 scenes x 2 views, resolution 0.25, 6 models (unit tests)
 Override any value, e.g. --config.num_scenes=3 --config.resolution=0.25.
 """
@@ -113,7 +114,9 @@ def get_config(preset=None):
     if preset == "quick":
         pass
     elif preset == "graspnet":
-        c.num_scenes = 100
+        # GraspNet-1Billion's numbering: scenes 0-99 train, 100-189 test (seen / similar /
+        # novel: 100-129 / 130-159 / 160-189), as graspnetAPI's and graspnet-baseline's splits read.
+        c.num_scenes = 190
         c.num_views = 256
         c.resolution = 1.0
         c.num_models = 88

@@ -104,6 +104,8 @@ def test_generated_view_reads_back_what_was_written(world_root):
         mat = scipy.io.loadmat(graspnet.meta_path(root, 1, camera, 1))
         np.testing.assert_array_equal(mat["cls_indexes"].reshape(-1), ids + 1)
         assert mat["poses"].shape == (3, 4, len(ids)) and float(mat["factor_depth"][0, 0]) == 1000.0
+        # GraspNet-1Billion's dtypes: integer class indexes, float32 poses.
+        assert mat["cls_indexes"].dtype == np.int32 and mat["poses"].dtype == np.float32
         # The stored depth PNG is uint16 mm of the observed depth.
         raw = cv2.imread(str(graspnet.image_path(root, 1, camera, "depth", 1)), cv2.IMREAD_UNCHANGED)
         assert raw.dtype == np.uint16
@@ -113,11 +115,16 @@ def test_generated_view_reads_back_what_was_written(world_root):
         assert [c.tag for c in top[0]] == ["obj_id", "obj_name", "obj_path", "pos_in_world", "ori_in_world"]
         xml_ids, xml_T = graspnet.read_annotation(graspnet.annotation_path(root, 1, camera, 1))
         np.testing.assert_array_equal(xml_ids, ids)
-        np.testing.assert_allclose(xml_T, v.poses, atol=1e-7)
+        np.testing.assert_allclose(xml_T, v.poses, atol=1e-6)  # meta poses are float32
         # Poses are consistent: T_cam_obj = inv(T_table_cam) @ T_table_obj is the same object
         # placement seen from every view.
         v0 = graspnet.load_view(root, 1, camera, 0)
-        np.testing.assert_allclose(v.T_table_cam @ v.poses, v0.T_table_cam @ v0.poses, atol=1e-9)
+        np.testing.assert_allclose(v.T_table_cam @ v.poses, v0.T_table_cam @ v0.poses, atol=1e-6)
+        # rs_wrt_kn[v]: the realsense pose in the kinect frame of the same view.
+        rs = np.load(graspnet.scene_dir(root, 1) / "rs_wrt_kn.npy")
+        assert rs.shape == (2, 4, 4)
+        vk, vr = graspnet.load_view(root, 1, "kinect", 1), graspnet.load_view(root, 1, "realsense", 1)
+        np.testing.assert_allclose(vk.T_table_cam @ rs[1], vr.T_table_cam, atol=1e-9)
         np.testing.assert_allclose(v0.camera_pose, np.eye(4), atol=1e-12)
     # Clean depth at the object pixels equals the depth of the model surface: back-projected
     # points lie on the posed meshes (within the 1 mm quantisation).
@@ -153,7 +160,7 @@ def test_writer_round_trip_is_exact(tmp_path):
     (tmp_path / "m.mat").write_bytes(graspnet.encode_meta(ids, poses, K_FULL))
     meta = graspnet.read_meta(tmp_path / "m.mat")
     np.testing.assert_array_equal(meta["object_ids"], ids)
-    np.testing.assert_array_equal(meta["poses"], poses)
+    np.testing.assert_array_equal(meta["poses"][:, :3], poses[:, :3].astype(np.float32))
     np.testing.assert_array_equal(meta["K"], K_FULL)
     assert graspnet.encode_meta(ids, poses, K_FULL) == graspnet.encode_meta(ids, poses, K_FULL)  # no timestamp
     (tmp_path / "a.xml").write_bytes(graspnet.encode_annotation(ids, poses))

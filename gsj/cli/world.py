@@ -19,11 +19,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="continue an interrupted run in --out: finished views are kept, the rest written")
     parser.add_argument("--camera", choices=("kinect", "realsense"), action="append",
                         help="with --check: only this camera (repeatable; default both)")
+    parser.add_argument("--for", dest="consumer", choices=("graspnetapi", "baseline", "gsj"), action="append",
+                        help="with --check: list what this consumer reads that ROOT lacks (repeatable)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_config_argument(parser, default="configs/world.py:quick")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.check and args.consumer:
+        import sys
+
+        from gsj.world.consumers import check_consumer, format_report
+        from gsj.world.graspnet import CAMERAS
+
+        lacking = False
+        for consumer in args.consumer:
+            report = check_consumer(args.check, consumer, tuple(args.camera or CAMERAS))
+            bad = bool(report["missing"] or report["problems"])
+            lacking |= bad
+            for line in format_report(report):
+                print(line, file=sys.stderr if bad else sys.stdout)
+        return 2 if lacking else 0
     if args.check:
         from gsj.world.graspnet import CAMERAS, check_root
 

@@ -272,6 +272,10 @@ def generate_world(cfg, out, *, resume: bool = False, progress: bool = True) -> 
                               "".join(f"{int(i)}\n" for i in ids))
             renderer = render.SceneRenderer([meshes[int(i)] for i in ids], T_table_obj, ids,
                                             table_size_m=float(cfg.table_size_m))
+            # GraspNet-1Billion's per-view realsense pose in the kinect frame (both on one arm).
+            T_table_rs = T_table_kinect @ camera_mount(cfg, "realsense")
+            atomic.save_npy(graspnet.scene_dir(out, scene) / "rs_wrt_kn.npy",
+                            geometry.invert(T_table_kinect) @ T_table_rs)
             for camera in cameras:
                 cdir = graspnet.camera_dir(out, scene, camera)
                 K = camera_intrinsics(cfg, camera)

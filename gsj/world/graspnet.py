@@ -4,12 +4,13 @@ The reader loads a view of a real GraspNet-1Billion copy or of a world written b
 ``gsj world`` with the same code, following graspnetAPI / graspnet-baseline conventions:
 
   scenes/scene_%04d/object_id_list.txt                 0-based model ids, one a line
+  scenes/scene_%04d/rs_wrt_kn.npy                      (V,4,4) realsense pose in the kinect frame, per view
   scenes/scene_%04d/<camera>/rgb/%04d.png              8-bit colour
   scenes/scene_%04d/<camera>/depth/%04d.png            uint16 millimetres (factor_depth 1000), 0 = none
   scenes/scene_%04d/<camera>/label/%04d.png            object id + 1, 0 = table / background
   scenes/scene_%04d/<camera>/depth_clean/%04d.png      generated worlds only: noise-free depth
-  scenes/scene_%04d/<camera>/meta/%04d.mat             cls_indexes (1-based: id + 1), poses (3,4,n)
-                                                       T_cam_obj, intrinsic_matrix, factor_depth
+  scenes/scene_%04d/<camera>/meta/%04d.mat             cls_indexes int32 (1-based: id + 1), poses (3,4,n)
+                                                       float32 T_cam_obj, intrinsic_matrix, factor_depth
   scenes/scene_%04d/<camera>/annotations/%04d.xml      graspnetAPI xml (obj_id 0-based, T_cam_obj
                                                        as position + quaternion w x y z)
   scenes/scene_%04d/<camera>/camK.npy                  (3,3) intrinsics
@@ -119,12 +120,13 @@ def label_to_png_dtype(label: np.ndarray) -> np.ndarray:
 
 
 def encode_meta(object_ids: np.ndarray, poses_cam_obj: np.ndarray, K: np.ndarray) -> bytes:
-    """meta .mat bytes: cls_indexes (1,n) id + 1, poses (3,4,n), intrinsic_matrix, factor_depth."""
+    """meta .mat bytes: cls_indexes (1,n) int32 id + 1, poses (3,4,n) float32, intrinsic_matrix,
+    factor_depth (GraspNet-1Billion's dtypes: integer class indexes, single-precision poses)."""
     object_ids = np.asarray(object_ids, dtype=np.int64).reshape(-1)
-    poses = np.asarray(poses_cam_obj, dtype=np.float64).reshape(-1, 4, 4)
+    poses = np.asarray(poses_cam_obj, dtype=np.float64).reshape(-1, 4, 4).astype(np.float32)
     buf = io.BytesIO()
     scipy.io.savemat(buf, {
-        "cls_indexes": (object_ids + 1).astype(np.float64).reshape(1, -1),
+        "cls_indexes": (object_ids + 1).astype(np.int32).reshape(1, -1),
         "poses": np.ascontiguousarray(np.transpose(poses[:, :3, :], (1, 2, 0))),
         "intrinsic_matrix": np.asarray(K, dtype=np.float64),
         "factor_depth": np.array([[FACTOR_DEPTH]]),

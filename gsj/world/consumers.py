@@ -1,0 +1,149 @@
+"""What each consumer of a GraspNet-1Billion root needs, and which of it a root lacks.
+
+The file lists are the ones the consumers open, read from their public source:
+  graspnetapi  graspnetAPI's ``GraspNet.checkDataCompleteness`` (models 000-087 with
+               nontextured.ply, textured.obj, textured.sdf; grasp_label/%03d_labels.npz;
+               collision_label/scene_%04d/collision_labels.npz; per scene object_id_list.txt,
+               rs_wrt_kn.npy; per camera camK.npy, camera_poses.npy, cam0_wrt_table.npy and 256
+               views of rgb, depth, label, meta, annotations, rect).
+  baseline     graspnet-baseline's ``dataset/graspnet_dataset.py``: ``load_grasp_labels``
+               (grasp_label for every object 0-87 but 18), ``GraspNetDataset`` (256 views of
+               rgb, depth, label, meta per scene and camera, collision_label per scene, images
+               1280x720 as its ``CameraInfo(1280.0, 720.0, ...)`` assumes; cam0_wrt_table and
+               camera_poses for ``remove_outlier``). Its ``tolerance/%03d_tolerance.npy`` files
+               are made by its own ``gen_tolerance_label.py`` from grasp_label, so are not checked.
+  gsj          gsj's reader (``gsj.world.graspnet.load_view`` / ``load_meshes``): per view depth,
+               label, meta, the camera's camera_poses and cam0_wrt_table, and the models a scene
+               names; any number of views and any image size.
+
+The check runs over the scenes present (their numbers decide the splits a tool can load:
+0-99 train, 100-189 test) and lists, per kind of file, how many are missing and the first one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from gsj.errors import GsjError
+from gsj.world import graspnet
+
+CONSUMERS = ("graspnetapi", "baseline", "gsj")
+NUM_MODELS = 88          # GraspNet-1Billion's object count: both tools loop over range(88)
+NUM_VIEWS = 256          # both tools loop over range(256) views per scene
+IMAGE_SIZE = (720, 1280)  # graspnet-baseline's CameraInfo(1280.0, 720.0, ...)
+SPLITS = {"train": range(0, 100), "test_seen": range(100, 130), "test_similar": range(130, 160),
+          "test_novel": range(160, 190)}
+
+
+def _scene_object_ids(root: Path, scene: int) -> list[int]:
+    path = graspnet.scene_dir(root, scene) / "object_id_list.txt"
+    if not path.is_file():
+        return []
+    try:
+        return [int(x) for x in path.read_text().split()]
+    except ValueError:
+        raise GsjError(f"{path}: not a list of integer object ids, one a line") from None
+
+
+def required_files(root, consumer: str, cameras=graspnet.CAMERAS) -> dict[str, list[Path]]:
+    """{kind of file: [paths the consumer opens]} for the scenes present under root."""
+    if consumer not in CONSUMERS:
+        raise GsjError(f"--for {consumer}: unknown consumer (known: {', '.join(CONSUMERS)})")
+    root = Path(root)
+    scenes = graspnet.scene_ids(root)
+    need: dict[str, list[Path]] = {}
+
+    def add(kind, path):
+        need.setdefault(kind, []).append(Path(path))
+
+    models = root / "models"
+    if consumer == "gsj":
+        ids = sorted({i for s in scenes for i in _scene_object_ids(root, s)})
+        for i in ids:
+            add("models/%03d/nontextured.ply", graspnet.model_path(root, i))
+        for s in scenes:
+            add("object_id_list.txt", graspnet.scene_dir(root, s) / "object_id_list.txt")
+            for cam in cameras:
+                cdir = graspnet.camera_dir(root, s, cam)
+                add(f"{cam}/camera_poses.npy", cdir / "camera_poses.npy")
+                add(f"{cam}/cam0_wrt_table.npy", cdir / "cam0_wrt_table.npy")
+        return need
+
+    obj_range = range(NUM_MODELS)
+    if consumer == "graspnetapi":
+        for i in obj_range:
+            for name in ("nontextured.ply", "textured.obj", "textured.sdf"):
+                add(f"models/%03d/{name}", models / f"{i:03d}" / name)
+    for i in obj_range:
+        if consumer == "baseline" and i == 18:  # load_grasp_labels skips object 18
+            continue
+        add("grasp_label/%03d_labels.npz", root / "grasp_label" / f"{i:03d}_labels.npz")
+    view_kinds = (("rgb", "png"), ("depth", "png"), ("label", "png"), ("meta", "mat"))
+    if consumer == "graspnetapi":
+        view_kinds += (("annotations", "xml"), ("rect", "npy"))
+    for s in scenes:
+        sdir = graspnet.scene_dir(root, s)
+        add("collision_label/scene_%04d/collision_labels.npz",
+            root / "collision_label" / f"scene_{s:04d}" / "collision_labels.npz")
+        if consumer == "graspnetapi":
+            add("scene_%04d/object_id_list.txt", sdir / "object_id_list.txt")
+            add("scene_%04d/rs_wrt_kn.npy", sdir / "rs_wrt_kn.npy")
+        for cam in cameras:
+            cdir = graspnet.camera_dir(root, s, cam)
+            names = ("camK.npy", "camera_poses.npy", "cam0_wrt_table.npy") if consumer == "graspnetapi" \
+                else ("camera_poses.npy", "cam0_wrt_table.npy")
+            for name in names:
+                add(f"{cam}/{name}", cdir / name)
+            for kind, ext in view_kinds:
+                for v in range(NUM_VIEWS):
+                    add(f"{cam}/{kind}/%04d.{ext}", cdir / kind / f"{v:04d}.{ext}")
+    return need
+
+
+def check_consumer(root, consumer: str, cameras=graspnet.CAMERAS) -> dict:
+    """What ``consumer`` lacks under root: dict(missing [(kind, count, first path)], problems
+    [str], scenes [int], splits [complete split names])."""
+    root = Path(root)
+    scenes = graspnet.scene_ids(root)
+    if not scenes:
+        raise GsjError(f"{root / 'scenes'}: no scene_%04d directories")
+    missing = []
+    for kind, paths in required_files(root, consumer, cameras).items():
+        absent = [p for p in paths if not p.is_file()]
+        if absent:
+            missing.append((kind, len(absent), absent[0]))
+    problems = []
+    if consumer == "baseline":
+        for cam in cameras:
+            for s in scenes:
+                p = graspnet.image_path(root, s, cam, "depth", 0)
+                if p.is_file():
+                    shape = graspnet.read_png(p, what="depth image").shape
+                    if tuple(shape) != IMAGE_SIZE:
+                        problems.append(f"{p}: {shape[1]}x{shape[0]} images, graspnet-baseline assumes "
+                                        "1280x720 (generate with configs/world.py:graspnet or "
+                                        "--config.resolution=1.0)")
+                    break
+    if consumer in ("graspnetapi", "baseline"):
+        bad = [s for s in scenes if s >= 190]
+        if bad:
+            problems.append(f"scenes {bad[:4]}{'...' if len(bad) > 4 else ''} are outside GraspNet's "
+                            "splits (0-189): neither tool loads them")
+    present = set(scenes)
+    splits = [name for name, r in SPLITS.items() if set(r) <= present]
+    return dict(root=str(root), consumer=consumer, missing=missing, problems=problems,
+                scenes=scenes, splits=splits)
+
+
+def format_report(report: dict) -> list[str]:
+    """Lines: one per missing kind and problem, or one 'ok' line."""
+    c, root = report["consumer"], report["root"]
+    splits = ", ".join(report["splits"]) or "none complete"
+    lines = []
+    for kind, n, first in report["missing"]:
+        lines.append(f"{c}: missing {n} x {kind} (first: {first})")
+    lines += [f"{c}: {p}" for p in report["problems"]]
+    if not lines:
+        lines.append(f"{c}: ok: {root} has every file {c} reads for its {len(report['scenes'])} scenes "
+                     f"(complete GraspNet splits: {splits})")
+    return lines

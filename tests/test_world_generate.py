@@ -144,29 +144,52 @@ def test_bad_config_fails_before_writing_anything(tmp_path, capsys, override, ke
     assert not out.exists()
 
 
+# The child runs the real `gsj world` in its own process and stops itself (SIGSTOP) at a fixed
+# point: the third kinect view's depth PNG written to its temporary name, not yet renamed. The
+# test waits for that stop (waitpid WUNTRACED), then SIGKILLs: no timing window, whatever the load.
+_STOP_CHILD = """
+import os, signal, sys
+from gsj import atomic
+from gsj.cli import main
+original = atomic.atomic_path
+
+class StopBeforeRename:
+    def __init__(self, path):
+        self.path, self.cm = path, original(path)
+    def __enter__(self):
+        return self.cm.__enter__()
+    def __exit__(self, *exc):
+        if exc[0] is None and str(self.path).endswith(os.path.join("kinect", "depth", "0002.png")):
+            os.kill(os.getpid(), signal.SIGSTOP)
+        return self.cm.__exit__(*exc)
+
+atomic.atomic_path = StopBeforeRename
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def test_sigkill_mid_run_then_resume_gives_the_uninterrupted_bytes(tmp_path, capsys):
     import signal
     import subprocess
     import sys
-    import time
 
     args = ["--config.num_views=6", "--config.num_scenes=1"]
     killed = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "gsj.cli", "world", "--config", f"{WORLD_CONFIG}:tiny", "--no-progress",
+    cmd = [sys.executable, "-c", _STOP_CHILD, "world", "--config", f"{WORLD_CONFIG}:tiny", "--no-progress",
            "--out", str(killed), *args]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    marker_dir = graspnet.camera_dir(killed, 0, "kinect") / ".gsj_done"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and proc.poll() is None:
-        if marker_dir.is_dir() and len(list(marker_dir.glob("[0-9][0-9][0-9][0-9].json"))) >= 2:
-            break
-        time.sleep(0.01)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status = os.waitpid(proc.pid, os.WUNTRACED)
+    assert os.WIFSTOPPED(status), f"the child ended before its stop point: {proc.stderr.read().decode()[-2000:]}"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    markers = len(list(killed.glob("scenes/*/*/.gsj_done/[0-9][0-9][0-9][0-9].json")))  # not temporaries
-    assert 1 <= markers < 12  # really interrupted mid-run
+    proc.stderr.close()
+    depth = graspnet.camera_dir(killed, 0, "kinect") / "depth"
+    assert [p.name for p in depth.glob(".0002.png.tmp-*")]            # killed between write and rename
+    assert sorted(p.name for p in depth.glob("*.png")) == ["0000.png", "0001.png"]
+    markers = sorted(p.relative_to(killed).as_posix() for p in killed.glob("scenes/*/*/.gsj_done/*.json"))
+    assert markers == ["scenes/scene_0000/kinect/.gsj_done/0000.json", "scenes/scene_0000/kinect/.gsj_done/0001.json"]
     rc, cap = _world(["--out", str(killed), "--resume", *args], capsys)
-    assert rc == 0 and f"{markers} kept" in cap.out
+    assert rc == 0 and "2 kept" in cap.out
     rc, _ = _world(["--out", str(tmp_path / "whole"), *args], capsys)
     assert rc == 0
-    assert _hashes(killed) == _hashes(tmp_path / "whole")  # stale temporaries removed too
+    assert _hashes(killed) == _hashes(tmp_path / "whole")  # the stale temporary removed too

@@ -61,12 +61,19 @@ def _fresh(cfg):
 # ----------------------------------------------------------------------------- parallel steps
 
 def test_pmap_and_jit_steps_agree_on_4_devices():
+    """With dropout and a padded last batch: the same masks per example, padded rows ignored."""
     assert jax.device_count() == 4
-    cfg = tiny_cfg()
+    cfg = tiny_cfg(**{"model.dropout": 0.5})
     model, tx, state0 = _fresh(cfg)
     batches = _batches(cfg, 3)
-    runs = {}
-    for mode in ("jit", "pmap"):
+    # A ragged last batch of 5 rows padded to 8: under pmap device 2 holds 1 valid row, device 3 none.
+    batches[2] = loop._prepare(cfg, {k: v[:5] for k, v in batches[2].items()}, cfg.batch_size)
+    assert batches[2]["valid"].tolist() == [True] * 5 + [False] * 3
+    # The same batch with other contents in the padded rows (real rows, still valid=False).
+    junk = {k: np.concatenate([v[:5], v[:3]]) for k, v in batches[2].items() if k != "valid"}
+    junk["valid"] = batches[2]["valid"]
+
+    def run(mode, batches):
         p = loop.Parallel(mode)
         fn = p.train_step(loop.make_train_step(model, tx, log_every=2, axis_name="data" if mode == "pmap" else None))
         state = p.put_state(state0)
@@ -74,7 +81,9 @@ def test_pmap_and_jit_steps_agree_on_4_devices():
         for b in batches:
             state, m = fn(state, p.put_batch(b))
             losses_.append(float(p.scalars(m)["loss"]))
-        runs[mode] = (jax.device_get(p.host_state(state)), losses_)
+        return jax.device_get(p.host_state(state)), losses_
+
+    runs = {mode: run(mode, batches) for mode in ("jit", "pmap")}
     (sj, lj), (sp, lp) = runs["jit"], runs["pmap"]
     np.testing.assert_allclose(lj, lp, rtol=1e-5, atol=1e-6)
     for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(sj), jax.tree_util.tree_leaves(sp)):
@@ -82,8 +91,20 @@ def test_pmap_and_jit_steps_agree_on_4_devices():
                                    err_msg=jax.tree_util.keystr(path))
     assert int(sj["step"]) == int(sp["step"]) == 3
     np.testing.assert_array_equal(sj["acc"]["confusion"], sp["acc"]["confusion"])
+    assert sj["acc"]["confusion"].sum() == 5  # the last window (step 3 alone) counts only the valid rows
     # the step moved the weights (the comparison is not of two untouched inits)
     assert np.abs(np.asarray(sj["params"]["conv6"]["kernel"]) - np.asarray(state0["params"]["conv6"]["kernel"])).max() > 1e-4
+    # Padded rows change nothing, whatever they hold.
+    sq, lq = run("pmap", batches[:2] + [junk])
+    assert lq == lp
+    for a, b in zip(jax.tree_util.tree_leaves(sq), jax.tree_util.tree_leaves(sp)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # Dropout acts: the training-mode loss of the first batch is not the deterministic one.
+    b0 = jax.tree_util.tree_map(jax.numpy.asarray, batches[0])
+    plain = model.apply({"params": state0["params"]}, b0, train=False)
+    dropped = model.apply({"params": state0["params"]}, dict(b0, row=np.arange(8)), train=True,
+                          rngs={"dropout": jax.random.PRNGKey(3)})
+    assert np.abs(np.asarray(plain) - np.asarray(dropped)).max() > 1e-4
 
 
 def test_step_compiles_once_including_padded_last_batch():

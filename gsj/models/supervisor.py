@@ -59,6 +59,19 @@ def masked_mean(x, mask):
     return jnp.sum(x * m, axis=1) / jnp.maximum(jnp.sum(m, axis=1), 1.0)
 
 
+def example_dropout(x, rate: float, rng, rows):
+    """Inverted dropout of x (B,C) with one key per example: ``fold_in(rng, rows[i])``.
+
+    rows: (B,) int, each example's row in the *global* batch. A mask drawn for the whole
+    (B,C) array from one key depends on the array's shape, so a data-parallel step (pmap: each
+    device sees B/n rows) would drop other units than the same step on the global batch (jit);
+    keyed by the global row, every example gets the same mask under either.
+    """
+    keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(rng, jnp.asarray(rows, jnp.uint32))
+    keep = jax.vmap(lambda k: jax.random.bernoulli(k, 1.0 - rate, x.shape[1:]))(keys)
+    return jnp.where(keep, x / (1.0 - rate), jnp.zeros_like(x))
+
+
 def gather_pixels(feature_map, choose):
     """Per-point pixel features: feature_map (B,S,S,C), choose (B,P) flat index (-1 none) -> (B,P,C)."""
     b, h, w, c = feature_map.shape
@@ -175,8 +188,9 @@ class Supervisor(nn.Module):
         for i, c in enumerate(self.head):
             x = nn.relu(dense(c, f"head{i}")(x))
         x = masked_mean(x, mask)
-        if self.dropout > 0:
-            x = nn.Dropout(self.dropout, deterministic=not train)(x)
+        if self.dropout > 0 and train:
+            rows = batch["row"] if "row" in batch else jnp.arange(x.shape[0])
+            x = example_dropout(x, self.dropout, self.make_rng("dropout"), rows)
         logits = nn.Dense(2, name="out")(x)
         return jax.nn.log_softmax(logits, axis=-1)
 

@@ -108,6 +108,11 @@ def make_train_step(model, tx, *, log_every: int, axis_name: str | None = None) 
 
     def step(state, batch):
         rng = jax.random.fold_in(state["rng"], state["step"])
+        # Each example's row in the global batch keys its dropout mask (sup.example_dropout), so
+        # the pmap step (B/n rows per device) drops what the jit step drops on the whole batch.
+        n = batch["label"].shape[0]
+        first = jax.lax.axis_index(axis_name) * n if axis_name is not None else 0
+        batch = dict(batch, row=first + jnp.arange(n, dtype=jnp.int32))
 
         def loss_fn(params):
             log_probs = model.apply({"params": params}, batch, train=True, rngs={"dropout": rng})

@@ -308,3 +308,80 @@ def test_file_estimator_errors(tmp_path, box_scene, clean_grasps):
         make_estimator(None, _file_cfg(tmp_path))(view, None)
     np.save(path, np.zeros((0, 17), np.float32))
     assert make_estimator(None, _file_cfg(tmp_path))(view, None).shape == (0, 17)
+
+
+# ----------------------------------------------------------------------------- score formula
+
+def _box_cloud(half=(0.02, 0.025), height=0.04, step=0.001):
+    """Top face (seeds) and the four sides of an axis-aligned box on z = 0, with their exact normals.
+
+    The grids are offset from each other by fractions of a step, so that no side point lies
+    exactly on a tube boundary of a grasp seeded on the top face (no float32/float64 ties).
+    """
+    ax, ay = half
+    gx, gy = np.arange(-ax + 0.47 * step, ax, step), np.arange(-ay + 0.53 * step, ay, step)
+    sx, sy = np.arange(-ax + 0.21 * step, ax, step), np.arange(-ay + 0.29 * step, ay, step)
+    gz = np.arange(0.37 * step, height, step)
+    X, Y = np.meshgrid(gx, gy, indexing="ij")
+    top = np.stack([X.ravel(), Y.ravel(), np.full(X.size, height)], 1)
+    sides, normals = [], []
+    for sign in (-1.0, 1.0):
+        Yv, Z = np.meshgrid(sy, gz, indexing="ij")
+        sides.append(np.stack([np.full(Yv.size, sign * ax), Yv.ravel(), Z.ravel()], 1))
+        normals.append(np.tile([sign, 0.0, 0.0], (Yv.size, 1)))
+        Xv, Z = np.meshgrid(sx, gz, indexing="ij")
+        sides.append(np.stack([Xv.ravel(), np.full(Xv.size, sign * ay), Z.ravel()], 1))
+        normals.append(np.tile([0.0, sign, 0.0], (Xv.size, 1)))
+    return top, np.tile([0.0, 0.0, 1.0], (len(top), 1)), np.concatenate(sides), np.concatenate(normals)
+
+
+def test_antipodality_is_the_friction_formula_on_the_contacts_and_true_normals():
+    # A box cloud with exact face normals, grasps approaching straight down from seeds on the top
+    # face at the in-plane angles k * 15 deg. Known answers, recomputed here by brute force:
+    # the jaw contacts are the extreme points along the closing axis y inside the fingertip tube
+    # (|x - depth| < tube, |z| < tube); mu_est = max(tan of the angle between each contact normal
+    # and the contact line, tan of the widest angle between a patch normal and y); the
+    # antipodality is clip(1 - mu_est / mu_max, 0, 1). On a flat face every patch normal is the
+    # face normal, so the patch term is exactly tan(theta), theta the angle between y and it.
+    from gsj.estimators.antipodal import object_candidates
+    from gsj.grasps.gripper import gripper_from_config
+    cfg = default_config("antipodal")
+    a = cfg.antipodal
+    a.num_seeds, a.mu_max = 12, 1.2
+    top, top_n, sides, side_n = _box_cloud()
+    gripper = gripper_from_config(None)
+    cand = object_candidates(np.random.default_rng(1), top, top_n, np.array([[0.0, 0.0, 1.0]]), gripper, a,
+                             extra_points=sides, extra_normals=side_n)
+    pts, nrm = np.concatenate([top, sides]), np.concatenate([top_n, side_n])
+    n = len(cand["antipodality"])
+    assert n >= 100
+    tube = min(a.jaw_tube_m, gripper.height / 2)
+    want, mu_patch, theta, faces = np.empty(n), np.empty(n), np.empty(n), np.zeros(n, bool)
+    for i in range(n):  # the independent (slow, obvious) recomputation, one candidate at a time
+        R, c, d = cand["rotation"][i], cand["translation"][i], cand["depth"][i]
+        loc = (pts - c) @ R
+        idx = np.flatnonzero((np.abs(loc[:, 0] - d) < tube) & (np.abs(loc[:, 2]) < tube))
+        y = loc[idx, 1]
+        i1, i2 = idx[np.argmin(y)], idx[np.argmax(y)]
+        line = (pts[i2] - pts[i1]) / np.linalg.norm(pts[i2] - pts[i1])
+        tan = lambda cos: np.sqrt(1 - min(cos, 1.0) ** 2) / cos if cos > 0 else np.inf  # noqa: E731
+        mu_c = max(tan(abs(nrm[i1] @ line)), tan(abs(nrm[i2] @ line)))
+        patch1 = idx[y <= y.min() + a.contact_tol_m]
+        patch2 = idx[y >= y.max() - a.contact_tol_m]
+        cos_patch = min((-nrm[patch1] @ R[:, 1]).min(), (nrm[patch2] @ R[:, 1]).min())
+        mu_patch[i] = tan(cos_patch)
+        want[i] = np.clip(1 - max(mu_c, mu_patch[i]) / a.mu_max, 0, 1)
+        theta[i] = np.arccos(min(1.0, abs(nrm[i1] @ R[:, 1])))
+        # Both patches on one face each, opposite faces (not at an edge of the box).
+        faces[i] = (nrm[i1] @ nrm[i2] == -1) and bool(np.all(nrm[patch1] == nrm[i1])) and \
+            bool(np.all(nrm[patch2] == nrm[i2]))
+    np.testing.assert_allclose(cand["antipodality"], want, atol=1e-5)
+    # Across two opposite faces the patch term is tan(theta) exactly, theta one of the in-plane
+    # angles k * 15 deg, and the score is at most 1 - tan(theta) / mu_max.
+    assert faces.sum() >= 50
+    np.testing.assert_allclose(mu_patch[faces], np.tan(theta[faces]), atol=1e-6)
+    k = theta[faces] / np.deg2rad(15)
+    np.testing.assert_allclose(k, np.round(k), atol=1e-6)
+    assert {0, 1, 2} <= set(np.round(k).astype(int).tolist())  # several angles, several answers
+    assert np.all(cand["antipodality"][faces] <= 1 - np.tan(theta[faces]) / a.mu_max + 1e-6)
+    assert np.ptp(cand["antipodality"][faces]) > 0.3

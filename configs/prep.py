@@ -5,14 +5,17 @@ Run:
       --config.camera=kinect --out runs/records/kinect
 shows a progress bar over views and ends with lines such as
   prep kinect: 40 views (0 from cache) in 113.0 s -> train 1,737 records (30 views, 1,188 with
-    est_score > 0.4, 799 overconfident at (0.4, 0.4); skipped 0 behind camera, 0 without depth); test ...
+    est_score > 0.4, 799 overconfident at (0.4, 0.4); skipped 0 behind camera, 0 without depth); val ...; test ...
+Splits are by scene and fixed by the config: test = test_scenes or the last test_fraction of the
+scenes; val = val_scenes or the last val_fraction of the remaining (training) scenes; prep.json
+records them (keys splits, split_scenes).
   wrote runs/records/kinect (prep.json, prep_report.json, raw_<split>.npz, tfds/ shards)
 (the records are under OUT/tfds/gsj_overconfidence/kinect_antipodal/1.0.0/).
 A killed run resumes from its per-view cache (OUT/cache/<camera>/) and gives identical records.
 Presets:
   quick      P=512 points, 128x128 crops, 2 Beam workers (the demo; ~1-2 min per camera on a quick world)
   tiny       P=64, 32x32 crops, 1 in-process Beam worker, fast estimator (unit tests)
-  paper      P=1000, 512x512 crops (the paper), scenes 0-84 train / 85-99 test
+  paper      P=1000, 512x512 crops (the paper), scenes 0-84 train+val (val: 72-84) / 85-99 test
   synthetic  no data root: analytic stand-in views and ground truth (engine tests, benchmarks)
 Beam: --config.beam.direct_num_workers=N, --config.beam.direct_running_mode=multi_processing|
 multi_threading|in_memory, any other pipeline option with `gsj prep --beam-option=--flag=value`
@@ -36,6 +39,11 @@ def get_config(preset=None):
     c.max_views_per_scene = 0    # > 0: only the first n views of each scene
     c.test_scenes = ()           # explicit test scenes; empty: the last test_fraction of the scenes
     c.test_fraction = 0.25
+    # Validation scenes, carved out of the training scenes (every choice -- tau_p, presets,
+    # settings -- is made on them; test is reported once): explicit val_scenes, else the last
+    # ceil(val_fraction x #training scenes), at least 1 when there are >= 2 training scenes.
+    c.val_scenes = ()
+    c.val_fraction = 0.15
 
     # Crops (gsj.records.crops).
     c.num_points = 1000          # P: points within radius_m of the grasp centre, grasp frame

@@ -7,7 +7,7 @@ Run (after `gsj prep ... --out runs/records/kinect`):
 
 It prints the device mesh, the class weights of the training split, a progress bar with ETA,
 steps/s and samples/s, and after each epoch one line
-`epoch E step S: loss ... | test acc ... (majority ...), balanced ... | overconfident P/R/F1
+`epoch E step S: loss ... | val acc ... (majority ...), balanced ... | overconfident P/R/F1
 .../.../... | confident P/R/F1 .../.../...` (the paper's Table II columns; "balanced" is the mean
 of the two recalls, 0.5 for any constant answer); it writes DIR/config.json, DIR/metrics.jsonl,
 TensorBoard events in DIR/tb and orbax checkpoints in DIR/checkpoints. Run the same command
@@ -47,7 +47,7 @@ def get_config(preset=None):
     c.data.source = "records"   # 'records' (gsj prep output) or 'synthetic' (toy, in memory)
     c.data.records_dir = ""
     c.data.train_split = "train"
-    c.data.eval_split = "test"
+    c.data.eval_split = "val"   # per-epoch validation: scenes carved out of the training scenes
     c.data.tau_score = 0.4
     c.data.tau_mu = 0.4
     c.data.friction = "ladder"  # 'ladder' or 'continuous'

@@ -1,11 +1,16 @@
 """Threshold sweep of a trained supervisor's predictions (Tables I-III over a grid, plots).
 
 Run:   gsj sweep --workdir DIR [--config configs/sweep.py] [--config.min_recall_confident=0.6]
-Needs: DIR/predictions/test.npz (written by `gsj eval --workdir DIR`).
-Prints the paper's operating point (tau_score 0.4, tau_mu 0.4, argmax) and the chosen one:
+Needs: DIR/predictions/test.npz and DIR/predictions/val.npz (written by `gsj eval --workdir DIR`).
+Prints the paper's operating point (tau_score 0.4, tau_mu 0.4, argmax) first, then the point
+whose tau_p was chosen on the validation predictions, both measured on test:
     paper point: labelled N, confident X % -> after filtering Y % (remaining R) ...
-and writes DIR/sweep/ (SUMMARY.md, table*.md/.csv, grid.npz, fig1_cross_score.png,
-pr_curves.png, heatmap_confident_rate.png, sweep.json).
+    chosen point (tau_p chosen on val): ...
+then GraspNet AP (graspnetAPI's protocol) of the estimator's ranking, the re-ranking by
+est_score x (1 - p) and the filters, and the ECE of p; writes DIR/sweep/ (SUMMARY.md,
+table*.md/.csv, graspnet_ap.md/.csv, calibration.md/.csv, grid.npz, fig1_cross_score.png,
+pr_curves.png, heatmap_confident_rate.png, graspnet_precision_at_k.png, reliability.png,
+sweep.json; the validation-chosen tau_p is sweep.json["chosen"]["tau_p"], split "val").
 Presets: (none) the issue's default grid; "coarse": tau_score and tau_p in steps of 0.1.
 """
 
@@ -15,7 +20,8 @@ import numpy as np
 
 def get_config(preset=None):
     cfg = ml_collections.ConfigDict()
-    cfg.split = "test"
+    cfg.split = "test"          # the split reported (once)
+    cfg.choose_split = "val"    # the split tau_p is chosen on (validation scenes, carved from training)
     # "ladder" (graspnetAPI mu ladder, the paper's) or "continuous" (min over contacts, inf = none)
     cfg.friction = "ladder"
     cfg.tau_score = tuple(float(v) for v in np.round(np.arange(21) * 0.05, 2))
@@ -27,6 +33,7 @@ def get_config(preset=None):
     # recall(confident) >= this (at the paper's tau_score, tau_mu).
     cfg.min_recall_confident = 0.5
     cfg.n_score_bins = 10
+    cfg.calibration_bins = 10   # equal bins of p for the reliability diagram / ECE
     if preset in (None, "", "default"):
         return cfg
     if preset == "coarse":

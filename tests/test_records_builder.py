@@ -31,10 +31,10 @@ def _written(out, cfg, views):
 def test_records_read_back_equal_written(synth):
     out, cfg, report = synth
     meta = json.loads((out / "prep.json").read_text())
-    assert set(meta["splits"]) == {"train", "test"}
-    # 4 scenes, test = last 25 %: scene 3.
-    assert {s for s, _ in meta["splits"]["test"]} == {3}
-    for split in ("train", "test"):
+    assert set(meta["splits"]) == {"train", "val", "test"}
+    # 4 scenes, test = last 25 %: scene 3; val = last 15 % (at least 1) of the training scenes: scene 2.
+    assert {s for s, _ in meta["splits"]["test"]} == {3} and {s for s, _ in meta["splits"]["val"]} == {2}
+    for split in ("train", "val", "test"):
         got = decoded_records(out, split)
         want = _written(out, cfg, meta["splits"][split])
         assert len(got) == report["splits"][split]["records"] > 0

@@ -243,3 +243,71 @@ def test_labels_at_matches_hand_table():
     got = sweep.labels_at(h["s"], h["f"], h["c"], h["e"], 0.4, 0.4)
     assert got.tolist() == [0, 0, 1, 1, 1, 1, 0, -1, -1, 1, 1]
     assert sweep.labels_at([0.5], [np.inf], [False], [False], 0.4, 1.2).tolist() == [1]  # no contact
+
+
+def _preds_dict(d, camera="kinect", seed=0):
+    n = d["p"].shape[0]
+    rng = np.random.default_rng(seed)
+    return dict(p_overconfident=d["p"], est_score=d["s"], min_friction=d["f"], min_friction_ladder=d["f"],
+                collision=d["c"], empty=d["e"], object_id=rng.integers(0, 5, n).astype(np.int32),
+                scene=rng.integers(0, 3, n).astype(np.int32), view=rng.integers(0, 4, n).astype(np.int32),
+                camera=np.asarray(camera))
+
+
+def test_tau_p_is_chosen_on_validation_and_test_perturbations_do_not_move_it():
+    from gsj import configlib
+    from gsj.eval import reports
+    cfg = configlib.load_config("configs/sweep.py")
+    val = _preds_dict(random_preds(3000, seed=1))
+    test = _preds_dict(random_preds(2000, seed=2), seed=3)
+    s0 = reports.sweep_summary(test, cfg, choose_preds=val)
+    # the choice is the one made on validation alone ...
+    gval = sweep.sweep(val["p_overconfident"], val["est_score"], val["min_friction_ladder"], val["collision"],
+                       val["empty"], tau_score=cfg.tau_score, tau_mu=cfg.tau_mu, tau_p=cfg.tau_p)
+    want = sweep.choose_tau_p(gval, 0.4, 0.4, cfg.min_recall_confident)
+    assert want is not None and s0["chosen_tau_p"] == want and s0["chosen"]["split"] == "val"
+    # ... reported on test at that tau_p
+    gtest = sweep.sweep(test["p_overconfident"], test["est_score"], test["min_friction_ladder"], test["collision"],
+                        test["empty"], tau_score=cfg.tau_score, tau_mu=cfg.tau_mu, tau_p=cfg.tau_p)
+    assert_point_matches(s0["points"]["chosen point"], {k: v for k, v in sweep.point(gtest, 0.4, 0.4, want).items()
+                                                        if isinstance(v, (int, float)) and not isinstance(v, bool)})
+    # the test split's own best tau_p differs (otherwise this test would prove nothing) ...
+    assert sweep.choose_tau_p(gtest, 0.4, 0.4, cfg.min_recall_confident) != want
+    # ... and perturbing the test predictions (p, labels, scores) leaves the choice where it was
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        pert = dict(test)
+        pert["p_overconfident"] = rng.random(2000).astype(np.float32)
+        pert["collision"] = rng.random(2000) < 0.5
+        pert["est_score"] = rng.random(2000).astype(np.float32)
+        s1 = reports.sweep_summary(pert, cfg, choose_preds=val)
+        assert s1["chosen_tau_p"] == want
+    # without validation predictions there is no chosen point (never a choice on test)
+    s2 = reports.sweep_summary(test, cfg, choose_preds=None)
+    assert s2["chosen_tau_p"] is None and set(s2["points"]) == {"paper point"}
+
+
+def test_sweep_dir_has_ap_calibration_and_the_chosen_key(tmp_path):
+    from gsj import configlib
+    from gsj.eval import ap, calibration, reports
+    cfg = configlib.load_config("configs/sweep.py:coarse")
+    val = _preds_dict(random_preds(500, seed=4))
+    test = _preds_dict(random_preds(400, seed=5), seed=6)
+    views = [(s, v) for s in range(3) for v in range(5)]   # view 4 of each scene has no grasps
+    summ = reports.write_sweep_dir(test, tmp_path / "sweep", cfg, choose_preds=val, choose_source="val.npz",
+                                   views=views)
+    sj = __import__("json").loads((tmp_path / "sweep" / "sweep.json").read_text())
+    assert sj["chosen"]["tau_p"] == summ["chosen_tau_p"] and sj["chosen"]["split"] == "val"
+    want = ap.graspnet_ap(test, reports.ap_filters(summ, cfg), views)
+    assert sj["ap"]["num_views"] == 15
+    for name, r in want["rankings"].items():
+        assert sj["ap"]["rankings"][name]["ap"] == pytest.approx(r["ap"])
+        assert sj["ap"]["rankings"][name]["ap_mu"]["0.4"] == pytest.approx(r["ap_mu"][0.4])
+    assert set(sj["ap"]["rankings"]) == {"estimator", "re-ranked", f"filtered (argmax, p > 0.5)",
+                                         f"filtered (val-chosen, p > {summ['chosen_tau_p']:g})"}
+    rel = calibration.split_reliability(test)
+    assert sj["calibration"]["ece"] == pytest.approx(rel["ece"]) and sj["calibration"]["n"] == rel["n"]
+    for png in ("graspnet_precision_at_k.png", "reliability.png"):
+        assert (tmp_path / "sweep" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (tmp_path / "sweep" / "SUMMARY.md").read_text()
+    assert "### GraspNet AP before / after the supervisor" in md and "ECE = " in md

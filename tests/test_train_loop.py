@@ -210,7 +210,7 @@ def test_killed_and_resumed_run_matches_uninterrupted(uninterrupted, tmp_path, c
         assert ra.keys() == rb.keys()
         for k in ra:
             np.testing.assert_allclose(rb[k], ra[k], rtol=1e-6, atol=1e-7, err_msg=f"step {ra['step']} {k}")
-    assert {"train/loss", "test/accuracy", "test/overconfident_f1", "test/confident_recall"} <= set().union(*a)
+    assert {"train/loss", "val/accuracy", "val/overconfident_f1", "val/confident_recall"} <= set().union(*a)
 
 
 def test_uninterrupted_run_learns_and_writes_its_workdir(uninterrupted):
@@ -349,9 +349,9 @@ def test_train_on_prep_records_end_to_end(tmp_path, capsys):
     manager = ck_.make_manager(wd)
     assert manager.latest_step() == steps
     manager.close()
-    last = [r for r in tmetrics.read_metrics(wd) if "test/accuracy" in r][-1]
-    assert last["step"] == steps and last["test/count"] == class_counts(rec, "test")["confident"] + \
-        class_counts(rec, "test")["overconfident"]
+    last = [r for r in tmetrics.read_metrics(wd) if "val/accuracy" in r][-1]
+    assert last["step"] == steps and last["val/count"] == class_counts(rec, "val")["confident"] + \
+        class_counts(rec, "val")["overconfident"]
     # records crops are 32x32 with 64 points; the tiny model takes 16x16 / 32 (centre crop, first slots)
     cfg, apply_fn = load_for_inference(wd)
     batch = next(make_supervisor_loader(rec, "test", batch_size=8, shuffle=False))

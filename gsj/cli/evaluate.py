@@ -1,4 +1,8 @@
-"""``gsj eval --workdir DIR [--split test] [--checkpoint STEP]``: per-grasp predictions -> DIR/predictions/<split>.npz."""
+"""``gsj eval --workdir DIR [--split val,test] [--checkpoint STEP]``: per-grasp predictions -> DIR/predictions/<split>.npz.
+
+By default both the validation split (where ``gsj sweep`` makes its choices) and the test
+split (reported once) are predicted; a records dir without a validation split gives test only.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +11,13 @@ import argparse
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", required=True, help="training workdir (config.json, checkpoints/)")
-    parser.add_argument("--split", default="test", help="split to predict (default test)")
+    parser.add_argument("--split", default=None,
+                        help="split(s) to predict, comma-separated (default: val,test; val only if the records have it)")
     parser.add_argument("--checkpoint", type=int, default=None, help="checkpoint step (default: the latest)")
     parser.add_argument("--batch-size", type=int, default=None, help="batch size (default: the training config's)")
     parser.add_argument("--records-dir", default=None,
                         help="records directory (default: data.records_dir of DIR/config.json)")
-    parser.add_argument("--out", default=None, help="output .npz (default DIR/predictions/<split>.npz)")
+    parser.add_argument("--out", default=None, help="output .npz (default DIR/predictions/<split>.npz; one split only)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -21,16 +26,29 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from gsj.errors import require
     from gsj.eval import predict
 
-    preds, info = predict.predict_split(args.workdir, args.split, step=args.checkpoint, batch_size=args.batch_size,
-                                        records_dir=args.records_dir, progress=not args.no_progress)
-    out = Path(args.out) if args.out else predict.predictions_path(args.workdir, args.split)
-    predict.save_predictions(out, preds)
-    p = preds["p_overconfident"]
-    eligible = preds["est_score"] > np.float32(0.4)  # float32, as the labels compare
-    print(f"{args.split}: {p.shape[0]:,} grasps ({int(eligible.sum()):,} with est_score > 0.4), "
-          f"checkpoint {'unknown' if info['step'] is None else info['step']}, "
-          f"predicted overconfident (p > 0.5): {int((p > 0.5).sum()):,}")
-    print(f"wrote {out}")
+    if args.split:
+        splits = [s.strip() for s in args.split.split(",") if s.strip()]
+        require(bool(splits), f"--split {args.split!r}: name at least one split (e.g. val,test)")
+    else:
+        have = predict.available_splits(args.workdir, args.records_dir)
+        splits = ["val", "test"] if have is None or "val" in have else ["test"]
+        if have is not None and "val" not in have:
+            print("note: the records have no validation split (re-prep with >= 2 training scenes); predicting test only")
+    require(args.out is None or len(splits) == 1, f"--out names one file but --split gives {len(splits)} splits; "
+            "pass one --split with --out")
+    loaded = predict.load_supervisor(args.workdir, args.checkpoint)
+    for split in splits:
+        preds, info = predict.predict_split(args.workdir, split, step=args.checkpoint, batch_size=args.batch_size,
+                                            records_dir=args.records_dir, progress=not args.no_progress, loaded=loaded)
+        out = Path(args.out) if args.out else predict.predictions_path(args.workdir, split)
+        predict.save_predictions(out, preds)
+        p = preds["p_overconfident"]
+        eligible = preds["est_score"] > np.float32(0.4)  # float32, as the labels compare
+        print(f"{split}: {p.shape[0]:,} grasps ({int(eligible.sum()):,} with est_score > 0.4), "
+              f"checkpoint {'unknown' if info['step'] is None else info['step']}, "
+              f"predicted overconfident (p > 0.5): {int((p > 0.5).sum()):,}")
+        print(f"wrote {out}")
     return 0

@@ -12,12 +12,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", required=True, help="training workdir holding predictions/<split>.npz")
     parser.add_argument("--split", default=None, help="split to sweep (default: the config's split, 'test')")
     parser.add_argument("--predictions", default=None, help="predictions .npz (default DIR/predictions/<split>.npz)")
+    parser.add_argument("--val-predictions", default=None,
+                        help="validation predictions tau_p is chosen on (default DIR/predictions/<choose_split>.npz)")
     parser.add_argument("--out", default=None, help="output directory (default DIR/sweep)")
     # absolute, so that gsj sweep works from any directory
     add_config_argument(parser, default=str(Path(__file__).resolve().parents[2] / "configs" / "sweep.py"))
 
 
 def run(args: argparse.Namespace) -> int:
+    from gsj.errors import require
     from gsj.eval import predict, reports
 
     cfg = config_from_args(args)
@@ -26,8 +29,22 @@ def run(args: argparse.Namespace) -> int:
     path = Path(args.predictions) if args.predictions else workdir / "predictions" / f"{split}.npz"
     preds = predict.load_predictions(path)
     out = Path(args.out) if args.out else workdir / "sweep"
+    choose = cfg.get("choose_split", "val")
+    vpath = Path(args.val_predictions) if args.val_predictions else workdir / "predictions" / f"{choose}.npz"
+    require(choose != split, f"--config.choose_split={choose!r} is the reported split: tau_p must be chosen on "
+            "validation predictions, not on the split it is reported on")
+    if vpath.is_file():
+        choose_preds = predict.load_predictions(vpath)
+        require(str(choose_preds["camera"]) == str(preds["camera"]),
+                f"{vpath} is for camera {str(choose_preds['camera'])!r}, {path} for {str(preds['camera'])!r}")
+    else:
+        choose_preds = None
+        print(f"note: no validation predictions at {vpath} (run: gsj eval --workdir {workdir} --split {choose}); "
+              "only the paper's argmax point is reported")
     summary = reports.write_sweep_dir(preds, out, cfg, split=split, source=str(path),
-                                      other_splits=_other_splits(workdir, split))
+                                      other_splits=_other_splits(workdir, split), choose_preds=choose_preds,
+                                      choose_source=str(vpath) if choose_preds is not None else "",
+                                      views=_split_views(workdir, split))
     def pct(x):
         return "n/a" if x != x else f"{100 * x:.2f} %"
 
@@ -39,10 +56,38 @@ def run(args: argparse.Namespace) -> int:
               f"{pt['tau_p']:g}: labelled {pt['n_eligible']:,}, confident {pct(pt['confident_rate'])} "
               f"-> after filtering {pct(pt['remaining_confident_rate'])} (remaining {pt['n_remaining']:,}); "
               f"accuracy {num(pt['accuracy'])}, recall(confident) {num(pt['recall_confident'])}")
-    if summary["chosen_tau_p"] is None:
-        print(f"chosen point: none (no tau_p reaches recall(confident) >= {cfg.min_recall_confident:g})")
+    if summary["chosen_tau_p"] is None and choose_preds is not None:
+        print(f"chosen point: none (no tau_p reaches recall(confident) >= {cfg.min_recall_confident:g} on {choose})")
+    elif summary["chosen_tau_p"] is not None:
+        print(f"  (chosen point: tau_p {summary['chosen_tau_p']:g} chosen on the {choose} split, reported on {split})")
+    ap_res = summary["ap"]
+    print(f"GraspNet AP on {split} ({len(ap_res['views'])} views; AP / AP0.4 / AP0.8, %):")
+    for name, r in ap_res["rankings"].items():
+        print(f"  {name}: {100 * r['ap']:.2f} / {100 * r['ap_mu'][0.4]:.2f} / {100 * r['ap_mu'][0.8]:.2f} "
+              f"({r['n_grasps']:,} grasps)")
+    print(f"calibration on {split}: ECE {num(summary['calibration']['ece'])} over "
+          f"{summary['calibration']['n']:,} labelled grasps")
     print(f"wrote {out}/ (SUMMARY.md, tables .md/.csv, grid.npz, PNG plots)")
     return 0
+
+
+def _split_views(workdir: Path, split: str):
+    """Every (scene, view) of split in the workdir's records (prep.json), None when unknown."""
+    import json
+
+    from gsj.errors import GsjError
+    from gsj.eval import reports
+
+    if not (workdir / "config.json").is_file():
+        return None
+    try:
+        cfg = reports.run_config(workdir)
+        if cfg.data.source != "records":
+            return None
+        meta = json.loads((Path(cfg.data.records_dir) / "prep.json").read_text())
+        return meta["splits"][split]
+    except (GsjError, OSError, ValueError, KeyError):
+        return None
 
 
 def _other_splits(workdir: Path, split: str) -> dict:

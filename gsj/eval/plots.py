@@ -218,3 +218,45 @@ def crop_examples_figure(rows: dict, titles: list[str] | None = None, max_exampl
         axes[0, 0].set_title("no examples")
     fig.tight_layout()
     return fig
+
+
+def precision_at_k_figure(ap_res: dict, title: str = ""):
+    """GraspNet precision@k (k = 1..50) per ranking at mu 0.4 and 0.8 (``gsj.eval.ap.graspnet_ap`` output)."""
+    mus = list(ap_res["mu_list"])
+    fig, axes = _subplots(1, 2, figsize=(10, 4), sharey=True)
+    colors = ["tab:gray", "tab:blue", "tab:green", "tab:orange", "tab:purple"]
+    for ax, mu in zip(axes, (0.4, 0.8)):
+        j = mus.index(mu)
+        for i, (name, r) in enumerate(ap_res["rankings"].items()):
+            prec = np.asarray(r["precision_at_k"])[:, j]
+            ax.plot(np.arange(1, prec.size + 1), 100 * prec, "--" if name.startswith("filtered") else "-",
+                    color=colors[i % len(colors)], label=f"{name} (AP@{mu:g} {100 * r['ap_mu'][mu]:.1f})")
+        ax.set_xlabel("k (top-k grasps per view)")
+        ax.set_title(f"mu = {mu:g}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel("precision@k (%), mean over views")
+    fig.suptitle(title or "GraspNet precision@k")
+    return fig
+
+
+def reliability_figure(rel: dict, title: str = ""):
+    """Reliability diagram of p_overconfident (``gsj.eval.calibration.reliability`` output) with its ECE."""
+    edges = np.asarray(rel["edges"])
+    centres = (edges[:-1] + edges[1:]) / 2
+    fig, (ax, axh) = _subplots(2, 1, figsize=(5, 5.5), sharex=True, gridspec_kw=dict(height_ratios=(3, 1)))
+    ok = np.asarray(rel["count"]) > 0
+    ax.bar(centres[ok], np.asarray(rel["frequency"])[ok], width=np.diff(edges)[ok] * 0.9, color="tab:red",
+           alpha=0.6, label="fraction overconfident")
+    ax.plot(np.asarray(rel["confidence"])[ok], np.asarray(rel["frequency"])[ok], "o", color="black", ms=3,
+            label="(mean p, fraction)")
+    ax.plot([0, 1], [0, 1], "--", color="tab:gray", lw=1, label="calibrated")
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("fraction overconfident")
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title(title or f"reliability (ECE {rel['ece']:.3f}, {rel['n']:,} labelled grasps)")
+    axh.bar(centres, np.asarray(rel["count"]), width=np.diff(edges) * 0.9, color="tab:gray")
+    axh.set_xlabel("predicted p(overconfident)")
+    axh.set_ylabel("grasps")
+    axh.set_xlim(0, 1)
+    return fig

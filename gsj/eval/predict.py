@@ -178,13 +178,8 @@ def records_camera(records_dir, default: str = "") -> str:
         raise GsjError(f"{meta}: not valid JSON ({e}); re-run gsj prep for {records_dir}") from e
 
 
-def predict_split(workdir, split: str = "test", *, step: int | None = None, batch_size: int | None = None,
-                  records_dir: str | None = None, progress: bool = True) -> tuple[dict, dict]:
-    """Predictions of the supervisor in ``workdir`` (checkpoint ``step``, default latest) on ``split``.
-
-    Returns (predictions dict as in the module docstring, info dict(step, batch_size,
-    records_dir, camera, source)). Nothing is written.
-    """
+def load_supervisor(workdir, step: int | None = None):
+    """(training config, jitted apply_fn) of the supervisor in ``workdir`` at checkpoint ``step`` (default latest)."""
     try:
         from gsj.train.inference import load_for_inference
     except ImportError as e:
@@ -192,7 +187,35 @@ def predict_split(workdir, split: str = "test", *, step: int | None = None, batc
     workdir = Path(workdir)
     require((workdir / "config.json").is_file(),
             f"{workdir} is not a training workdir (no config.json); run gsj train --workdir {workdir} first")
-    cfg, apply_fn = load_for_inference(workdir, step)
+    return load_for_inference(workdir, step)
+
+
+def available_splits(workdir, records_dir: str | None = None) -> list[str] | None:
+    """The splits of the workdir's records (their prep.json), None when not told cheaply (synthetic source)."""
+    from gsj import configlib
+    path = Path(workdir) / "config.json"
+    if not path.is_file():
+        return None
+    cfg = configlib.config_from_json(path.read_text())
+    if cfg.data.source != "records":
+        return None
+    meta = Path(str(records_dir or cfg.data.records_dir)) / "prep.json"
+    try:
+        return sorted(json.loads(meta.read_text())["splits"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def predict_split(workdir, split: str = "test", *, step: int | None = None, batch_size: int | None = None,
+                  records_dir: str | None = None, progress: bool = True, loaded=None) -> tuple[dict, dict]:
+    """Predictions of the supervisor in ``workdir`` (checkpoint ``step``, default latest) on ``split``.
+
+    loaded: ``load_supervisor(workdir, step)``'s result, to predict several splits with one
+    compile. Returns (predictions dict as in the module docstring, info dict(step, batch_size,
+    records_dir, camera, source)). Nothing is written.
+    """
+    workdir = Path(workdir)
+    cfg, apply_fn = loaded if loaded is not None else load_supervisor(workdir, step)
     if step is None:
         step = latest_checkpoint_step(workdir)
     bs = int(batch_size or cfg.batch_size)

@@ -74,34 +74,67 @@ def _write_table(tmp: Path, stem: str, table: tables.Table) -> str:
     return tables.to_markdown(table)
 
 
-def sweep_summary(preds: dict, cfg) -> dict:
-    """Runs the sweep on preds with cfg's grids; returns dict(grid, points, baselines, chosen_tau_p, matrix)."""
+def sweep_summary(preds: dict, cfg, choose_preds: dict | None = None) -> dict:
+    """Runs the sweep on preds (the reported split) with cfg's grids; tau_p is chosen on choose_preds.
+
+    choose_preds: the validation split's predictions (``cfg.choose_split``); None: no chosen
+    point (the paper's argmax point needs no choice). Returns dict(grid, points, baselines,
+    chosen_tau_p, chosen (dict(tau_p, split, min_recall_confident, val_point) or None), matrix).
+    """
     fr = sweep.friction_of(preds, cfg.friction)
     grid = sweep.sweep(preds["p_overconfident"], preds["est_score"], fr, preds["collision"], preds["empty"],
                        tau_score=cfg.tau_score, tau_mu=cfg.tau_mu, tau_p=cfg.tau_p, friction_kind=cfg.friction)
     pp = cfg.paper_point
     points = {"paper point": sweep.point(grid, pp.tau_score, pp.tau_mu, pp.tau_p)}
-    chosen = sweep.choose_tau_p(grid, pp.tau_score, pp.tau_mu, cfg.min_recall_confident)
-    if chosen is not None:
-        points["chosen point"] = sweep.point(grid, pp.tau_score, pp.tau_mu, chosen)
+    chosen_tau, chosen = None, None
+    if choose_preds is not None:
+        fv = sweep.friction_of(choose_preds, cfg.friction)
+        gval = sweep.sweep(choose_preds["p_overconfident"], choose_preds["est_score"], fv, choose_preds["collision"],
+                           choose_preds["empty"], tau_score=[pp.tau_score], tau_mu=[pp.tau_mu], tau_p=cfg.tau_p,
+                           friction_kind=cfg.friction)
+        chosen_tau = sweep.choose_tau_p(gval, pp.tau_score, pp.tau_mu, cfg.min_recall_confident)
+        if chosen_tau is not None:
+            points["chosen point"] = sweep.point(grid, pp.tau_score, pp.tau_mu, chosen_tau)
+            chosen = dict(tau_p=chosen_tau, split=cfg.get("choose_split", "val"),
+                          min_recall_confident=cfg.min_recall_confident,
+                          val_point=sweep.point(gval, pp.tau_score, pp.tau_mu, chosen_tau))
     base = sweep.baselines(grid, pp.tau_score, pp.tau_mu)
     matrix = tables.cross_score_matrix(preds["est_score"], preds["min_friction_ladder"], preds["collision"],
                                        preds["empty"], n_score_bins=cfg.n_score_bins)
-    return dict(grid=grid, points=points, baselines=base, chosen_tau_p=chosen, matrix=matrix)
+    return dict(grid=grid, points=points, baselines=base, chosen_tau_p=chosen_tau, chosen=chosen, matrix=matrix)
+
+
+def ap_filters(summary: dict, cfg) -> dict[str, float]:
+    """The filters whose GraspNet AP is reported: the paper's argmax and the validation-chosen tau_p."""
+    out = {f"filtered (argmax, p > {cfg.paper_point.tau_p:g})": float(cfg.paper_point.tau_p)}
+    if summary["chosen_tau_p"] is not None:
+        out[f"filtered (val-chosen, p > {summary['chosen_tau_p']:g})"] = float(summary["chosen_tau_p"])
+    return out
 
 
 def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: str = "",
-                    other_splits: dict[str, dict] | None = None) -> dict:
+                    other_splits: dict[str, dict] | None = None, choose_preds: dict | None = None,
+                    choose_source: str = "", views=None) -> dict:
     """Writes out_dir (normally WORKDIR/sweep/): tables (.md/.csv), grid.npz, PNG plots, sweep.json.
 
-    preds: a validated predictions dict; cfg: the configs/sweep.py ConfigDict; other_splits:
-    split -> raw per-grasp arrays of the dataset's other splits (their Table I rows, as the
-    paper's Table I has train and test). Returns the sweep summary (see ``sweep_summary``).
+    preds: a validated predictions dict of the reported split; cfg: the configs/sweep.py
+    ConfigDict; other_splits: split -> raw per-grasp arrays of the dataset's other splits (their
+    Table I rows, as the paper's Table I has train and test); choose_preds: the validation
+    predictions tau_p is chosen on (None: no chosen point); views: (V, 2) every (scene, view)
+    of the reported split (GraspNet AP counts views without grasps as 0; default: the views
+    with grasps). Returns the sweep summary (see ``sweep_summary``) plus "ap" and "calibration".
     """
+    from gsj.eval import ap as ap_lib
+    from gsj.eval import calibration
+
     out_dir = Path(out_dir)
     _check_replaceable(out_dir, SWEEP_MARKER)
     camera = str(preds["camera"])
-    summary = sweep_summary(preds, cfg)
+    summary = sweep_summary(preds, cfg, choose_preds)
+    ap_res = ap_lib.graspnet_ap(preds, ap_filters(summary, cfg), views)
+    rel = calibration.split_reliability(preds, tau_score=cfg.paper_point.tau_score, tau_mu=cfg.paper_point.tau_mu,
+                                        friction=cfg.friction, n_bins=int(cfg.get("calibration_bins", 10)))
+    summary["ap"], summary["calibration"] = ap_res, rel
     grid, points, base, matrix = summary["grid"], summary["points"], summary["baselines"], summary["matrix"]
     pp = cfg.paper_point
     with atomic.atomic_path(out_dir) as tmp:
@@ -120,12 +153,19 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
         md.append(_write_table(tmp, "table3_paper_point", tables.table3(pt, camera, base)))
         if "chosen point" in points:
             cp = points["chosen point"]
-            md.append(f"Chosen operating point: tau_p = {cp['tau_p']:g}, the largest confident rate after "
-                      f"filtering with recall(confident) >= {cfg.min_recall_confident:g}.\n")
+            md.append(f"Validation-chosen operating point: tau_p = {cp['tau_p']:g}, the largest confident rate "
+                      f"after filtering with recall(confident) >= {cfg.min_recall_confident:g} on the "
+                      f"{summary['chosen']['split']} split ({choose_source or 'validation predictions'}); "
+                      f"reported here on {split}.\n")
             md.append(_write_table(tmp, "table2_chosen_point", tables.table2(cp, camera, None, paper=False)))
             md.append(_write_table(tmp, "table3_chosen_point", tables.table3(cp, camera, None, paper=False)))
+        elif choose_preds is None:
+            md.append("No validation predictions: no chosen point (run `gsj eval --split val`, then the sweep again).\n")
         else:
-            md.append(f"No tau_p reaches recall(confident) >= {cfg.min_recall_confident:g}: no chosen point.\n")
+            md.append(f"No tau_p reaches recall(confident) >= {cfg.min_recall_confident:g} on validation: "
+                      "no chosen point.\n")
+        md.append(_write_table(tmp, "graspnet_ap", tables.ap_table(ap_res, camera, split)))
+        md.append(_write_table(tmp, "calibration", tables.calibration_table(rel, split)))
         allpts = dict(points)
         allpts.update({f"baseline: {k}": v for k, v in base.items()})
         md.append(_write_table(tmp, "operating_points", tables.operating_point_table(allpts)))
@@ -139,6 +179,10 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
             marks["chosen"] = summary["chosen_tau_p"]
         plots.save_png(plots.pr_figure(grid, pp.tau_score, pp.tau_mu, marks), tmp / "pr_curves.png")
         plots.save_png(plots.heatmap_figure(grid, pp.tau_p, f"{camera} {split}"), tmp / "heatmap_confident_rate.png")
+        plots.save_png(plots.precision_at_k_figure(ap_res, f"GraspNet precision@k ({camera}, {split}, "
+                                                            f"{len(ap_res['views'])} views)"),
+                       tmp / "graspnet_precision_at_k.png")
+        plots.save_png(plots.reliability_figure(rel), tmp / "reliability.png")
         if summary["chosen_tau_p"] is not None and summary["chosen_tau_p"] != pp.tau_p:
             plots.save_png(plots.heatmap_figure(grid, summary["chosen_tau_p"], f"{camera} {split}"),
                            tmp / "heatmap_confident_rate_chosen.png")
@@ -146,7 +190,16 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
             source=str(source), split=split, camera=camera, friction=cfg.friction,
             checkpoint_step=int(preds["checkpoint_step"]) if "checkpoint_step" in preds else None,
             n_total=int(grid["n_total"]), min_recall_confident=cfg.min_recall_confident,
-            chosen_tau_p=summary["chosen_tau_p"], points=points, baselines=base,
+            chosen_tau_p=summary["chosen_tau_p"],
+            chosen=(None if summary["chosen"] is None else dict(summary["chosen"], source=str(choose_source))),
+            points=points, baselines=base,
+            ap=dict(rankings={k: dict(ap=v["ap"], ap_mu={f"{m:g}": x for m, x in v["ap_mu"].items()},
+                                      n_grasps=v["n_grasps"], tau_p=v["tau_p"],
+                                      precision_at_k=v["precision_at_k"])
+                              for k, v in ap_res["rankings"].items()},
+                    num_views=len(ap_res["views"]), mu_list=ap_res["mu_list"], top_k=ap_res["top_k"],
+                    per_object=ap_res["per_object"]),
+            calibration={k: rel[k] for k in ("ece", "n", "edges", "count", "confidence", "frequency")},
             table1={k: {f: v[f] for f in ("n_total", "n_eligible", "n_overconfident", "n_confident",
                                           "overconfident_rate", "confident_rate")} for k, v in t1.items()},
             paper=tables.PAPER, config=cfg.to_dict())))

@@ -243,3 +243,27 @@ def headline_table(points: dict[str, dict], camera: str | None = None) -> Table:
                   "lift", "kept confident %", "majority-class accuracy %"], rows,
                  "lift = after / before; kept confident = recall of the confident class; the paper's 'kept' is "
                  "its Table II confident recall; " + PAPER_SOURCE.format(table="I-III"))
+
+
+def ap_table(ap_res: dict, camera: str | None = None, split: str = "test") -> Table:
+    """GraspNet AP (%) before and after the supervisor: one row per ranking (``gsj.eval.ap.graspnet_ap``)."""
+    rows = []
+    for name, r in ap_res["rankings"].items():
+        rows.append([name, int(r["n_grasps"]), 100 * r["ap"], 100 * r["ap_mu"][0.4], 100 * r["ap_mu"][0.8]])
+    return Table(f"GraspNet AP before / after the supervisor ({camera or 'data'}, {split}, "
+                 f"{len(ap_res['views'])} views)",
+                 ["ranking", "grasps", "AP %", "AP0.4 %", "AP0.8 %"], rows,
+                 f"graspnetAPI's protocol: per view at most {ap_res['per_object']} grasps per object, the top "
+                 f"{ap_res['top_k']} by score, precision@k (k = 1..{ap_res['top_k']}, divided by k) at each mu of "
+                 "the ladder, AP = mean over views, k and mu; estimator: ranked by est_score; re-ranked: by "
+                 "est_score x (1 - p); filtered: p > tau_p removed, ranked by est_score")
+
+
+def calibration_table(rel: dict, split: str = "test") -> Table:
+    """Reliability bins of p_overconfident (``gsj.eval.calibration.reliability``) with the ECE in the title."""
+    e = rel["edges"]
+    rows = [[f"{e[i]:.1f}-{e[i + 1]:.1f}", int(rel["count"][i]), float(rel["confidence"][i]),
+             float(rel["frequency"][i])] for i in range(len(rel["count"]))]
+    return Table(f"Calibration of p(overconfident) ({split}, {rel['n']:,} labelled grasps): ECE = {rel['ece']:.3f}",
+                 ["p bin", "grasps", "mean p", "fraction overconfident"], rows,
+                 "ECE = sum over bins of (grasps in bin / all) x |fraction overconfident - mean p|")

@@ -57,17 +57,49 @@ def select_views(cfg: dict) -> list[tuple[int, int]]:
     return sorted(views)
 
 
-def split_views(cfg: dict, views: list[tuple[int, int]]) -> dict[str, list[tuple[int, int]]]:
-    """{'train': [...], 'test': [...]} by scene: explicit test_scenes or the last test_fraction."""
-    scenes = sorted({s for s, _ in views})
+def split_scenes(cfg: dict, scenes) -> dict[str, list[int]]:
+    """{'train': [...], 'val': [...], 'test': [...]} scene ids, disjoint, fixed by the config alone.
+
+    test: config key test_scenes, else the last ceil(test_fraction x #scenes) scenes. val is carved
+    out of the remaining (training) scenes: config key val_scenes, else the last
+    ceil(val_fraction x #training scenes) of them, at least 1 when val_fraction > 0 and there
+    are >= 2 training scenes, always leaving >= 1 to train on. 'val' is empty (and no val split
+    is written) with val_fraction = 0 or a single training scene.
+    """
+    scenes = sorted({int(s) for s in scenes})
     if cfg["test_scenes"]:
-        test = {int(s) for s in cfg["test_scenes"]}
+        test = sorted({int(s) for s in cfg["test_scenes"]})
     else:
         n_test = int(math.ceil(cfg["test_fraction"] * len(scenes))) if cfg["test_fraction"] > 0 else 0
-        test = set(scenes[len(scenes) - n_test:]) if n_test else set()
-    out = dict(train=[sv for sv in views if sv[0] not in test], test=[sv for sv in views if sv[0] in test])
+        test = scenes[len(scenes) - n_test:] if n_test else []
+    rest = [s for s in scenes if s not in set(test)]
+    frac = float(cfg.get("val_fraction", 0.0))
+    require(0.0 <= frac < 1.0, f"config key val_fraction={frac}: must be in [0, 1) (0: no validation split)")
+    if cfg.get("val_scenes"):
+        val = sorted({int(s) for s in cfg["val_scenes"]})
+        clash = sorted(set(val) & set(test))
+        require(not clash, f"config keys val_scenes and test_scenes share scenes {clash}: validation scenes "
+                "are carved out of the training scenes; choose disjoint lists")
+        unknown = sorted(set(val) - set(rest))
+        require(not unknown, f"config key val_scenes={val}: scenes {unknown} are not training scenes of this "
+                f"dataset (training scenes: {rest})")
+    else:
+        n_val = int(math.ceil(frac * len(rest))) if frac > 0 and len(rest) >= 2 else 0
+        n_val = min(max(n_val, 1 if frac > 0 and len(rest) >= 2 else 0), max(len(rest) - 1, 0))
+        val = rest[len(rest) - n_val:] if n_val else []
+    train = [s for s in rest if s not in set(val)]
+    return dict(train=train, val=val, test=test)
+
+
+def split_views(cfg: dict, views: list[tuple[int, int]]) -> dict[str, list[tuple[int, int]]]:
+    """{'train': [...], 'val': [...], 'test': [...]} views by scene (``split_scenes``); no 'val' if it is empty."""
+    by_split = split_scenes(cfg, [s for s, _ in views])
+    scenes = sorted({s for s, _ in views})
+    out = {k: [sv for sv in views if sv[0] in set(v)] for k, v in by_split.items()}
+    if not out["val"]:
+        del out["val"]
     for split, vs in out.items():
-        require(bool(vs), f"split {split!r} has no views (scenes {scenes}, test scenes {sorted(test)}); "
+        require(bool(vs), f"split {split!r} has no views (scenes {scenes}, test scenes {by_split['test']}); "
                 "use a data root with more scenes or set config keys test_scenes / test_fraction")
     return out
 
@@ -168,6 +200,7 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
                 builder=builder_lib.NAME, config_name=builder_lib.config_name(cfg), version=builder_lib.VERSION,
                 tfds_dir=f"tfds/{builder_lib.NAME}/{builder_lib.config_name(cfg)}/{builder_lib.VERSION}",
                 splits={k: [list(sv) for sv in v] for k, v in splits.items()},
+                split_scenes={k: sorted({int(s) for s, _ in v}) for k, v in splits.items()},
                 num_points=cfg["num_points"], crop_size=cfg["crop_size"], config=cfg, status="running")
     if old is None or old.get("status") != "done":
         atomic.write_json(out / PREP_MARKER, meta)

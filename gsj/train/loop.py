@@ -247,6 +247,34 @@ def check_workdir_config(workdir: Path, cfg) -> None:
                        "resume it with the same config or pass a new --workdir")
 
 
+def record_splits(cfg) -> dict | None:
+    """{split: scene ids} of the records (their prep.json), checked to hold the train and eval splits.
+
+    None for the synthetic source. GsjError when a split is missing (e.g. records prepped
+    without a validation split) or when the eval split is the test split.
+    """
+    if cfg.data.source != "records" or not cfg.data.records_dir:
+        return None
+    path = Path(cfg.data.records_dir) / "prep.json"
+    if not path.is_file():
+        return None  # the loader reports a missing or unfinished records dir
+    try:
+        meta = json.loads(path.read_text())
+    except ValueError as e:
+        raise GsjError(f"{path}: not valid JSON ({e}); rerun gsj prep into a fresh --out") from e
+    scenes = meta.get("split_scenes") or {k: sorted({int(s) for s, _ in v}) for k, v in meta.get("splits", {}).items()}
+    for key in ("train_split", "eval_split"):
+        name = cfg.data[key]
+        if name not in scenes:
+            raise GsjError(f"records dir {cfg.data.records_dir} has no split {name!r} (config key data.{key}; it has "
+                           f"{', '.join(sorted(scenes))}); re-prep with config key val_fraction > 0 and at least "
+                           "2 training scenes (validation scenes are carved out of the training scenes)")
+    if cfg.data.eval_split == "test":
+        raise GsjError("config key data.eval_split='test': per-epoch validation must not look at the test scenes; "
+                       "use 'val' (carved out of the training scenes by gsj prep)")
+    return scenes
+
+
 def class_weights_for(cfg, train_labels: np.ndarray) -> np.ndarray:
     """(2,) float32 class weights: 'auto' = normalised 1/frequency of the training split, 'none' = 1."""
     mode = cfg.loss.class_weights
@@ -284,8 +312,8 @@ def evaluate(cfg, par_, eval_fn, state, split: str, per_process_batch: int) -> d
     return out
 
 
-def format_eval(epoch: int, step: int, train_loss: float, m: dict) -> str:
-    return (f"epoch {epoch} step {step}: loss {train_loss:.4f} | test acc {m['accuracy']:.3f} "
+def format_eval(epoch: int, step: int, train_loss: float, m: dict, split: str = "val") -> str:
+    return (f"epoch {epoch} step {step}: loss {train_loss:.4f} | {split} acc {m['accuracy']:.3f} "
             f"(majority {m['majority_accuracy']:.3f}), balanced {m['balanced_accuracy']:.3f} | overconfident P/R/F1 {m['overconfident_precision']:.3f}/"
             f"{m['overconfident_recall']:.3f}/{m['overconfident_f1']:.3f} | confident P/R/F1 "
             f"{m['confident_precision']:.3f}/{m['confident_recall']:.3f}/{m['confident_f1']:.3f}")
@@ -300,6 +328,8 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     (GsjError): no eligible samples, a workdir of a different config, NaN loss, bad config.
     """
     workdir = Path(workdir)
+    from gsj.configlib import SUPERVISOR_RULES, check_settings
+    check_settings(cfg, SUPERVISOR_RULES, "the supervisor config")  # before anything is written
     # --- processes, devices, compilation cache
     par.maybe_initialize_distributed(cfg.distributed)
     if cfg.get("compilation_cache_dir"):
@@ -316,6 +346,14 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     if is_main:
         workdir.mkdir(parents=True, exist_ok=True)
         write_text(workdir / "config.json", configlib.config_to_json(cfg))
+
+    # --- splits: per-epoch validation on data.eval_split ('val', carved from the training scenes)
+    splits = record_splits(cfg)
+    if splits is not None:
+        if is_main:
+            write_text(workdir / "splits.json", json.dumps(splits, indent=1) + "\n")
+        log("splits by scene: " + "; ".join(f"{k} {v}" for k, v in splits.items()) +
+            f"; validating on {cfg.data.eval_split!r} each epoch")
 
     # --- input: class weights and epoch length from the training split's labels
     train_labels = tdata.split_labels(cfg, cfg.data.train_split)
@@ -412,7 +450,7 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
                 last_eval = evaluate(cfg, par_, eval_fn, state, cfg.data.eval_split, per_process_batch)
                 writer.write(step, {f"{cfg.data.eval_split}/{k}": v for k, v in last_eval.items()})
                 say(format_eval(epoch if epoch_end else round(step / steps_per_epoch, 2), step, last_train_loss,
-                                last_eval))
+                                last_eval, cfg.data.eval_split))
                 t_window, window_steps = time.perf_counter(), 0
             every = int(cfg.checkpoint_every_steps)
             if step < total_steps and ((every > 0 and step % every == 0) or (every <= 0 and epoch_end)):
@@ -424,7 +462,7 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
         else:
             last_eval = evaluate(cfg, par_, eval_fn, state, cfg.data.eval_split, per_process_batch)
             say(f"the run had finished (checkpoint at step {start_step}); " +
-                format_eval(start_step // steps_per_epoch, start_step, float("nan"), last_eval))
+                format_eval(start_step // steps_per_epoch, start_step, float("nan"), last_eval, cfg.data.eval_split))
     finally:
         bar.close()
         writer.close()

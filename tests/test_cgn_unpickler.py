@@ -228,3 +228,90 @@ def test_pickle_cannot_modify_the_allowed_globals():
         load_torch_zip(out.getvalue())
     from gsj.estimators.contact_graspnet.unpickler import ALLOWED_GLOBALS
     assert ALLOWED_GLOBALS[("torch", "FloatStorage")].dtype == np.dtype("<f4")
+
+
+# ---- memory bounds: every view inside its storage, every load under max_bytes ---------------
+
+def _crafted(view_args) -> bytes:
+    """A checkpoint {'state_dict': {'evil': tensor(*view_args)}}."""
+    def build(tensor):
+        return {"state_dict": collections.OrderedDict(evil=tensor(*view_args))}
+    return write_torch_zip(build)
+
+
+def _pickle_bytes(data: bytes) -> int:
+    return zipfile.ZipFile(io.BytesIO(data)).getinfo("archive/data.pkl").file_size
+
+
+def _one(view_args, **load_kw):
+    """The 'evil' array of _crafted(view_args), or the GsjError."""
+    return state_dict_arrays(load_torch_zip(_crafted(view_args), name="crafted.pth", **load_kw))["evil"]
+
+
+def test_stride0_view_of_huge_size_is_refused_before_allocating():
+    # 10**6 x 10**6 float32 from ONE stored element: the extent check passes (it reads element 0
+    # only), the copy would be 4 TB.
+    with pytest.raises(GsjError, match=r"crafted\.pth: tensor \['state_dict'\]\['evil'\].*"
+                                       r"size \(1000000, 1000000\), stride \(0, 0\).*over the limit"):
+        _one((np.array([1.5], np.float32), 0, (10 ** 6, 10 ** 6), (0, 0), "k"))
+
+
+def test_stride0_view_under_the_limit_is_materialised():
+    # element (i, j) = storage[2 + 0 * i + j]: each row repeats storage[2:5]
+    got = _one((np.arange(6, dtype=np.float64), 2, (4, 3), (0, 1), "k"))
+    np.testing.assert_array_equal(got, np.tile([2.0, 3.0, 4.0], (4, 1)))
+    assert got.flags.owndata and got.flags.writeable
+    # a 1000-byte view of an 8-byte storage: the load holds pickle + 8 + 1000 bytes
+    data = _crafted((np.array([7.0]), 0, (125,), (0,), "k"))
+    limit = _pickle_bytes(data) + 8 + 1000
+    np.testing.assert_array_equal(state_dict_arrays(load_torch_zip(data, max_bytes=limit))["evil"], np.full(125, 7.0))
+    with pytest.raises(GsjError, match=rf"needs 1000 bytes, over the limit of {limit - 1} bytes"):
+        load_torch_zip(data, max_bytes=limit - 1)
+
+
+def test_negative_stride_and_offset_are_refused():
+    with pytest.raises(GsjError, match=r"\['evil'\].*stride \(-1,\).*negative"):
+        _one((np.arange(4, dtype=np.float32), 3, (3,), (-1,), "k"))
+    with pytest.raises(GsjError, match=r"\['evil'\].*offset -1.*negative"):
+        _one((np.arange(4, dtype=np.float32), -1, (2,), (1,), "k"))
+
+
+def test_offset_beyond_the_storage_is_refused():
+    with pytest.raises(GsjError, match=r"\['evil'\].*offset 10\) on storage 'k' reads element 10, "
+                                       r"past its storage of 4 elements"):
+        _one((np.arange(4, dtype=np.float32), 10, (1,), (1,), "k"))
+    # the last element of a strided view: 1 + 1 * 2 + 2 * 1 = 5 >= 5
+    with pytest.raises(GsjError, match="reads element 5, past its storage of 5"):
+        _one((np.arange(5, dtype=np.float32), 1, (2, 3), (2, 1), "k"))
+    np.testing.assert_array_equal(_one((np.arange(5, dtype=np.float32), 0, (2, 3), (2, 1), "k")),
+                                  [[0, 1, 2], [2, 3, 4]])
+
+
+def test_non_integer_view_fields_are_refused():
+    with pytest.raises(GsjError, match=r"\['evil'\]: size, stride and offset must be integers"):
+        _one((np.arange(4, dtype=np.float32), 0, (2.0,), (1,), "k"))
+
+
+def test_total_over_the_limit_names_the_tensor_that_crosses_it():
+    # four 400-byte tensors with their own storages: 4 x (400 storage + 400 copy) = 3200 bytes
+    def build(tensor):
+        return {"state_dict": collections.OrderedDict(
+            (f"t{i}", tensor(np.zeros(100, np.float32))) for i in range(4))}
+    data = write_torch_zip(build)
+    pkl = _pickle_bytes(data)
+    sd = state_dict_arrays(load_torch_zip(data, max_bytes=3200 + pkl))
+    assert list(sd) == ["t0", "t1", "t2", "t3"] and all(v.shape == (100,) for v in sd.values())
+    # storages are read while unpickling (1600 bytes), tensors are copied out after it, in order
+    with pytest.raises(GsjError, match=r"tensor \['state_dict'\]\['t3'\].*needs 400 bytes, over the limit"):
+        load_torch_zip(data, max_bytes=3200 + pkl - 1)
+    with pytest.raises(GsjError, match=r"storage '3' needs 400 bytes, over the limit"):
+        load_torch_zip(data, max_bytes=1600 + pkl - 1)
+
+
+def test_a_tensor_saved_under_two_names_is_copied_once():
+    def build(tensor):
+        t = tensor(np.arange(3, dtype=np.int64))
+        return {"a": t, "b": [t, (t,)]}
+    obj = load_torch_zip(write_torch_zip(build))
+    assert obj["b"][0] is obj["a"] and obj["b"][1][0] is obj["a"]
+    np.testing.assert_array_equal(obj["a"], [0, 1, 2])

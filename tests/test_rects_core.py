@@ -185,3 +185,50 @@ def test_patch_reader_data_info(tmp_path):
     (tmp_path / "Train" / "positive" / "dataInfo.txt").write_text("a.png,45\nmissing.png,0\n")
     with pytest.raises(GsjError, match="missing.png"):
         list(readers.read_patches(tmp_path, split="Train"))
+
+
+def test_rotated_evaluation_at_a_non_symmetric_angle_about_an_off_centre_point():
+    # A bright 24 x 6 bar (theta 0) left of and below the centre of a 64 x 64 image, turned by
+    # a = 0.37 rad about the image centre c. Known answer by hand (x right, y down; theta
+    # turns the closing axis (1, 0) to (cos theta, sin theta)): the bar's centre p goes to
+    # c + [[cos a, -sin a], [sin a, cos a]] (p - c) and its angle to a. A sign error (-a) moves
+    # the centre by 2 sin(a) |p - c| = 11 px and the angle by 42 degrees: a miss. (The pi/2
+    # turn about the centre of test_detector_core cannot tell the two apart.)
+    from gsj.eval.detector import rect_metric_top_n, rotate_images, rotated_detections
+    a = 0.37
+    rgb = np.zeros((1, 64, 64, 3), np.uint8)
+    rgb[0, 38:44, 8:32] = 255                                # pixel centres x 8..31, y 38..43
+    bar = np.array([[19.5, 40.5, 24.0, 6.0, 0.0]])
+    c = np.array([31.5, 31.5])
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    want = np.r_[c + rot @ (bar[0, :2] - c), 24.0, 6.0, a]
+    r, d, Ms = rotate_images(rgb, np.ones((1, 64, 64), np.float32), np.array([a]))
+    np.testing.assert_allclose(augment.transform_rects(bar, Ms[0])[0], want, atol=1e-4)
+    # The turned image agrees: its bright pixels' centroid is the centre, their main axis the angle.
+    ys, xs = np.nonzero(r[0, :, :, 0] > 127)
+    xy = np.stack([xs, ys], 1).astype(np.float64)
+    np.testing.assert_allclose(xy.mean(0), want[:2], atol=0.3)
+    _, evecs = np.linalg.eigh(np.cov((xy - xy.mean(0)).T))
+    main = evecs[:, 1] * np.sign(evecs[0, 1])
+    assert abs(np.arctan2(main[1], main[0]) - a) < 0.03
+    # Each bright pixel lies in the expected rectangle (grown by one pixel).
+    u, v = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
+    assert np.all(np.abs((xy - want[:2]) @ u) <= 12 + 1) and np.all(np.abs((xy - want[:2]) @ v) <= 3 + 1)
+
+    # The rotated evaluation end to end: a detector that boxes the bright pixels (score: the
+    # tighter the box, the higher), run at the angles 0, 0.37 and 0.74, finds the bar upright at
+    # 0.37 and maps its box back onto the turned image: a hit against the known rectangle.
+    def detect(rgb_, depth_):
+        boxes, scores = [], []
+        for im in rgb_:
+            yy, xx = np.nonzero(im[:, :, 0] > 127)
+            boxes.append([[xx.min(), yy.min(), xx.max(), yy.max()]])
+            scores.append([-float((xx.max() - xx.min() + 1) * (yy.max() - yy.min() + 1))])
+        return {"boxes": np.array(boxes, np.float32), "scores": np.array(scores, np.float32)}
+
+    pred, scores = rotated_detections(detect, r, d, np.array([0.0, a, 2 * a]), top_n=1)
+    np.testing.assert_allclose(pred[0, 0, :2], want[:2], atol=0.6)
+    assert abs(pred[0, 0, 4] - a) < 1e-5
+    np.testing.assert_allclose(rect_metric_top_n(pred, scores, [want[None]], 1), [1.0])
+    flipped = np.r_[c + rot.T @ (bar[0, :2] - c), 24.0, 6.0, -a]  # where a sign error would put it
+    np.testing.assert_allclose(rect_metric_top_n(pred, scores, [flipped[None]], 1), [0.0])

@@ -268,3 +268,50 @@ def test_stable_poses_of_a_box_put_a_face_down_largest_face_most_likely():
     # The most probable pose lies on the largest face (0.05 x 0.09): the short axis is vertical.
     best = transforms[np.argmax(probs)]
     assert abs(abs((best[:3, :3] @ [1, 0, 0])[2]) - 1) < 1e-9
+
+
+def test_the_two_sensors_differ_where_their_physics_differ_on_the_same_scene():
+    # One rendered scene seen straight down from 1.45 m: three towers whose tops face the camera
+    # at 0.45, 0.75 and 1.0 m, and the table at 1.45 m. Both sensor models observe the same
+    # clean depth. Known answers on the interior of each face: RealSense (stereo) error std is
+    # z^2 s / (f B) (disparity noise), Kinect (ToF) error std a + b z (nearly constant). They are
+    # equal where z^2 s / (f B) = a + b z: at z* = 1.0 m with the configured values; nearer the
+    # RealSense is the more precise sensor, farther the Kinect.
+    from scipy import ndimage
+    cfg = tiny_config()
+    rc, kc = cfg.realsense, cfg.kinect
+    cam_h = 1.45
+    towers = [(0.0, 1.0, 0.2), (0.32, 0.7, 0.2), (-0.32, 0.45, 0.26)]  # (x, height, side)
+    meshes = [trimesh.creation.box(extents=(s, s, h)) for _, h, s in towers]
+    poses = np.stack([geometry.make_transform(np.eye(3), np.array([x, 0.0, h / 2])) for x, h, _ in towers])
+    r = render.SceneRenderer(meshes, poses, np.arange(3), table_size_m=4.0)
+    T = geometry.look_at([0.0, -0.001, cam_h], [0.0, 0.0, 0.0])
+    out = r.render(T, K_TINY, H, W)
+    z = out["depth_m"]
+    rs = sensors.observe_depth("realsense", out, r, T, np.random.default_rng(0), rc)
+    kn = sensors.observe_depth("kinect", out, r, T, np.random.default_rng(1), kc)
+    zs = np.array([cam_h - h for _, h, _ in towers] + [cam_h])   # 0.45, 0.75, 1.0, 1.45
+    labels = [1, 2, 3, 0]
+    rs_std, kn_std = [], []
+    for lab, zt in zip(labels, zs):
+        face = ndimage.binary_erosion(out["label"] == lab, iterations=5) & (np.abs(z - zt) < 1e-4)
+        for obs, acc in ((rs, rs_std), (kn, kn_std)):
+            ok = face & (obs > 0)
+            assert ok.sum() > 200
+            acc.append(np.std(obs[ok] - z[ok]))
+    rs_std, kn_std = np.array(rs_std), np.array(kn_std)
+    fb = rc.focal_px * rc.baseline_m
+    np.testing.assert_allclose(rs_std, zs ** 2 * rc.subpixel_rms_px / fb, rtol=0.12)
+    np.testing.assert_allclose(kn_std, kc.noise_std_m + kc.noise_std_per_m * zs, rtol=0.1)
+    # Between the sensors: the RealSense error grows 10x from 0.45 to 1.45 m ((1.45 / 0.45)^2),
+    # the Kinect's by 1.2x; log-log slopes 2 and ~0.
+    assert np.polyfit(np.log(zs), np.log(rs_std), 1)[0] == pytest.approx(2.0, abs=0.15)
+    assert abs(np.polyfit(np.log(zs), np.log(kn_std), 1)[0]) < 0.3
+    assert rs_std[3] / rs_std[0] == pytest.approx((zs[3] / zs[0]) ** 2, rel=0.15)
+    assert kn_std[3] / kn_std[0] < 1.4
+    # The crossing: z* from the configured constants, and the measured ratios around it.
+    a, b, q = kc.noise_std_m, kc.noise_std_per_m, rc.subpixel_rms_px / fb
+    z_star = (b + np.sqrt(b * b + 4 * q * a)) / (2 * q)
+    assert z_star == pytest.approx(zs[2], abs=0.01)
+    ratio = rs_std / kn_std
+    assert ratio[0] < 0.3 and ratio[1] < 0.7 and ratio[2] == pytest.approx(1.0, abs=0.15) and ratio[3] > 1.6

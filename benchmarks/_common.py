@@ -1,9 +1,20 @@
-"""Shared by the benchmarks: machine facts, a same-run floor, one JSON line per benchmark.
+"""Shared by the benchmarks: machine facts, medians of timed reps, the interleaved matmul floor, one JSON line.
 
 Each benchmark prints exactly one JSON line (the last line of its stdout):
 ``{"benchmark": NAME, "figures": {...}, "baseline": {...}, "ratio": {...}, "machine": {...}}``
 where ``baseline`` is a floor or reference measured in the same run and ``ratio`` relates
 the figures to it (these machines are shared and noisy: compare ratios, not raw numbers).
+
+Timing rule of every benchmark: one warm-up call (compiling, caches), then ``REPS`` (>= 5)
+timed calls, the median reported. A workload and its floor are timed *alternately* (rep i of
+the workload, then rep i of the floor, ...), so both see the same load of the shared machine.
+
+The matmul floor (benchmarks that report a fraction of dense-matmul FLOP/s: train, detector,
+gpu_bench): a float32 ``n x n @ n x n`` matmul, jitted, on the default JAX device, timed
+interleaved with the workload by :func:`interleaved_with_matmul`. ``n`` is one size for the
+whole run: ``GSJ_BENCH_MATMUL_N`` when set (``make bench`` sets it to the best of
+``MATMUL_SIZES`` measured once at the start, :func:`best_matmul_size`), else ``MATMUL_N``
+(CPU) / ``MATMUL_N_ACCELERATOR`` (GPU/TPU).
 """
 
 from __future__ import annotations
@@ -11,7 +22,14 @@ from __future__ import annotations
 import json
 import os
 import platform
+import statistics
 import time
+
+REPS = 5                       # timed reps after warm-up, everywhere (the median is reported)
+MATMUL_N = 1024                # CPU default floor size (2 cores: 10-60 ms a rep, cheap to interleave)
+MATMUL_N_ACCELERATOR = 8192    # GPU default (large enough to saturate an H100-class device)
+MATMUL_SIZES = (512, 1024, 2048)   # sizes make bench tries once (best median GFLOP/s wins)
+FLOOR_REP_S = 0.25             # one floor rep: matmuls for at least this long (median per call)
 
 
 def cpu_model() -> str:
@@ -34,31 +52,120 @@ def machine_info() -> dict:
         info["platform"] = jax.default_backend()
     except Exception:  # a benchmark without jax still reports the machine
         pass
+    try:
+        info["load_average_1min"] = round(os.getloadavg()[0], 2)
+    except OSError:
+        pass
     return info
 
 
-def timeit(fn, *, min_time: float = 1.0, min_repeats: int = 3) -> float:
-    """Seconds per call of fn() (median of repeats, after one warm-up call)."""
-    fn()
-    times = []
-    start = time.perf_counter()
-    while len(times) < min_repeats or time.perf_counter() - start < min_time:
+def median(xs) -> float:
+    return float(statistics.median(xs))
+
+
+def time_reps(fn, reps: int = REPS, warmup: int = 1) -> list[float]:
+    """Seconds of each of ``reps`` timed calls of fn() after ``warmup`` untimed calls."""
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(reps):
         t0 = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
-    times.sort()
-    return times[len(times) // 2]
+        out.append(time.perf_counter() - t0)
+    return out
 
 
-def matmul_flops(n: int = 1024, dtype: str = "float32") -> float:
-    """Dense matmul FLOP/s of the default JAX device (the floor for achieved-FLOP/s figures)."""
+def timeit(fn, *, reps: int = REPS, warmup: int = 1) -> float:
+    """Median seconds per call of fn() over ``reps`` timed calls after ``warmup`` calls."""
+    return median(time_reps(fn, reps, warmup))
+
+
+def interleaved(fns: dict, reps: int = REPS, warmup: int = 1) -> dict[str, list[float]]:
+    """Time several callables alternately: warm-up each, then rep i of each in turn.
+
+    fns: name -> fn(); returns name -> list of ``reps`` seconds (the same load for all of them).
+    """
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times = {k: [] for k in fns}
+    for _ in range(reps):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    return times
+
+
+def matmul_size() -> int:
+    """The floor's matrix size for this run (see the module docstring)."""
+    env = os.environ.get("GSJ_BENCH_MATMUL_N")
+    if env:
+        return int(env)
+    import jax
+    return MATMUL_N if jax.default_backend() == "cpu" else MATMUL_N_ACCELERATOR
+
+
+def matmul_fn(n: int, dtype: str = "float32"):
+    """fn() running one jitted n x n float32 matmul to completion, and its FLOPs (2 n^3)."""
     import jax
     import jax.numpy as jnp
     a = jnp.ones((n, n), dtype)
     b = jnp.ones((n, n), dtype)
     f = jax.jit(lambda x, y: x @ y)
-    sec = timeit(lambda: f(a, b).block_until_ready())
-    return 2.0 * n ** 3 / sec
+    return (lambda: f(a, b).block_until_ready()), 2.0 * n ** 3
+
+
+def best_matmul_size(sizes=MATMUL_SIZES, reps: int = REPS) -> dict:
+    """Median matmul FLOP/s of each size (timed alternately), and the best size."""
+    fns = {n: matmul_fn(n)[0] for n in sizes}
+    for fn in fns.values():
+        fn()
+    times = {n: [] for n in sizes}
+    for _ in range(reps):
+        for n, fn in fns.items():
+            times[n].append(matmul_rep(fn))
+    rates = {n: 2.0 * n ** 3 / median(t) for n, t in times.items()}
+    return {"best_n": max(rates, key=rates.get), "flops_per_s": {str(n): r for n, r in rates.items()}}
+
+
+def matmul_rep(fn, min_s: float = FLOOR_REP_S, min_calls: int = 3) -> float:
+    """One rep of the floor: fn() called until ``min_s`` seconds and ``min_calls`` calls have
+    passed; the median seconds per call (a single 10 ms matmul would sample one instant of the
+    load beside a workload step that may take seconds)."""
+    out, start = [], time.perf_counter()
+    while len(out) < min_calls or time.perf_counter() - start < min_s:
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return median(out)
+
+
+def interleaved_with_matmul(workload, workload_flops: float, reps: int = REPS, warmup: int = 1,
+                            n: int | None = None) -> dict:
+    """Time workload() and the matmul floor alternately; achieved FLOP/s as a fraction of the floor.
+
+    workload: fn() that runs one step to completion (block_until_ready inside);
+    workload_flops: FLOPs of one call. Each of ``reps`` rounds times one workload call, then one
+    floor rep (:func:`matmul_rep`). Returns seconds per call (median), the floor's FLOP/s
+    (median), the fraction (median of the per-round fractions: each call against the floor
+    measured right beside it) and the floor's size.
+    """
+    n = int(n or matmul_size())
+    mm, mm_flops = matmul_fn(n)
+    mm()
+    for _ in range(warmup):
+        workload()
+    work, floor = [], []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        workload()
+        work.append(time.perf_counter() - t0)
+        floor.append(matmul_rep(mm))
+    fractions = [(workload_flops / w) / (mm_flops / m) for w, m in zip(work, floor)]
+    return {"s_per_call": median(work), "matmul_flops_per_s": mm_flops / median(floor),
+            "fraction_of_matmul": median(fractions), "matmul_n": n, "reps": reps,
+            "achieved_flops_per_s": workload_flops / median(work)}
 
 
 def emit(name: str, figures: dict, baseline: dict, ratio: dict) -> dict:

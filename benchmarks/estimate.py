@@ -3,8 +3,9 @@
 Run:  .venv/bin/python benchmarks/estimate.py [--data-root DIR] [--views 6] [--preset fast]
 
 Without --data-root it generates a small `quick` world (2 scenes x 3 views, 640x360) in a
-temporary directory. For each camera it runs the estimator (configs/estimator.py:PRESET) on
-the first --views views (0 = all), then labels every grasp on the meshes
+temporary directory. After one untimed warm-up view, for each camera it runs the estimator
+(configs/estimator.py:PRESET) on the first --views views (0 = all; 12 views by default, each
+timed: totals and the median per view), then labels every grasp on the meshes
 (gsj.labels.evaluate_view_grasps). Prints one JSON line:
   figures: views_per_s, grasps_per_s (wall clock), views_per_cpu_s (process CPU time: fairer on
     a shared machine), grasps_per_view, and per camera the overconfidence table: of the grasps
@@ -12,7 +13,7 @@ the first --views views (0 = all), then labels every grasp on the meshes
     or is empty (the paper: 70-78% on real data), with its parts;
   baseline: the floor, timed on the same views: back-projecting the depth image and building
     a KD-tree of the valid points (the least any point-cloud estimator does per view);
-  ratio: estimator time / floor time.
+  ratio: estimator time / floor time (totals; and the median over views of the per-view ratio).
 """
 
 from __future__ import annotations
@@ -85,9 +86,12 @@ def main() -> None:
         tmp = tempfile.TemporaryDirectory(prefix="gsj_bench_estimate_")
         root = small_world(Path(tmp.name) / "world")
     est = make_estimator(None, configlib.load_config(args.config) if args.config else default_config(args.preset))
-    if args.config:
-        scene0, v0 = graspnet.list_views(root, graspnet.CAMERAS[0])[0]
-        est(graspnet.load_view(root, scene0, graspnet.CAMERAS[0], v0), np.random.default_rng(0))
+    # One warm-up view (caches; jit compilation for configs/cgn.py), untimed.
+    scene0, v0 = graspnet.list_views(root, graspnet.CAMERAS[0])[0]
+    view0 = graspnet.load_view(root, scene0, graspnet.CAMERAS[0], v0)
+    est(view0, np.random.default_rng(0))
+    floor(view0)
+    per_view, per_floor = [], []
     wall = cpu = floor_wall = 0.0
     n_views = n_grasps = 0
     tables = {}
@@ -101,10 +105,12 @@ def main() -> None:
             # Floor and estimator interleaved on the same view (the machine's load drifts).
             t0 = time.perf_counter()
             floor(view)
-            floor_wall += time.perf_counter() - t0
+            per_floor.append(time.perf_counter() - t0)
+            floor_wall += per_floor[-1]
             c0, t0 = time.process_time(), time.perf_counter()
             g = est(view, rng)
-            wall += time.perf_counter() - t0
+            per_view.append(time.perf_counter() - t0)
+            wall += per_view[-1]
             cpu += time.process_time() - c0
             n_views += 1
             n_grasps += len(g)
@@ -115,11 +121,14 @@ def main() -> None:
         tables[cam] = dict(views=len(views), **overconfidence(np.concatenate(scores), cat))
     figures = dict(views_per_s=n_views / wall, grasps_per_s=n_grasps / wall,
                    views_per_cpu_s=n_views / cpu, grasps_per_view=n_grasps / n_views,
-                   s_per_view=wall / n_views, preset=args.config or args.preset, views=n_views,
+                   s_per_view=wall / n_views, median_s_per_view=float(np.median(per_view)),
+                   preset=args.config or args.preset, views=n_views,
                    resolution=list(view.depth_m.shape[::-1]), overconfidence=tables,
                    load_average=os.getloadavg()[0])
-    baseline = dict(floor_views_per_s=n_views / floor_wall, floor="backproject + cKDTree of the valid depth")
-    ratio = dict(estimator_over_floor=wall / floor_wall)
+    baseline = dict(floor_views_per_s=n_views / floor_wall, median_floor_s_per_view=float(np.median(per_floor)),
+                    floor="backproject + cKDTree of the valid depth")
+    ratio = dict(estimator_over_floor=wall / floor_wall,
+                 median_estimator_over_floor=float(np.median(np.array(per_view) / np.array(per_floor))))
     emit("estimate", figures, baseline, ratio)
     if tmp is not None:
         tmp.cleanup()

@@ -2,11 +2,16 @@
 
 - supervisor training samples/s, `paper` preset shapes (P=1000 points, 512x512 depth crop,
   full width), on synthetic in-memory batches (no records needed), batch 4 (the paper's) and 32;
-- ZF detector frames/s at 400x400 (1 scale x 3 ratios), batch 1 and 64;
-- the device's dense matmul FLOP/s measured in the same run (the floor), and the achieved
-  FLOP/s of each workload as a fraction of it (FLOPs from XLA's cost analysis).
+- ZF detector frames/s at 400x400 (1 scale x 3 ratios), batch 1 and 64, end to end as
+  `benchmarks/detector.py` times it: ``Detector.detect`` (jitted forward + box decoding, then
+  NMS / top-N on the host);
+- the device's dense matmul FLOP/s (the floor), timed interleaved with each workload
+  (``_common.interleaved_with_matmul``: one warm-up, REPS (5) or more timed calls, medians; one
+  matrix size for the run, ``_common.matmul_size``: 8192 on an accelerator), and the achieved
+  FLOP/s of each workload as a fraction of it (supervisor FLOPs from XLA's cost analysis of the
+  step, detector FLOPs from ``gsj.models.zf.forward_flops``).
 
-Needs only jax, flax, optax and this checkout on PYTHONPATH (no ml_collections, no data).
+Needs jax, flax, optax, ml_collections and this checkout on PYTHONPATH (no data).
 `--smoke` shrinks everything so it runs on a CPU in seconds (used to check the script).
 Prints a table, then one JSON line (benchmarks/_common.emit).
 """
@@ -15,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -26,9 +30,8 @@ import optax
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import emit, matmul_flops  # noqa: E402
+from _common import REPS, emit, interleaved_with_matmul, matmul_size  # noqa: E402
 from gsj.models.supervisor import Supervisor  # noqa: E402
-from gsj.models.zf import ZFDetector  # noqa: E402
 
 
 def _cost_flops(compiled) -> float:
@@ -38,17 +41,7 @@ def _cost_flops(compiled) -> float:
     return float((cost or {}).get("flops", float("nan")))
 
 
-def _time(fn, *args, repeats: int):
-    out = fn(*args)
-    jax.block_until_ready(out)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        out = fn(*args)
-    jax.block_until_ready(out)
-    return (time.perf_counter() - t0) / repeats
-
-
-def supervisor_train(batch: int, points: int, crop: int, width: float, repeats: int) -> dict:
+def supervisor_train(batch: int, points: int, crop: int, width: float, repeats: int, mm: int) -> dict:
     rng = np.random.default_rng(0)
     b = {"points": jnp.asarray(rng.normal(0, 0.02, (batch, points, 3)), jnp.float32),
          "mask": jnp.ones((batch, points), bool),
@@ -77,18 +70,27 @@ def supervisor_train(batch: int, points: int, crop: int, width: float, repeats: 
         state[0], state[1], loss = compiled(state[0], state[1], b)
         return loss
 
-    sec = _time(run, b, repeats=repeats)
-    return dict(samples_per_s=batch / sec, flops_per_step=flops, flops_per_s=flops / sec)
+    t = interleaved_with_matmul(lambda: jax.block_until_ready(run(b)), flops, reps=repeats, n=mm)
+    return dict(samples_per_s=batch / t["s_per_call"], flops_per_step=flops, flops_per_s=t["achieved_flops_per_s"],
+                fraction=t["fraction_of_matmul"], matmul=t["matmul_flops_per_s"])
 
 
-def detector_fps(batch: int, size: int, width: float, repeats: int) -> dict:
-    model = ZFDetector(num_anchors=3, width=width)
-    x = jnp.zeros((batch, size, size, 3), jnp.float32)
-    params = model.init(jax.random.key(0), x[:1])
-    compiled = jax.jit(model.apply).lower(params, x).compile()
-    flops = _cost_flops(compiled)
-    sec = _time(compiled, params, x, repeats=repeats)
-    return dict(fps=batch / sec, flops_per_s=flops / sec)
+def detector_fps(batch: int, size: int, width: float, repeats: int, mm: int) -> dict:
+    """Detector.detect end to end (forward + decoding + NMS / top-N), as benchmarks/detector.py."""
+    from gsj import configlib
+    from gsj.models.zf import forward_flops
+    from gsj.train.detector import init_state
+    from gsj.train.detector_inference import Detector, anchor_set, in_channels, make_model
+    cfg = configlib.load_config(str(Path(__file__).resolve().parents[1] / "configs" / "detector.py") + ":1s3r")
+    cfg.model.width = width
+    det = Detector(cfg, init_state(cfg, make_model(cfg), size)["params"], size)
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (batch, size, size, 3)).astype(np.uint8)
+    dep = np.full((batch, size, size), 0.6, np.float32)
+    flops = forward_flops(size, in_channels(cfg), len(anchor_set(cfg)), width, int(cfg.model.head_channels)) * batch
+    t = interleaved_with_matmul(lambda: det.detect(rgb, dep, batch_size=batch), flops, reps=repeats, n=mm)
+    return dict(fps=batch / t["s_per_call"], flops_per_s=t["achieved_flops_per_s"], fraction=t["fraction_of_matmul"],
+                matmul=t["matmul_flops_per_s"])
 
 
 def main(argv=None) -> int:
@@ -96,30 +98,33 @@ def main(argv=None) -> int:
     ap.add_argument("--smoke", action="store_true", help="tiny sizes (a CPU check of the script)")
     args = ap.parse_args(argv)
     if args.smoke:
-        P, S, W, size, dbatches, sbatches, rep, mm = 64, 32, 0.125, 96, (1, 4), (4,), 2, 256
+        P, S, W, size, dbatches, sbatches, rep, mm = 64, 32, 0.125, 96, (1, 4), (4,), REPS, 256
     else:
-        P, S, W, size, dbatches, sbatches, rep, mm = 1000, 512, 1.0, 400, (1, 64), (4, 32), 20, 8192
-    floor = matmul_flops(mm)
-    rows, figures, ratio = [], {}, {}
+        P, S, W, size, dbatches, sbatches, rep, mm = 1000, 512, 1.0, 400, (1, 64), (4, 32), 20, matmul_size()
+    rows, figures, ratio, floors = [], {}, {}, []
     for bs in sbatches:
-        r = supervisor_train(bs, P, S, W, rep)
+        r = supervisor_train(bs, P, S, W, rep, mm)
+        floors.append(r["matmul"])
         figures[f"supervisor_paper_train_samples_per_s_b{bs}"] = r["samples_per_s"]
-        ratio[f"supervisor_b{bs}_flops_fraction_of_matmul"] = r["flops_per_s"] / floor
+        ratio[f"supervisor_b{bs}_flops_fraction_of_matmul"] = r["fraction"]
         rows.append((f"supervisor train (P={P}, S={S}, batch {bs})", f"{r['samples_per_s']:.1f} samples/s",
-                     f"{r['flops_per_s'] / 1e12:.2f} TFLOP/s", f"{r['flops_per_s'] / floor:.2f}"))
+                     f"{r['flops_per_s'] / 1e12:.2f} TFLOP/s", f"{r['fraction']:.2f}"))
     for bs in dbatches:
-        r = detector_fps(bs, size, 1.0 if not args.smoke else W, rep)
-        figures[f"detector_fps_{size}_b{bs}"] = r["fps"]
-        ratio[f"detector_b{bs}_flops_fraction_of_matmul"] = r["flops_per_s"] / floor
-        rows.append((f"ZF detector {size}x{size} 1s3r (batch {bs})", f"{r['fps']:.1f} frames/s",
-                     f"{r['flops_per_s'] / 1e12:.2f} TFLOP/s", f"{r['flops_per_s'] / floor:.2f}"))
-    rows.append((f"dense matmul {mm}x{mm} float32 (floor)", "", f"{floor / 1e12:.2f} TFLOP/s", "1.00"))
+        r = detector_fps(bs, size, 1.0 if not args.smoke else W, rep, mm)
+        floors.append(r["matmul"])
+        figures[f"detector_detect_fps_{size}_b{bs}"] = r["fps"]
+        ratio[f"detector_b{bs}_flops_fraction_of_matmul"] = r["fraction"]
+        rows.append((f"ZF detector {size}x{size} 1s3r, detect() with NMS/top-N (batch {bs})",
+                     f"{r['fps']:.1f} frames/s", f"{r['flops_per_s'] / 1e12:.2f} TFLOP/s", f"{r['fraction']:.2f}"))
+    floor = float(np.median(floors))
+    rows.append((f"dense matmul {mm}x{mm} float32 (floor, median over the workloads' interleaved reps)", "",
+                 f"{floor / 1e12:.2f} TFLOP/s", "1.00"))
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}")
     print("| workload | throughput | achieved | fraction of matmul |")
     print("|---|---|---|---|")
     for r in rows:
         print("| " + " | ".join(r) + " |")
-    emit("gpu", figures, {"matmul_flops_per_s": floor}, ratio)
+    emit("gpu", figures, {"matmul_flops_per_s": floor, "matmul_n": mm, "reps": rep}, ratio)
     return 0
 
 

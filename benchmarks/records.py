@@ -1,6 +1,6 @@
 """Records throughput: end-to-end prep grasps/s, bytes per record at S=512 and S=128, read+decode/s.
 
-Run:  .venv/bin/python benchmarks/records.py [--views 4] [--grasps 40] [--workers 1]
+Run:  .venv/bin/python benchmarks/records.py [--views 4] [--grasps 40] [--workers 1] [--reps 5]
 Prints one JSON line. Source: the synthetic stand-in views (``configs/prep.py:synthetic``; an
 analytic tilted plane with a box, 2 mm gaussian noise, 2% holes) at 640x360 (S=128, P=512, the
 quick preset's sizes) and 1280x720 (S=512, P=1000, the paper's), so the figures measure the
@@ -18,6 +18,8 @@ baseline (same run):
   raw_bytes_per_record_*           the record's arrays uncompressed
   decode_records_per_s_*           the TFDS data source's own decode, no grain
 ratio: figure / baseline (prep overhead, compression, grain overhead).
+Timing: one warm-up prep, then --reps (5) timed preps, each followed by the crops baseline;
+grain read and TFDS decode: one warm-up each, then --reps rounds alternately; medians.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
-from _common import emit  # noqa: E402
+from _common import REPS, emit, interleaved, median  # noqa: E402
 
 from gsj import configlib  # noqa: E402
 from gsj.records import crops, make_supervisor_loader, synthetic  # noqa: E402
@@ -80,39 +82,37 @@ def _raw_bytes(P, S) -> int:
 
 def _measure(tag, P, S, H, W, args, tmp):
     cfg = _cfg(P, S, H, W, args.views, args.grasps, args.workers)
-    out = Path(tmp) / tag
-    t0, c0 = time.perf_counter(), time.process_time()
-    rep = run_prep(cfg, out, progress=False)
-    prep_s, prep_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    # prep: one warm-up run, then --reps timed runs (each a whole `gsj prep`, Beam start-up
+    # included), each followed by the crops-alone baseline on the same views; medians.
+    prep_s, prep_cpu_s, crop_rates = [], [], []
+    for r in range(1 + args.reps):
+        out = Path(tmp) / tag / f"run{r}"
+        t0, c0 = time.perf_counter(), time.process_time()
+        rep = run_prep(cfg, out, progress=False)
+        if r:
+            prep_s.append(time.perf_counter() - t0)
+            prep_cpu_s.append(time.process_time() - c0)
+        crop_rates.append(_crop_rate(cfg))
     n = sum(s["records"] for s in rep["splits"].values())
     rec = open_records(out)
     meta = json.loads((out / "prep.json").read_text())
     nbytes = sum(meta["shards"].values())
-    # Read + decode through grain (every record of the train split, eligible or not).
     n_train = rec.num_examples("train")
 
-    def read():
+    def read():   # read + decode through grain (every record of the train split, eligible or not)
         ld = make_supervisor_loader(out, "train", eligible_only=False, batch_size=8, shuffle=True, seed=0)
-        t = time.perf_counter()
-        k = sum(int(b["valid"].sum()) for b in ld)
-        return k / (time.perf_counter() - t)
+        return sum(int(b["valid"].sum()) for b in ld)
 
     src = rec.builder.as_data_source("train")
 
     def decode():
-        t = time.perf_counter()
         for i in range(n_train):
             src[i]
-        return n_train / (time.perf_counter() - t)
 
-    # Interleaved, best of 3 each (the machine is shared: the best run is the least disturbed).
-    read_rate = decode_rate = 0.0
-    for _ in range(3):
-        read_rate = max(read_rate, read())
-        decode_rate = max(decode_rate, decode())
-    crop_rate = _crop_rate(cfg)
-    return dict(prep=n / prep_s, bytes=nbytes / n, read=read_rate, crop=crop_rate, raw=_raw_bytes(P, S),
-                decode=decode_rate, records=n, prep_s=prep_s, prep_cpu=n / prep_cpu_s)
+    t = interleaved({"read": read, "decode": decode}, reps=args.reps)
+    return dict(prep=n / median(prep_s), bytes=nbytes / n, read=n_train / median(t["read"]),
+                crop=median(crop_rates[1:]), raw=_raw_bytes(P, S), decode=n_train / median(t["decode"]),
+                records=n, prep_s=median(prep_s), prep_cpu=n / median(prep_cpu_s))
 
 
 def main() -> None:
@@ -120,6 +120,7 @@ def main() -> None:
     p.add_argument("--views", type=int, default=4)
     p.add_argument("--grasps", type=int, default=40, help="grasps per view")
     p.add_argument("--workers", type=int, default=1, help="Beam workers (1: in-process)")
+    p.add_argument("--reps", type=int, default=REPS, help="timed preps / reads after one warm-up (medians)")
     args = p.parse_args()
     with tempfile.TemporaryDirectory(prefix="gsj_bench_records_") as tmp:
         small = _measure("s128", 512, 128, 360, 640, args, tmp)
@@ -139,6 +140,7 @@ def main() -> None:
         ratio[f"compression_{tag}"] = round(m["bytes"] / m["raw"], 4)
         ratio[f"grain_over_decode_{tag}"] = round(m["read"] / m["decode"], 4)
     figures["views"], figures["grasps_per_view"], figures["beam_workers"] = args.views, args.grasps, args.workers
+    figures["reps"] = args.reps
     emit("records", figures, baseline, ratio)
 
 

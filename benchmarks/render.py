@@ -1,7 +1,7 @@
 """Rendering speed of the synthetic world at full resolution, against the embree ray-cast floor.
 
-Run: ``.venv/bin/python benchmarks/render.py`` (about 30 s on 2 cores). One scene of the
-``quick`` world (seed 0, scene 0) at 1280x720:
+Run: ``.venv/bin/python benchmarks/render.py [--rounds 9]`` (about 30 s on 2 quiet cores).
+One scene of the ``quick`` world (seed 0, scene 0) at 1280x720:
 
 - figures: views/s of one kinect view and one realsense view (ray-cast render -> depth, label,
   rgb, normals; then the sensor model; the realsense adds the second imager's shadow rays),
@@ -10,7 +10,8 @@ Run: ``.venv/bin/python benchmarks/render.py`` (about 30 s on 2 cores). One scen
   the same embree scene (what rendering costs with nothing else done);
 - ratio: time per view / (rays that view casts / floor rays per second), i.e. how many times
   the bare ray casts the full pipeline costs (1.0 would be all time spent in embree); floor and
-  views are timed interleaved, ROUNDS rounds, medians (the per-round ratio for ``ratio``).
+  views are timed interleaved after one warm-up view per camera, --rounds (default 9) rounds,
+  medians (the per-round ratio for ``ratio``); the PNG encoding: one warm-up, 5 timed, median.
 """
 
 from __future__ import annotations
@@ -32,7 +33,11 @@ from gsj import configlib, geometry  # noqa: E402
 from gsj.world import generate, graspnet, objects, render  # noqa: E402
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    import argparse
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=ROUNDS, help="interleaved rounds (medians; >= 5)")
+    rounds = ap.parse_args(argv).rounds
     repo = Path(__file__).resolve().parents[1]
     cfg = configlib.load_config(f"{repo / 'configs' / 'world.py'}:quick")
     cfg = configlib.apply_overrides(cfg, {"resolution": "1.0"})
@@ -53,7 +58,7 @@ def main() -> None:
     # The machine is shared: interleave floor and pipeline in each round and take medians, so
     # both see the same load and the per-round ratio is robust.
     floor_t, view_t = [], {c: [] for c in graspnet.CAMERAS}
-    for _ in range(ROUNDS):
+    for _ in range(rounds):
         t0 = time.perf_counter()
         renderer.intersect_faces(origins, dirs)
         floor_t.append(time.perf_counter() - t0)
@@ -82,8 +87,9 @@ def main() -> None:
         graspnet.encode_png(graspnet.depth_to_mm(images["depth_clean_m"]))
 
     figures["both_cameras_views_per_s"] = round(1.0 / (view_s["kinect"] + view_s["realsense"]), 3)
-    figures["png_encode_s_per_view"] = round(timeit(encode, min_time=2.0), 4)
+    figures["png_encode_s_per_view"] = round(timeit(encode), 4)
     figures["resolution"] = f"{w}x{h}"
+    figures["rounds"] = rounds
     figures["triangles"] = int(len(renderer.mesh.faces))
     emit("render", figures, {"floor_rays_per_s": round(floor_rays_per_s), "floor_s_per_view": round(floor_s, 4)},
          ratio)

@@ -1,12 +1,26 @@
-"""``make bench``: run every benchmarks/*.py, collect their JSON lines, print one table.
+"""``make bench``: run every benchmarks/*.py once, collect their JSON lines, print one table.
 
-Writes benchmarks/results.json (a list, one object per benchmark). A benchmark that fails is
-reported with its exit code and stderr tail, and make bench exits non-zero.
+    .venv/bin/python benchmarks/run_all.py [--write-docs] [--quick] [--timeout S] [NAME ...]
+
+1. Picks the matmul floor's size once (``_common.best_matmul_size``: the best median FLOP/s of
+   ``_common.MATMUL_SIZES``) and hands it to every benchmark (``GSJ_BENCH_MATMUL_N``), so the
+   fractions of matmul FLOP/s of train and detector are against one floor.
+2. Runs each benchmark with the arguments in ``ARGS`` (the sizes of a ``make bench`` run on 2
+   shared CPU cores, chosen to finish in about 20 minutes; ``QUICK_ARGS`` with --quick: each
+   benchmark in a small mode, to check it runs), each under --timeout seconds.
+3. Writes benchmarks/results.json: ``{"run": {...}, "benchmarks": [...]}`` with every
+   benchmark, a failed or timed-out one included (its exit status and stderr tail), and
+   prints the table. With --write-docs (``make bench``) and no NAME, it rewrites the table
+   blocks of README.md and benchmarks/RESULTS.md from that file (``readme_table.write_docs``).
+Exit status 1 if any benchmark failed.
 """
 
 from __future__ import annotations
 
+import argparse
+import datetime
 import json
+import os
 import subprocess
 import sys
 import time
@@ -15,52 +29,110 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from _common import machine_info  # noqa: E402
+from _common import best_matmul_size, machine_info  # noqa: E402
+import readme_table  # noqa: E402
+
+# gpu_bench.py: the accelerator script (benchmarks/gpu.sh); seeds.py: trains the demo's supervisor
+# per seed and camera (an experiment reported on its own, not a timing); readme_table.py: the tables.
+NOT_BENCHMARKS = ("run_all.py", "gpu_bench.py", "readme_table.py", "seeds.py")
+
+# make bench sizes. Defaults everywhere except: train's paper preset times 1 step after its
+# warm-up step (one paper-size step is 30-200 s on 2 shared cores; the JSON line says so),
+# records preps 2 views x 20 grasps 5 times (each prep is a whole Beam pipeline),
+# detector's batches 1 and 4 (5 timed detect() calls each), labels' old loop on 30 grasps.
+ARGS = {
+    "train": ["--paper-steps", "1"],
+    "records": ["--views", "2", "--grasps", "20"],
+    "detector": ["--batches", "1,4"],
+    "labels": ["--old-loop", "30"],
+}
+QUICK_ARGS = {
+    "sweep": ["--n", "100000", "--loop-points", "5"],
+    "labels": ["--grasps", "500", "--loop-grasps", "50", "--old-loop", "10"],
+    "train": ["--quick-steps", "5", "--skip-paper"],
+    "records": ["--views", "2", "--grasps", "8"],
+    "detector": ["--batches", "1"],
+    "render": ["--rounds", "5"],
+    "estimate": ["--views", "3"],
+    "filter": ["--skip-paper"],
+}
 
 
 def _scripts(names: list[str]) -> list[Path]:
-    # gpu_bench.py is the accelerator script (benchmarks/gpu.sh), not part of the CPU suite.
-    scripts = sorted(p for p in HERE.glob("*.py")
-                     if not p.name.startswith("_") and p.name not in ("run_all.py", "gpu_bench.py"))
+    scripts = sorted(p for p in HERE.glob("*.py") if not p.name.startswith("_") and p.name not in NOT_BENCHMARKS)
     if names:
         scripts = [p for p in scripts if p.stem in names]
     return scripts
 
 
-def _fmt(value) -> str:
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
-
-
-def _flatten(d: dict) -> str:
-    return ", ".join(f"{k}={_fmt(v)}" for k, v in d.items())
+def run_one(script: Path, args: list[str], timeout: float, env: dict) -> dict:
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run([sys.executable, str(script)] + args, capture_output=True, text=True,
+                              timeout=timeout, env=env)
+    except subprocess.TimeoutExpired as e:
+        err = e.stderr.decode() if isinstance(e.stderr, bytes) else (e.stderr or "")
+        return {"benchmark": script.stem, "failed": f"timed out after {timeout:.0f} s", "args": args,
+                "wall_s": round(time.perf_counter() - t0, 1), "stderr_tail": err[-2000:]}
+    wall = round(time.perf_counter() - t0, 1)
+    lines = [l for l in proc.stdout.splitlines() if l.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        return {"benchmark": script.stem, "failed": f"exit {proc.returncode}", "args": args, "wall_s": wall,
+                "stderr_tail": proc.stderr[-2000:]}
+    record = json.loads(lines[-1])
+    record["wall_s"], record["args"] = wall, args
+    return record
 
 
 def main(argv: list[str]) -> int:
-    results, failed = [], []
-    for script in _scripts(argv):
-        t0 = time.perf_counter()
-        print(f"== {script.name}", flush=True)
-        proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        lines = [l for l in proc.stdout.splitlines() if l.startswith("{")]
-        if proc.returncode != 0 or not lines:
-            failed.append(script.name)
-            print(f"   FAILED (exit {proc.returncode}):\n{proc.stderr[-2000:]}", flush=True)
-            continue
-        record = json.loads(lines[-1])
-        record["wall_s"] = round(wall, 1)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
+    ap.add_argument("--write-docs", action="store_true", help="rewrite the README / RESULTS.md tables")
+    ap.add_argument("--quick", action="store_true", help="small sizes (QUICK_ARGS), to check each benchmark")
+    ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per benchmark")
+    opts = ap.parse_args(argv)
+    names, timeout = opts.names, opts.timeout
+    unknown = sorted(set(names) - {p.stem for p in _scripts([])})
+    if unknown:
+        print(f"run_all: no benchmark named {', '.join(unknown)} in benchmarks/", file=sys.stderr)
+        return 2
+    table_args = QUICK_ARGS if opts.quick else ARGS
+    start = datetime.datetime.now(datetime.timezone.utc)
+    t_start = time.perf_counter()
+    load_start = os.getloadavg()[0]
+    mm = best_matmul_size()
+    env = dict(os.environ, GSJ_BENCH_MATMUL_N=str(mm["best_n"]))
+    print(f"matmul floor size: {mm['best_n']} "
+          f"({', '.join(f'{n}: {r / 1e9:.1f}' for n, r in mm['flops_per_s'].items())} GFLOP/s)", flush=True)
+    results = []
+    for script in _scripts(names):
+        args = table_args.get(script.stem, [])
+        print(f"== {script.name} {' '.join(args)}", flush=True)
+        record = run_one(script, args, timeout, env)
+        if "failed" in record:
+            print(f"   FAILED ({record['failed']}):\n{record['stderr_tail']}", flush=True)
+        else:
+            print(f"   {record['wall_s']} s", flush=True)
         results.append(record)
-    out = HERE / "results.json"
-    out.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
+    run = {"start_utc": start.strftime("%Y-%m-%d %H:%M UTC"), "wall_s": round(time.perf_counter() - t_start, 1),
+           "machine": machine_info(), "matmul": mm, "load_average_start": round(load_start, 2),
+           "load_average_end": round(os.getloadavg()[0], 2), "mode": "quick" if opts.quick else "make bench",
+           "command": " ".join(["benchmarks/run_all.py"] + argv)}
+    out = {"run": run, "benchmarks": results}
+    path = HERE / "results.json"
+    tmp = path.with_name("results.json.tmp")
+    tmp.write_text(json.dumps(out, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
     print()
-    print(f"machine: {json.dumps(machine_info(), sort_keys=True)}")
-    print("| benchmark | figures | baseline (same run) | ratio |")
-    print("|---|---|---|---|")
-    for r in results:
-        print(f"| {r['benchmark']} | {_flatten(r['figures'])} | {_flatten(r['baseline'])} | {_flatten(r['ratio'])} |")
-    print(f"\nwrote {out.relative_to(HERE.parent)}")
+    print(readme_table.readme_block(out), end="")
+    print(f"\nwrote {path.relative_to(HERE.parent)}")
+    if opts.write_docs:
+        if names or opts.quick:
+            print("--write-docs: not with a subset or --quick (the tables come from one full run)", file=sys.stderr)
+        else:
+            readme_table.write_docs(out, HERE.parent)
+            print("rewrote the benchmark tables of README.md and benchmarks/RESULTS.md")
+    failed = [r["benchmark"] for r in results if "failed" in r]
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
         return 1

@@ -1,14 +1,17 @@
 """Supervisor training throughput: samples/s, FLOPs/sample and the fraction of matmul FLOP/s.
 
-    .venv/bin/python benchmarks/train.py [--paper-batch 1] [--paper-steps 2] [--quick-steps 20]
+    .venv/bin/python benchmarks/train.py [--quick-steps 20] [--paper-steps 5] [--paper-batch 1]
 
 For the ``quick`` preset (global batch 8) and the ``paper`` preset (P = 1000, S = 512, full
-width; a few steps only at ``--paper-batch``, since one paper-batch-4 step is ~1 TFLOP) it
-times the jitted train step (forward + backward + Adam) on synthetic inputs of the preset's
-shapes, after one compile (quick: after one warm-up step too; paper: its first executed step). FLOPs per step come from XLA's cost analysis of the compiled step
-(``jax.jit(step).lower(...).compile().cost_analysis()``); the baseline is the dense float32
-matmul FLOP/s of the same device measured in the same run (``_common.matmul_flops``), and the
-ratio is achieved FLOP/s / matmul FLOP/s. Prints one JSON line (last line).
+width, at ``--paper-batch``: FLOPs/sample do not depend on the batch, and one paper-batch-4 step
+is ~1 TFLOP) it times the jitted train step (forward + backward + Adam) on synthetic inputs of
+the preset's shapes: compile, one warm-up step, then the timed steps (each run to completion),
+each followed by one rep of the dense float32 matmul floor (``_common.interleaved_with_matmul``,
+one size for the run, ``_common.matmul_size``). FLOPs per step come from XLA's cost analysis of
+the compiled step (``jax.jit(step).lower(...).compile().cost_analysis()``). Figures are medians
+over the timed steps; the ratio is the median over steps of achieved FLOP/s / the matmul FLOP/s
+measured beside that step. If ``--paper-steps`` is below 5 (a paper step on 2 CPU cores takes
+tens of seconds), the JSON line says so (``paper.steps_timed``). Prints one JSON line (last line).
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ def _cost_flops(compiled) -> float:
     return float((cost or {}).get("flops", float("nan")))
 
 
-def measure(preset: str, batch_size: int | None, steps: int, warmup: bool = True) -> dict:
+def measure(preset: str, batch_size: int | None, steps: int) -> dict:
     import jax
     import numpy as np
 
@@ -59,35 +62,41 @@ def measure(preset: str, batch_size: int | None, steps: int, warmup: bool = True
     compiled = jitted.lower(state, dev_batch).compile()
     compile_s = time.perf_counter() - t0
     flops_step = _cost_flops(compiled)
-    if warmup:
-        state, m = compiled(state, dev_batch)
-        jax.block_until_ready(m)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        state, m = compiled(state, dev_batch)
-    jax.block_until_ready((state, m))
-    sec_step = (time.perf_counter() - t0) / steps
+    holder = [state]
+
+    def one_step():
+        holder[0], m = compiled(holder[0], dev_batch)
+        jax.block_until_ready((holder[0], m))
+
+    t = _common.interleaved_with_matmul(one_step, flops_step, reps=steps, warmup=1)
+    sec_step = t["s_per_call"]
     return {"batch_size": B, "num_points": P, "crop_size": S, "width": float(cfg.model.width),
-            "parameters": sup.parameter_count(state["params"]), "steps_timed": steps, "warmup_step": warmup,
+            "parameters": sup.parameter_count(holder[0]["params"]), "steps_timed": steps, "warmup_steps": 1,
             "compile_s": round(compile_s, 2), "s_per_step": sec_step, "samples_per_s": B / sec_step,
-            "flops_per_sample": flops_step / B, "achieved_flops_per_s": flops_step / sec_step}
+            "flops_per_sample": flops_step / B, "achieved_flops_per_s": flops_step / sec_step,
+            "matmul_flops_per_s": t["matmul_flops_per_s"], "fraction_of_matmul": t["fraction_of_matmul"],
+            "matmul_n": t["matmul_n"]}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick-steps", type=int, default=20)
-    ap.add_argument("--paper-steps", type=int, default=1,
-                    help="timed paper steps (no warm-up step: one step is ~50 s on 2 CPU cores)")
+    ap.add_argument("--paper-steps", type=int, default=_common.REPS,
+                    help="timed paper steps after the warm-up step (each is tens of seconds on 2 CPU cores)")
     ap.add_argument("--paper-batch", type=int, default=1,
                     help="batch for the paper preset (the preset trains with 4; FLOPs/sample do not depend on it)")
     ap.add_argument("--skip-paper", action="store_true")
     args = ap.parse_args(argv)
-    matmul = _common.matmul_flops()
     figures = {"quick": measure("quick", None, args.quick_steps)}
     if not args.skip_paper:
-        figures["paper"] = measure("paper", args.paper_batch, args.paper_steps, warmup=False)
-    ratio = {f"{k}_fraction_of_matmul": v["achieved_flops_per_s"] / matmul for k, v in figures.items()}
-    _common.emit("train", figures, {"matmul_flops_per_s": matmul}, ratio)
+        figures["paper"] = measure("paper", args.paper_batch, args.paper_steps)
+        if args.paper_steps < _common.REPS:
+            figures["paper"]["note"] = (f"{args.paper_steps} timed steps (fewer than {_common.REPS}: "
+                                        "one paper step takes tens of seconds on this CPU)")
+    baseline = {f"{k}_matmul_flops_per_s": v["matmul_flops_per_s"] for k, v in figures.items()}
+    baseline["matmul_n"] = figures["quick"]["matmul_n"]
+    ratio = {f"{k}_fraction_of_matmul": v["fraction_of_matmul"] for k, v in figures.items()}
+    _common.emit("train", figures, baseline, ratio)
     return 0
 
 

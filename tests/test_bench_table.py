@@ -1,0 +1,118 @@
+"""benchmarks/readme_table.py: the README / RESULTS.md benchmark tables rendered from results.json.
+
+Known answers: a small made-up results.json and the exact table rows it must give (numbers
+formatted by hand: 3 significant digits, thousands separators from 1,000), a failed and a
+skipped benchmark still get a row, and only the text between the markers is rewritten.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("readme_table", REPO / "benchmarks" / "readme_table.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+rt = _module()
+
+RUN = {"start_utc": "2026-12-16 16:35 UTC", "wall_s": 1085.4,
+       "machine": {"cpu": "Intel(R) Xeon(R) Processor", "cores": 2, "jax": "0.10.2", "platform": "cpu"},
+       "matmul": {"best_n": 1024, "flops_per_s": {"512": 2e10, "1024": 3e10, "2048": 2.5e10}},
+       "load_average_start": 7.5, "load_average_end": 9.25}
+SWEEP = {"benchmark": "sweep",
+         "figures": {"n_predictions": 1000000, "grid_points": 12726, "sweep_s": 0.0421},
+         "baseline": {"numpy_s": 0.0652, "read_floor_s": 0.00231, "old_loop_s_extrapolated": 21.4},
+         "ratio": {"numpy_over_sweep": 1.55, "sweep_over_read_floor": 18.2, "old_loop_over_sweep": 508.3}}
+LABELS = {"benchmark": "labels",
+          "figures": {"grasps_per_s": 24992.4, "grasps_per_cpu_s": 33374.0, "grasps": 4000},
+          "baseline": {"per_object_loop_grasps_per_s": 812.4, "old_loop_grasps_per_s": 117.0},
+          "ratio": {"vectorised_over_per_object_loop": 30.8, "vectorised_over_per_object_loop_cpu": 41.2,
+                    "vectorised_over_old_loop": 213.6}}
+FAILED = {"benchmark": "records", "failed": "exit 1", "wall_s": 3.2, "args": [], "stderr_tail": "boom\nValueError: x\n"}
+SKIPPED = {"benchmark": "cgn_quality", "figures": {"skipped": "no imported weights"}, "baseline": {}, "ratio": {}}
+UNKNOWN = {"benchmark": "newthing", "figures": {"a_per_s": 12.345, "name": "x", "flag": True, "nested": {}},
+           "baseline": {"floor_s": 0.5}, "ratio": {"r": 2.0}}
+RESULTS = {"run": RUN, "benchmarks": [SWEEP, LABELS, FAILED, SKIPPED, UNKNOWN]}
+
+
+def test_num_formats_figures():
+    assert [rt.num(x) for x in (24992.4, 1000000, 812.4, 0.0421, 0.00231, 2.0, 508.3, float("nan"), "x")] == \
+        ["24,992", "1,000,000", "812", "0.0421", "0.00231", "2", "508", "n/a", "x"]
+
+
+def test_table_rows_known_answer():
+    assert rt.table(RESULTS) == [
+        "| benchmark | figure | fair baseline / floor (same run) | ratio | old baseline (this run only) |",
+        "|---|---|---|---|---|",
+        "| `sweep.py` | 1,000,000 predictions x 12,726 thresholds in 0.0421 s | same algorithm in NumPy 0.0652 s "
+        "(identical counts); memory-read floor 0.00231 s | NumPy / gsj 1.55x; gsj / floor 18.2x | "
+        "loop over grid points 21.4 s (extrapolated): 508x |",
+        "| `labels.py` | 24,992 grasps/s (33,374 per CPU-s), 4,000-grasp view | per-object KD-tree loop "
+        "(graspnetAPI's structure) 812 grasps/s | 30.8x (CPU time 41.2x) | per-grasp crop loop 117 grasps/s: 214x |",
+        "| `records.py` | **failed** (exit 1) |  |  |  |",
+        "| `cgn_quality.py` | skipped: no imported weights |  |  |  |",
+        "| `newthing.py` | a_per_s 12.3, name x | floor_s 0.5 | r 2 |  |",
+    ]
+
+
+def test_no_old_column_without_old_baselines_and_changed_keys_fall_back():
+    changed = {"benchmark": "sweep", "figures": {"sweep_s": 0.1}, "baseline": {}, "ratio": {}}
+    assert rt.table({"run": RUN, "benchmarks": [FAILED, changed]}) == [
+        "| benchmark | figure | fair baseline / floor (same run) | ratio |",
+        "|---|---|---|---|",
+        "| `records.py` | **failed** (exit 1) |  |  |",
+        "| `sweep.py` | sweep_s 0.1 |  |  |",
+    ]
+
+
+def test_run_line_known_answer():
+    assert rt.run_line(RESULTS) == (
+        "One `make bench` run, 2026-12-16 16:35 UTC, 18 min 05 s in all; Intel(R) Xeon(R) Processor, 2 cores, "
+        "jax 0.10.2 on cpu, load average 7.5 at the start, 9.25 at the end; matmul floor 1024x1024 float32 "
+        "(best of 512, 1024, 2048 at the start).")
+
+
+def test_results_block_lists_every_figure_and_the_failure():
+    block = rt.results_block(RESULTS)
+    assert f"  - figures: `{json.dumps(SWEEP['figures'], sort_keys=True)}`" in block
+    assert f"  - ratio: `{json.dumps(LABELS['ratio'], sort_keys=True)}`" in block
+    assert "  - failed: exit 1" in block and "  - stderr (last line): `ValueError: x`" in block
+
+
+def test_write_docs_rewrites_only_between_markers(tmp_path):
+    (tmp_path / "benchmarks").mkdir()
+    readme = "intro\n<!-- bench-table:begin -->\nold table\n<!-- bench-table:end -->\nrest\n"
+    (tmp_path / "README.md").write_text(readme)
+    (tmp_path / "benchmarks" / "RESULTS.md").write_text("# R\n" + readme)
+    rt.write_docs(RESULTS, tmp_path)
+    assert (tmp_path / "README.md").read_text() == \
+        "intro\n<!-- bench-table:begin -->\n" + rt.readme_block(RESULTS) + "<!-- bench-table:end -->\nrest\n"
+    assert (tmp_path / "benchmarks" / "RESULTS.md").read_text() == \
+        "# R\nintro\n<!-- bench-table:begin -->\n" + rt.results_block(RESULTS) + "<!-- bench-table:end -->\nrest\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["README.md", "benchmarks"]   # no temp file left
+
+
+def test_missing_markers_refused_and_file_untouched(tmp_path):
+    p = tmp_path / "README.md"
+    p.write_text("no markers here\n")
+    with pytest.raises(ValueError, match="bench-table:begin"):
+        rt.write_block(p, "x\n")
+    assert p.read_text() == "no markers here\n"
+
+
+def test_cli_exit_2_on_corrupt_results(tmp_path, capsys):
+    bad = tmp_path / "results.json"
+    bad.write_text("{not json")
+    assert rt.main([str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(bad) in err

@@ -1,4 +1,5 @@
 # make demo / make test / make bench: each creates .venv and installs on first use.
+# make bench runs every benchmark once and regenerates the README / benchmarks/RESULTS.md tables.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -19,7 +20,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup tests
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run_all.py
+	$(BIN)/python benchmarks/run_all.py --write-docs
 
 clean-venv:
 	rm -rf $(VENV)

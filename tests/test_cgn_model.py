@@ -196,27 +196,59 @@ def test_flax_port_matches_numpy_reference(small_net, seed, start):
     assert got["width"].max() <= SMALL.gripper_width / 2 + 1e-7   # the 0.04 m cap
 
 
-def test_self_loop_quirk_matters(small_net):
-    """Centre i aggregates from SOURCE point i: moving only a far-away point i changes centre i."""
-    sd, variables, fn = small_net
+def test_point_conv_self_loop_quirk_known_answer():
+    """PointNetConv as cgn calls it: centre k aggregates its ball PLUS SOURCE POINT k.
+
+    Sources on the x axis at 0, 5, -10, 3 with features 1000, 200, 300, 400; centres = sources
+    2 and 1; radius 1 (each ball holds only the centre); identity MLP, so a centre's output is
+    the max over its set of [x_j, pos_j - pos_centre]. Centre 0 (x = -10) also gets source 0
+    (x = 0, feature 1000): [1000, 10, 0, 0]. Centre 1 (x = 5) is source 1 itself, removed from
+    its ball and added back as the loop: [200, 0, 0, 0]. Without the quirk: [300, 0, 0, 0].
+    """
+    from gsj.estimators.contact_graspnet import ops
+    from gsj.estimators.contact_graspnet.model import point_conv_max
+    pos = np.array([[0.0, 0, 0], [5, 0, 0], [-10, 0, 0], [3, 0, 0]], np.float32)
+    x = np.array([[1000.0], [200], [300], [400]], np.float32)
+    (idx, valid), = ops.ball_query(pos, pos[[2, 1]], (1.0,), 4)
+    np.testing.assert_array_equal(np.asarray(idx)[np.asarray(valid)], [2, 1])  # balls: the centres only
+    got = point_conv_max(lambda m: m, x, pos, pos[[2, 1]], idx, valid)
+    np.testing.assert_array_equal(np.asarray(got), [[1000, 10, 0, 0], [200, 0, 0, 0]])
+
+
+def test_port_self_loop_quirk_on_the_network_weights(small_net):
+    """The port's level-0 conv (sa_0_0, converted weights) equals the NumPy reference, and moving
+    only a far point i changes centre i's features (the quirk), none of the far centres'."""
+    from gsj.estimators.contact_graspnet import ops
+    from gsj.estimators.contact_graspnet.model import SharedMLP, point_conv_max
+    sd, variables, _ = small_net
     pts = scene_cloud(3)
-    out = fn(variables, pts, 0)
-    idx = np.asarray(out["fps_index"])
-    # pick a level-0 centre position i whose own index-i source point is not in any of its balls
+    idx = np.asarray(ops.farthest_point_sampling(pts, SMALL.centers[0], 0))
+    np.testing.assert_array_equal(idx, ref_fps(pts, SMALL.centers[0], 0))
     c = pts[idx]
-    far = np.flatnonzero(np.linalg.norm(pts[: len(idx)] - c, axis=1) > 0.3)
-    far = [i for i in far if i not in set(idx.tolist())]
+    # a centre position i whose index-i SOURCE point is far from it and is not a centre
+    far = [i for i in np.flatnonzero(np.linalg.norm(pts[: len(idx)] - c, axis=1) > 0.3) if i not in set(idx.tolist())]
     assert far, "test cloud should have a far self-loop source"
     i = far[0]
     moved = pts.copy()
     moved[i] += np.float32([0.0, 0.0, 0.05])
-    ref_a = ref_sa(sd, "set_abstract_msg.0.0.conv.local_nn", None, pts.astype(np.float64), idx, 0.03, 64)
-    ref_b = ref_sa(sd, "set_abstract_msg.0.0.conv.local_nn", None, moved.astype(np.float64), idx, 0.03, 64)
-    assert not np.allclose(ref_a[i], ref_b[i])        # the quirk: centre i sees source i
+    r = SMALL.radii[0][0]
+    mlp = SharedMLP(tuple(SMALL.mlps[0][0])).bind(
+        {"params": variables["params"]["sa_0_0"], "batch_stats": variables["batch_stats"]["sa_0_0"]})
+
+    def port(p):
+        (bi, bv), = ops.ball_query(p, p[idx], (r,), SMALL.max_neighbours)
+        return np.asarray(point_conv_max(mlp, None, p, p[idx], bi, bv))
+
+    got_a, got_b = port(pts), port(moved)
+    ref_a = ref_sa(sd, "set_abstract_msg.0.0.conv.local_nn", None, pts.astype(np.float64), idx, r, 64)
+    ref_b = ref_sa(sd, "set_abstract_msg.0.0.conv.local_nn", None, moved.astype(np.float64), idx, r, 64)
+    np.testing.assert_allclose(got_a, ref_a, rtol=2e-4, atol=2e-4)
+    np.testing.assert_allclose(got_b, ref_b, rtol=2e-4, atol=2e-4)
+    assert np.abs(got_a[i] - got_b[i]).max() > 1e-2          # the quirk: centre i sees source i
     others = np.ones(len(idx), bool)
     others[i] = False
     near = np.linalg.norm(c - pts[i], axis=1) < 0.12  # centres whose balls could hold point i
-    np.testing.assert_allclose(ref_a[others & ~near], ref_b[others & ~near])
+    np.testing.assert_array_equal(got_a[others & ~near], got_b[others & ~near])
 
 
 def test_converted_tree_is_a_bijection_with_the_state_dict():

@@ -121,7 +121,13 @@ def test_eval_then_sweep_cli(trained_workdir, capsys):
     np.testing.assert_array_equal(preds["scene"], np.arange(21))  # synthetic source: scene = index
     assert str(preds["camera"]) == "kinect"
     assert int(preds["checkpoint_step"]) == 3
-    assert "test: 21 grasps" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "test: 21 grasps" in printed and "val: 21 grasps" in printed   # val and test by default, one load
+    val = predict.load_predictions(workdir / "predictions" / "val.npz")
+    assert not np.array_equal(val["p_overconfident"], preds["p_overconfident"])  # another split's grasps
+    SHAPES.clear()
+    assert main(["eval", "--workdir", str(workdir), "--split", "val", "--checkpoint", "3", "--no-progress"]) == 0
+    assert "val: 21 grasps" in capsys.readouterr().out and seen[-1] == (str(workdir), 3)
 
     assert main(["sweep", "--workdir", str(workdir), "--config", "configs/sweep.py:coarse",
                  "--config.min_recall_confident=0.0"]) == 0
@@ -138,6 +144,13 @@ def test_eval_then_sweep_cli(trained_workdir, capsys):
         assert got[k] == want[k], k
     assert summary["n_total"] == 21 and summary["camera"] == "kinect" and summary["checkpoint_step"] == 3
     assert "chosen point" in summary["points"]
+    # tau_p is chosen on the validation predictions, the chosen point measured on test
+    vgrid = sweep.sweep(val["p_overconfident"], val["est_score"], val["min_friction_ladder"], val["collision"],
+                        val["empty"], tau_score=[0.4], tau_mu=[0.4], tau_p=np.arange(11) / 10)
+    assert summary["chosen"]["tau_p"] == sweep.choose_tau_p(vgrid, 0.4, 0.4, 0.0) == summary["chosen_tau_p"]
+    assert summary["chosen"]["split"] == "val" and summary["chosen"]["source"].endswith("predictions/val.npz")
+    assert summary["points"]["chosen point"]["n_remaining"] == sweep.point(grid, 0.4, 0.4, summary["chosen_tau_p"])[
+        "n_remaining"]
     with np.load(out / "grid.npz", allow_pickle=False) as z:
         assert z["tp"].shape == (11, 6, 11)
     assert (out / "fig1_cross_score.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

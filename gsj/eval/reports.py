@@ -1,15 +1,25 @@
 """The output directories of ``gsj sweep`` (DIR/sweep/) and ``gsj dataset-report`` (tables, plots, JSON).
 
 ``gsj sweep`` writes DIR/sweep/: SUMMARY.md (all tables), headline, table1, table2_paper_point,
-table3_paper_point, table2_chosen_point, table3_chosen_point, operating_points, fig1_cross_score
-(.md + .csv each), grid.npz (every array of ``gsj.eval.sweep.sweep``), fig1_cross_score.png,
-pr_curves.png, heatmap_confident_rate.png (+ _chosen.png when the chosen tau_p differs) and
+table3_paper_point, table2_chosen_point, table3_chosen_point, graspnet_ap, calibration,
+operating_points, fig1_cross_score (.md + .csv each), grid.npz (every array of
+``gsj.eval.sweep.sweep``), fig1_cross_score.png, pr_curves.png, heatmap_confident_rate.png (+
+_chosen.png when the chosen tau_p differs), graspnet_precision_at_k.png, reliability.png and
 sweep.json with the keys
 
-  source, split, camera, friction, checkpoint_step (of the predictions; null/-1 unknown), n_total,
-  min_recall_confident, chosen_tau_p (null if none),
+  source, split (the reported split, test), camera, friction, checkpoint_step (of the
+  predictions; null/-1 unknown), n_total, min_recall_confident,
+  chosen: {tau_p, split ("val": the split it was chosen on), min_recall_confident, source (the
+          validation predictions file), val_point: P on the validation split} or null when there
+          are no validation predictions or no tau_p meets the recall there,
+  chosen_tau_p (= chosen.tau_p; null if none),
   config (the sweep config), paper (``tables.PAPER``: Tables I-III of the paper),
-  points: {"paper point": P, "chosen point": P (absent if no tau_p meets the recall)},
+  points: {"paper point": P (argmax, tau_p 0.5), "chosen point": P at chosen.tau_p (absent
+          without a choice)}, both on the reported split,
+  ap: {rankings: {name: {ap, ap_mu: {"0.2": .., ..., "1.2": ..}, n_grasps, tau_p, precision_at_k
+      (50 x 6)}} for "estimator", "re-ranked", "filtered (argmax, p > 0.5)" and "filtered
+      (val-chosen, p > T)"; num_views, mu_list, top_k, per_object} (``gsj.eval.ap``, fractions),
+  calibration: {ece, n, edges, count, confidence, frequency} (``gsj.eval.calibration``),
   baselines: {"all overconfident": P, "all confident": P},
   table1: {split: {n_total, n_eligible, n_overconfident, n_confident, overconfident_rate,
           confident_rate}} for the swept split and, when the workdir's records are readable, the others

@@ -10,24 +10,25 @@ from gsj.errors import GsjError
 from gsj.models import anchors as an
 from gsj.rects import augment, iou, readers
 
-# py-faster-rcnn lib/rpn/generate_anchors.py, the documented output for base 16,
-# ratios (0.5, 1, 2), scales (8, 16, 32) (Shaoqing Ren's MATLAB anchors.mat).
+# py-faster-rcnn lib/rpn/generate_anchors.py: what generate_anchors() returns (base 16, ratios
+# (0.5, 1, 2), scales (8, 16, 32), base window (0, 0, 15, 15)). By hand, ratio 0.5: w =
+# round(sqrt(256 / 0.5)) = 23, h = round(11.5) = 12 (half to even), centre 7.5; x 8: 184 x 96
+# -> (7.5 - 91.5, 7.5 - 47.5, 7.5 + 91.5, 7.5 + 47.5) = (-84, -40, 99, 55).
 PY_FASTER_RCNN_ANCHORS = np.array([
-    [-83, -39, 100, 56], [-175, -87, 192, 104], [-359, -183, 376, 200],
-    [-55, -55, 72, 72], [-119, -119, 136, 136], [-247, -247, 264, 264],
-    [-35, -79, 52, 96], [-79, -167, 96, 184], [-167, -343, 184, 360]], np.float64)
+    [-84, -40, 99, 55], [-176, -88, 191, 103], [-360, -184, 375, 199],
+    [-56, -56, 71, 71], [-120, -120, 135, 135], [-248, -248, 263, 263],
+    [-36, -80, 51, 95], [-80, -168, 95, 183], [-168, -344, 183, 359]], np.float64)
 
 
 def test_anchors_equal_py_faster_rcnn():
-    a = an.generate_anchors(16, (0.5, 1, 2), (8, 16, 32))
-    np.testing.assert_array_equal(a, PY_FASTER_RCNN_ANCHORS)
-    # What the Python code computes (0-based base window) is the same boxes shifted by -1.
-    np.testing.assert_array_equal(an.generate_anchors(16, (0.5, 1, 2), (8, 16, 32), first_pixel=0),
-                                  PY_FASTER_RCNN_ANCHORS - 1)
+    np.testing.assert_array_equal(an.generate_anchors(16, (0.5, 1, 2), (8, 16, 32)), PY_FASTER_RCNN_ANCHORS)
+    np.testing.assert_array_equal(an.generate_anchors(), PY_FASTER_RCNN_ANCHORS)
+    # One ratio, one scale by hand: ratio 2 -> w = round(sqrt(128)) = 11, h = 22, x 2: 22 x 44 about 7.5.
+    np.testing.assert_array_equal(an.generate_anchors(16, (2,), (2,)), [[-3, -14, 18, 29]])
 
 
 def test_shifted_anchors_order_and_feature_size():
-    a = an.generate_anchors(16, (1,), (2,), first_pixel=0)
+    a = an.generate_anchors(16, (1,), (2,))
     s = an.shifted_anchors(a, 2, 3)
     assert s.shape == (6, 4)
     np.testing.assert_array_equal(s[1] - s[0], [16, 0, 16, 0])   # x fastest

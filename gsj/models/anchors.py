@@ -25,18 +25,18 @@ def _mkanchors(ws, hs, x_ctr, y_ctr):
                       x_ctr + 0.5 * (ws - 1), y_ctr + 0.5 * (hs - 1)))
 
 
-def generate_anchors(base_size: int = 16, ratios=(0.5, 1, 2), scales=(8, 16, 32),
-                     first_pixel: int = 1) -> np.ndarray:
-    """The reference rectangles at one feature-map location, py-faster-rcnn's recipe.
+def generate_anchors(base_size: int = 16, ratios=(0.5, 1, 2), scales=(8, 16, 32)) -> np.ndarray:
+    """The reference rectangles at one feature-map location, py-faster-rcnn's Python recipe.
 
-    Ratio r is height / width; the area of the base box is kept (widths rounded), then
-    each is scaled. Returns (len(ratios) * len(scales), 4) float64 boxes around the base
-    window ``(first_pixel, first_pixel, first_pixel + base_size - 1, ...)``, ratio-major
-    (all scales of ratio 0 first). ``first_pixel=1`` gives the anchors py-faster-rcnn
-    documents (Shaoqing Ren's MATLAB ``anchors.mat``, first (-83, -39, 100, 56));
-    ``first_pixel=0`` gives what its Python code computes: the same boxes shifted by -1.
+    Ratio r is height / width; the area of the base window ``(0, 0, base_size - 1,
+    base_size - 1)`` is kept (widths rounded half to even, as NumPy), then each is scaled.
+    Returns (len(ratios) * len(scales), 4) float64 boxes, ratio-major (all scales of ratio 0
+    first); the defaults give py-faster-rcnn's ``generate_anchors()``, first (-84, -40, 99, 55).
+    (Its comment quotes Shaoqing Ren's MATLAB ``anchors.mat``, first (-83, -39, 100, 56): the
+    same boxes around the 1-based window (1, 1, 16, 16); the Python code, which trained the
+    released models, uses the 0-based one, and so do we.)
     """
-    base = np.array([0, 0, base_size - 1, base_size - 1], np.float64) + first_pixel
+    base = np.array([0, 0, base_size - 1, base_size - 1], np.float64)
     w, h, x_ctr, y_ctr = _whctrs(base)
     size = w * h
     ws = np.round(np.sqrt(size / np.asarray(ratios, np.float64)))

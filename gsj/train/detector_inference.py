@@ -17,8 +17,7 @@ from gsj.models import anchors as an
 
 def anchor_set(cfg) -> np.ndarray:
     """The reference rectangles at one location (n, 4), py-faster-rcnn's Python recipe (0-based)."""
-    return an.generate_anchors(int(cfg.anchors.base_size), tuple(cfg.anchors.ratios), tuple(cfg.anchors.scales),
-                               first_pixel=0)
+    return an.generate_anchors(int(cfg.anchors.base_size), tuple(cfg.anchors.ratios), tuple(cfg.anchors.scales))
 
 
 def all_anchors(cfg, image_size: int) -> np.ndarray:

@@ -80,7 +80,7 @@ def detector_fps(batch: int, size: int, width: float, repeats: int, mm: int) -> 
     from gsj import configlib
     from gsj.models.zf import forward_flops
     from gsj.train.detector import init_state
-    from gsj.train.detector_inference import Detector, anchor_set, in_channels, make_model
+    from gsj.train.detector import Detector, anchor_set, in_channels, make_model
     cfg = configlib.load_config(str(Path(__file__).resolve().parents[1] / "configs" / "detector.py") + ":1s3r")
     cfg.model.width = width
     det = Detector(cfg, init_state(cfg, make_model(cfg), size)["params"], size)

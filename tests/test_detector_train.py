@@ -8,7 +8,7 @@ import pytest
 
 from gsj.cli import main
 from gsj.configlib import apply_overrides, load_config
-from gsj.train import detector_inference as di
+from gsj.train import detector as td
 from gsj.train.detector import train_detector
 from gsj.train.metrics import read_metrics
 
@@ -37,7 +37,7 @@ def test_detector_overfits_few_images_top1_100(tmp_path):
     assert rows[-2]["loss"] < 0.5 * rows[0]["loss"]
     # A different image (the box elsewhere) is not matched by the overfitted top-1 box by chance.
     wrong = dict(data, boxes=data["boxes"][::-1].copy())
-    best = di.best_iou(s["top_boxes"], wrong["boxes"], wrong["num_boxes"])
+    best = td.best_iou(s["top_boxes"], wrong["boxes"], wrong["num_boxes"])
     assert best[:, 0].min() < 0.25
 
 

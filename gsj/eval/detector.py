@@ -36,7 +36,7 @@ from gsj import atomic
 from gsj.errors import require
 from gsj.rects.augment import crop_matrix, transform_rects
 from gsj.rects.iou import boxes_to_rects, rectangle_metric, rotated_iou_matrix
-from gsj.train.detector_inference import Detector, best_iou, load_detector, load_detector_split, top_n_accuracy
+from gsj.train.detector import Detector, best_iou, load_detector, load_detector_split, top_n_accuracy
 
 EVAL_KEYS = {
     "setting": "anchor setting of this workdir, e.g. '1 scale x 3 ratios'",

@@ -126,16 +126,87 @@ def test_rotated_evaluation_round_trip():
     np.testing.assert_allclose(rect_metric_top_n(pred, np.zeros((2, 2)), gts, 2), [0.5, 1.0])
 
 
-def test_hog_orientation_bins():
-    step_x = np.zeros((16, 16), np.uint8)
-    step_x[:, 8:] = 200                                    # vertical edge: gradient along x, angle 0
-    h = hs.hog_cells(step_x)
-    total = h.sum(axis=(0, 1))
-    # Angle 0 sits halfway between the bin centres 170 and 10 degrees: half the votes each.
-    assert total[0] == pytest.approx(total[8]) and total[0] > 0 and total[1:8].sum() == 0
-    h2 = hs.hog_cells(step_x.T).sum(axis=(0, 1))           # horizontal edge: 90 degrees = bin 4's centre
-    assert h2[4] > 0 and h2.sum() == pytest.approx(h2[4])
-    assert h2[4] == pytest.approx(2 * total[0])            # same magnitudes, one bin instead of two halves
-    d, xy = hs.window_descriptors(np.zeros((48, 80, 3), np.uint8))
+def _hog_reference(img, win, *, sigma: float, gamma: bool):
+    """OpenCV's HOG descriptor of one window, from its documented algorithm (hog.cpp), in NumPy.
+
+    img (H, W) or (H, W, 3) uint8 = the window. Gradients [-1, 0, 1] with BORDER_REFLECT_101,
+    the channel of largest squared magnitude; optional sqrt gamma; unsigned angle in 9 bins,
+    bin = floor(9 a / pi - 0.5) mod 9 and the next one, split linearly; per 16 x 16 block, pixel
+    (i, j) votes into cell c with weight prod over axes of max(0, 1 - |(j + 0.5) / 8 - 0.5 - c|),
+    times exp(-((i - 8)^2 + (j - 8)^2) / (2 sigma^2)); L2-Hys: h / (|h| + 0.1 * 36), min 0.2,
+    then h / (|h| + 1e-3). Blocks in the window and the 2 x 2 cells in a block are x-major.
+    """
+    im = np.asarray(img, np.float64)
+    im = np.sqrt(im) if gamma else im
+    im = im[..., None] if im.ndim == 2 else im
+    p = np.pad(im, ((1, 1), (1, 1), (0, 0)), mode="reflect")       # numpy 'reflect' = OpenCV REFLECT_101
+    gx = p[1:-1, 2:] - p[1:-1, :-2]
+    gy = p[2:, 1:-1] - p[:-2, 1:-1]
+    best = np.argmax((gx ** 2 + gy ** 2)[..., ::-1], axis=-1)       # ties: the last channel wins (hog.cpp)
+    best = (im.shape[-1] - 1 - best)[..., None]
+    gx = np.take_along_axis(gx, best, -1)[..., 0]
+    gy = np.take_along_axis(gy, best, -1)[..., 0]
+    mag = np.hypot(gx, gy)
+    a = np.mod(np.arctan2(gy, gx), 2 * np.pi) * 9 / np.pi - 0.5
+    lo = np.floor(a)
+    frac = a - lo
+    lo = lo.astype(int) % 9
+    votes = np.zeros(mag.shape + (9,))
+    np.put_along_axis(votes, lo[..., None], (mag * (1 - frac))[..., None], -1)
+    up = np.zeros_like(votes)
+    np.put_along_axis(up, ((lo + 1) % 9)[..., None], (mag * frac)[..., None], -1)
+    votes += up
+    k = np.arange(16)
+    tent = np.maximum(1 - np.abs((k[:, None] + 0.5) / 8 - 0.5 - np.arange(2)[None]), 0)   # (pixel, cell)
+    gauss = np.exp(-((k[:, None] - 8.0) ** 2 + (k[None] - 8.0) ** 2) / (2 * sigma ** 2))
+    out = []
+    for bx in range(0, win[0] - 16 + 1, 8):
+        for by in range(0, win[1] - 16 + 1, 8):
+            v = votes[by:by + 16, bx:bx + 16] * gauss[..., None]
+            h = np.einsum("ijb,jx,iy->xyb", v, tent, tent).ravel()  # (cell x, cell y, bin)
+            h = np.minimum(h / (np.sqrt((h ** 2).sum()) + 3.6), 0.2)
+            out.append(h / (np.sqrt((h ** 2).sum()) + 1e-3))
+    return np.concatenate(out)
+
+
+def test_hog_constant_image_gives_a_zero_descriptor():
+    d, xy = hs.window_descriptors(np.full((48, 80, 3), 77, np.uint8))
     assert d.shape == (3 * 3, 7 * 3 * 36)                 # (80-64)/8+1 x (48-32)/8+1 windows, 7x3 blocks
-    np.testing.assert_array_equal(xy[:3], [[0, 0], [8, 0], [16, 0]])
+    np.testing.assert_array_equal(xy[:4], [[0, 0], [8, 0], [16, 0], [0, 8]])   # row-major windows
+    assert not d.any()
+
+
+def test_hog_step_edges_fill_the_bins_of_their_angle_in_the_blocks_they_cross():
+    img = np.zeros((32, 64), np.uint8)
+    img[:, 32:] = 200                         # vertical edge: gradient along +x at columns 31 and 32
+    d = hs.patch_descriptor(img).reshape(7, 3, 2, 2, 9)      # (block x, block y, cell x, cell y, bin)
+    # Angle 0 lies halfway between the bin centres 170 and 10 degrees: two equal halves, nothing else.
+    assert not d[..., 1:8].any()
+    np.testing.assert_allclose(d[..., 0], d[..., 8], rtol=1e-5)
+    # Blocks start every 8 px: only those at x = 16 (ends at 31), 24 and 32 (starts at 32) see the
+    # edge; of block 16 only its right cell (the spatial tent reaches 8 px from a cell's centre),
+    # of block 32 only its left cell.
+    seen = d.sum(axis=(1, 3, 4)) > 0                          # (block x, cell x)
+    assert seen.tolist() == [[False, False], [False, False], [False, True], [True, True],
+                             [True, False], [False, False], [False, False]]
+    horizontal = np.zeros((32, 64), np.uint8)
+    horizontal[16:] = 200                     # horizontal edge: 90 degrees, bin 4's centre
+    h = hs.patch_descriptor(horizontal).reshape(7, 3, 2, 2, 9)
+    assert np.abs(np.delete(h, 4, axis=-1)).max() < 1e-6
+    seen = h[..., 4].sum(axis=(0, 2)) > 0                     # (block y, cell y): rows 15 and 16
+    assert seen.tolist() == [[False, True], [True, True], [True, False]]
+
+
+def test_hog_equals_opencvs_documented_algorithm():
+    import cv2
+    rng = np.random.default_rng(3)
+    # Gaussian-free (sigma 1e6: every block weight 1.0), no gamma, one 16 x 16 block of 2 x 2
+    # cells, grey: known values from the algorithm alone.
+    grey = rng.integers(0, 256, (16, 16), dtype=np.uint8)
+    plain = cv2.HOGDescriptor((16, 16), (16, 16), (8, 8), (8, 8), 9, 1, 1e6, cv2.HOGDescriptor_L2Hys, 0.2, False)
+    np.testing.assert_allclose(plain.compute(grey).ravel(), _hog_reference(grey, (16, 16), sigma=1e6, gamma=False),
+                               atol=2e-4)
+    # The baseline's own descriptor: Gaussian sigma 4, sqrt gamma, colour, the 64 x 32 window.
+    rgb = rng.integers(0, 256, (32, 64, 3), dtype=np.uint8)
+    np.testing.assert_allclose(hs.patch_descriptor(rgb), _hog_reference(rgb, hs.WIN, sigma=4.0, gamma=True),
+                               atol=2e-4)

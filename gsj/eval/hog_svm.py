@@ -1,12 +1,12 @@
 """The seed's baseline: HOG features + a linear SVM (scikit-learn), sliding window.
 
-HOG: the OpenCV installed here (5.x) no longer ships ``cv2.HOGDescriptor`` (moved to
-opencv_contrib), so it is computed in NumPy with OpenCV's default layout (Dalal & Triggs):
-centred [-1, 0, 1] gradients (the colour channel of largest magnitude), 9 unsigned orientation
-bins over 0-180 degrees with linear vote splitting, 8x8-pixel cells, 2x2-cell blocks at a
-one-cell stride, L2-Hys normalisation (clip 0.2). (No Gaussian block weighting nor spatial
-interpolation.) Dense: the cells and blocks of a whole image are computed once and every
-window's descriptor is a view of its blocks.
+HOG is OpenCV's ``cv2.HOGDescriptor`` (opencv-contrib) with the Dalal & Triggs settings of its
+default descriptor: centred [-1, 0, 1] gradients (the colour channel of largest magnitude, image
+borders reflected), square-root gamma, 9 unsigned orientation bins over 0-180 degrees (centres
+10, 30, ..., 170) with linear vote splitting, 8x8-pixel cells with bilinear spatial
+interpolation, 16x16-pixel blocks at an 8-pixel stride with a Gaussian block window (sigma 4),
+L2-Hys normalisation (clip 0.2). One pass per image computes every window's descriptor at an
+8-pixel stride (OpenCV caches the blocks shared by overlapping windows).
 
 Training: every ground-truth box of the training crops is a positive window, resized to the
 HOG window (64 x 32: the shape of a grasp rectangle); random boxes of the same sizes with
@@ -25,62 +25,50 @@ import numpy as np
 
 from gsj.train.detector import nms_top
 
-WIN = (64, 32)   # (width, height) of the HOG window, pixels
+WIN = (64, 32)     # (width, height) of the HOG window, pixels
 CELL = 8
+BLOCK = 16
+STRIDE = 8         # block stride and window stride, pixels
 NBINS = 9
 
 
-def hog_cells(img: np.ndarray, cell: int = CELL, nbins: int = NBINS) -> np.ndarray:
-    """Cell orientation histograms (H // cell, W // cell, nbins) of an (H, W[, 3]) image."""
-    im = np.asarray(img, np.float32)
-    if im.ndim == 2:
-        im = im[..., None]
-    gx = np.zeros_like(im)
-    gy = np.zeros_like(im)
-    gx[:, 1:-1] = im[:, 2:] - im[:, :-2]
-    gy[1:-1] = im[2:] - im[:-2]
-    mag = np.hypot(gx, gy)
-    best = mag.argmax(axis=-1)[..., None]
-    mag = np.take_along_axis(mag, best, -1)[..., 0]
-    ang = np.mod(np.arctan2(np.take_along_axis(gy, best, -1)[..., 0], np.take_along_axis(gx, best, -1)[..., 0]), np.pi)
-    pos = ang / (np.pi / nbins) - 0.5
-    lo = np.floor(pos)
-    frac = pos - lo
-    lo = lo.astype(np.int64) % nbins
-    hi = (lo + 1) % nbins
-    h, w = (im.shape[0] // cell) * cell, (im.shape[1] // cell) * cell
-    votes = np.zeros((im.shape[0], im.shape[1], nbins), np.float32)
-    np.put_along_axis(votes, lo[..., None], (mag * (1 - frac))[..., None], -1)
-    hi_votes = np.zeros_like(votes)
-    np.put_along_axis(hi_votes, hi[..., None], (mag * frac)[..., None], -1)
-    votes = (votes + hi_votes)[:h, :w]
-    return votes.reshape(h // cell, cell, w // cell, cell, nbins).sum(axis=(1, 3))
+def hog_descriptor(win=WIN, *, win_sigma: float = -1.0, gamma_correction: bool = True) -> cv2.HOGDescriptor:
+    """OpenCV's HOG for a ``win`` (w, h) window; ``win_sigma`` -1 = OpenCV's (block w + h) / 8."""
+    return cv2.HOGDescriptor(tuple(int(v) for v in win), (BLOCK, BLOCK), (STRIDE, STRIDE), (CELL, CELL), NBINS,
+                             1, float(win_sigma), cv2.HOGDescriptor_L2Hys, 0.2, bool(gamma_correction))
 
 
-def hog_blocks(cells: np.ndarray, eps: float = 1e-3) -> np.ndarray:
-    """2x2-cell blocks at one-cell stride, L2-Hys normalised: (Hc, Wc, n) -> (Hc-1, Wc-1, 4n)."""
-    b = np.concatenate([cells[:-1, :-1], cells[1:, :-1], cells[:-1, 1:], cells[1:, 1:]], axis=-1)
-    b = b / np.sqrt((b * b).sum(-1, keepdims=True) + eps ** 2)
-    b = np.minimum(b, 0.2)
-    return b / np.sqrt((b * b).sum(-1, keepdims=True) + eps ** 2)
+_HOG = hog_descriptor()
 
 
-def window_descriptors(img: np.ndarray, win=WIN):
-    """Every window of ``win`` (w, h) at a one-cell stride: (descriptors (M, D), top-left (M, 2) x, y px)."""
-    blocks = hog_blocks(hog_cells(img))
-    bw, bh = win[0] // CELL - 1, win[1] // CELL - 1
-    if blocks.shape[0] < bh or blocks.shape[1] < bw:
-        return np.zeros((0, bw * bh * blocks.shape[-1]), np.float32), np.zeros((0, 2))
-    v = np.lib.stride_tricks.sliding_window_view(blocks, (bh, bw), axis=(0, 1))   # (ny, nx, F, bh, bw)
-    ny, nx = v.shape[:2]
-    d = v.transpose(0, 1, 3, 4, 2).reshape(ny * nx, -1)
-    gy, gx = np.meshgrid(np.arange(ny) * CELL, np.arange(nx) * CELL, indexing="ij")
-    return d, np.stack([gx.ravel(), gy.ravel()], 1).astype(np.float64)
+def _image(img: np.ndarray) -> np.ndarray:
+    im = np.ascontiguousarray(img)
+    if im.dtype != np.uint8 or not (im.ndim == 2 or (im.ndim == 3 and im.shape[2] in (1, 3))):
+        raise ValueError(f"HOG needs an (H, W) or (H, W, 3) uint8 image, got {im.dtype} {im.shape}")
+    return im[..., 0] if im.ndim == 3 and im.shape[2] == 1 else im
+
+
+def window_descriptors(img: np.ndarray, hog: cv2.HOGDescriptor = _HOG):
+    """Every window of ``hog`` at an 8-pixel stride of an (H, W[, 3]) uint8 image.
+
+    Returns (descriptors (M, D) float32, top-left corners (M, 2) (x, y) pixels), windows in
+    row-major order; D = 756 for the 64 x 32 window (21 blocks x 4 cells x 9 bins).
+    """
+    im = _image(img)
+    ww, wh = hog.winSize
+    d = hog.getDescriptorSize()
+    h, w = im.shape[:2]
+    if h < wh or w < ww:
+        return np.zeros((0, d), np.float32), np.zeros((0, 2))
+    desc = hog.compute(im, (STRIDE, STRIDE), (0, 0)).reshape(-1, d)
+    ny, nx = (h - wh) // STRIDE + 1, (w - ww) // STRIDE + 1
+    gy, gx = np.meshgrid(np.arange(ny) * STRIDE, np.arange(nx) * STRIDE, indexing="ij")
+    return desc, np.stack([gx.ravel(), gy.ravel()], 1).astype(np.float64)
 
 
 def patch_descriptor(patch: np.ndarray) -> np.ndarray:
     """The descriptor (D,) of one patch resized to the HOG window."""
-    return window_descriptors(cv2.resize(patch, WIN, interpolation=cv2.INTER_AREA))[0][0]
+    return _HOG.compute(_image(cv2.resize(np.ascontiguousarray(patch), WIN, interpolation=cv2.INTER_AREA))).ravel()
 
 
 def window_sizes(boxes: np.ndarray, num_boxes: np.ndarray, quantiles=(0.25, 0.5, 0.75)) -> np.ndarray:

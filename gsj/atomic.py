@@ -56,11 +56,17 @@ def _remove(p: Path) -> None:
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Writes ``data`` to ``path`` atomically (fsync before rename)."""
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+    try:
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+    except OSError as e:
+        if e.filename is not None:
+            raise
+        # write/flush/close errors (a full disk) carry no path: name the file being written
+        raise OSError(e.errno, e.strerror, str(path)) from e
 
 
 def write_text(path: str | os.PathLike, text: str) -> None:

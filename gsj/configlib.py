@@ -142,3 +142,63 @@ def config_to_json(cfg: ml_collections.ConfigDict) -> str:
 
 def config_from_json(text: str) -> ml_collections.ConfigDict:
     return ml_collections.ConfigDict(json.loads(text))
+
+
+# --------------------------------------------------------------------------- numeric settings
+
+_RULES = {
+    "int>0": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v > 0, "a positive integer"),
+    "int>=0": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0, "an integer >= 0"),
+    ">0": (lambda v: _finite(v) and v > 0, "a positive finite number"),
+    ">=0": (lambda v: _finite(v) and v >= 0, "a finite number >= 0"),
+    "(0,1]": (lambda v: _finite(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "[0,1)": (lambda v: _finite(v) and 0 <= v < 1, "a number in [0, 1)"),
+    "[0,1]": (lambda v: _finite(v) and 0 <= v <= 1, "a number in [0, 1]"),
+}
+
+
+def _finite(v) -> bool:
+    import math
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_settings(cfg, rules: dict[str, str], source: str = "config") -> None:
+    """Raises GsjError naming the first key whose value breaks its rule.
+
+    rules: dotted key -> one of ``_RULES`` ("int>0", ">0", ">=0", "(0,1]", "[0,1)", "[0,1]",
+    "int>=0"); a key the config does not have is skipped. Every element of a
+    tuple/list value must satisfy the rule.
+    """
+    for key, rule in rules.items():
+        node = cfg
+        for part in key.split("."):
+            node = node.get(part) if hasattr(node, "get") else None
+            if node is None:
+                break
+        if node is None:
+            continue
+        ok, want = _RULES[rule]
+        values = node if isinstance(node, (tuple, list)) else (node,)
+        bad = [v for v in values if not ok(v)]
+        if bad:
+            raise GsjError(f"--config.{key}={node!r} in {source}: must be {want}")
+
+
+SUPERVISOR_RULES = {
+    "batch_size": "int>0", "num_epochs": "int>0", "log_every_steps": "int>0",
+    "checkpoint_every_steps": "int>=0", "keep_checkpoints": "int>0", "eval_every_epochs": "int>0",
+    "data.num_points": "int>0", "data.crop_size": "int>0", "data.synthetic_train": "int>0",
+    "data.synthetic_test": "int>0", "data.synthetic_positive_fraction": "[0,1]",
+    "model.width": ">0", "model.dropout": "[0,1)", "optim.lr": ">0", "optim.decay_epochs": ">=0",
+    "optim.decay_factor": "(0,1]", "optim.b1": "[0,1)", "optim.b2": "[0,1)", "optim.eps": ">0",
+    "optim.grad_clip_norm": ">=0",
+}
+DETECTOR_RULES = {
+    "batch_size": "int>0", "num_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
+    "keep_checkpoints": "int>0", "data.image_size": "int>=0", "data.max_boxes": "int>0", "model.width": ">0",
+    "model.head_channels": "int>0", "targets.per_image": "int>0", "targets.positive_fraction": "(0,1]",
+    "loss.sigma": ">0", "loss.box_weight": ">=0", "optim.lr": ">0", "optim.momentum": "[0,1)",
+    "optim.weight_decay": ">=0", "optim.decay_every": "int>0", "optim.decay_factor": "(0,1]",
+    "eval.batch_size": "int>0", "eval.max_top_n": "int>0", "eval.pre_nms_top": "int>0", "eval.angles": "int>0",
+    "eval.fps_batches": "int>0",
+}

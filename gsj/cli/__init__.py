@@ -12,11 +12,12 @@ import importlib
 import importlib.util
 import sys
 
-from gsj.errors import GsjError
+from gsj.errors import GsjError, failure_message
 
 # name -> (module, one-line help). A module that does not exist yet is left out of --help.
 COMMANDS = {
     "world": ("gsj.cli.world", "generate a synthetic dataset in the GraspNet-1Billion layout"),
+    "world-labels": ("gsj.cli.world_labels", "dense grasp labels and collision labels of a generated world"),
     "estimate": ("gsj.cli.estimate", "run one grasp estimator on one view"),
     "evaluate-grasps": ("gsj.cli.evaluate_grasps", "ground truth for a saved grasp array on a view"),
     "prep": ("gsj.cli.prep", "estimate, evaluate, crop and write the overconfidence records"),
@@ -67,10 +68,17 @@ def _parse_absl_flags():
         flags.FLAGS(["gsj"], known_only=True)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors (a bad flag value) raised as one GsjError line, not usage + exit."""
+
+    def error(self, message):
+        raise GsjError(f"{message} (see {self.prog} --help)")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     available = _available()
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="gsj", description="grasp supervision in JAX: overconfidence supervisor and rectangle detector")
     from gsj import __version__
 
@@ -83,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
             module = importlib.import_module(module_name)
             module.add_arguments(p)
             p.set_defaults(_run=module.run)
+    args = None
     try:
         rest, overrides = _split_config_overrides(argv)
         args = parser.parse_args(rest)
@@ -94,12 +103,25 @@ def main(argv: list[str] | None = None) -> int:
             raise GsjError(f"'gsj {args.command}' takes no --config.* overrides")
         _parse_absl_flags()
         return int(args._run(args) or 0)
-    except GsjError as e:
-        print(f"gsj {chosen or ''}: error: {e}".replace("  ", " "), file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"gsj {chosen or ''}: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:  # the one error boundary: expected failures -> one line, exit 2
+        message = failure_message(e, _outputs(args))
+        if message is None:
+            raise  # a bug: keep the traceback
+        line = " ".join(f"gsj {chosen or ''}: error: {message}".split())
+        print(line, file=sys.stderr)
+        return 2
+
+
+def _outputs(args) -> tuple[str, ...]:
+    """The output paths a command was given (named when an OSError carries no path)."""
+    if args is None:
+        return ()
+    return tuple(f"{flag} {getattr(args, dest)}" for dest, flag in
+                 (("out", "--out"), ("workdir", "--workdir"), ("plot", "--plot"))
+                 if getattr(args, dest, None))
 
 
 if __name__ == "__main__":

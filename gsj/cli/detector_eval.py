@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from gsj.cli.common import nonnegative_int
+
 
 def add_arguments(parser):
     parser.add_argument("--workdir", required=True, help="a 'gsj detector-train' workdir; writes WORKDIR/eval/")
@@ -14,7 +16,7 @@ def add_arguments(parser):
     parser.add_argument("--no-fps", action="store_true", help="skip the FPS measurement")
     parser.add_argument("--fps-batches", default=None,
                         help="batch sizes timed for FPS, comma-separated (default: the run's eval.fps_batches)")
-    parser.add_argument("--max-images", type=int, default=0, help="evaluate only the first N images (0: all)")
+    parser.add_argument("--max-images", type=nonnegative_int, default=0, help="evaluate only the first N images (0: all)")
 
 
 def run(args) -> int:

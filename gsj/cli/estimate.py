@@ -27,6 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import time
+    from pathlib import Path
 
     import numpy as np
 
@@ -37,6 +38,9 @@ def run(args: argparse.Namespace) -> int:
 
     if not str(args.out).endswith(".npy"):
         raise GsjError(f"--out {args.out}: the grasp array is written as .npy; give a path ending in .npy")
+    for flag, path in (("--out", args.out), ("--plot", args.plot)):
+        if path and Path(path).is_dir():
+            raise GsjError(f"{flag} {path} is an existing directory; give a file path")
     if args.plot and not str(args.plot).endswith(".png"):
         raise GsjError(f"--plot {args.plot}: the plot is a PNG; give a path ending in .png")
     cfg = config_from_args(args)

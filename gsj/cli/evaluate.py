@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import argparse
 
+from gsj.cli.common import positive_int
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", required=True, help="training workdir (config.json, checkpoints/)")
     parser.add_argument("--split", default=None,
                         help="split(s) to predict, comma-separated (default: val,test; val only if the records have it)")
     parser.add_argument("--checkpoint", type=int, default=None, help="checkpoint step (default: the latest)")
-    parser.add_argument("--batch-size", type=int, default=None, help="batch size (default: the training config's)")
+    parser.add_argument("--batch-size", type=positive_int, default=None,
+                        help="batch size (default: the training config's)")
     parser.add_argument("--records-dir", default=None,
                         help="records directory (default: data.records_dir of DIR/config.json)")
     parser.add_argument("--out", default=None, help="output .npz (default DIR/predictions/<split>.npz; one split only)")

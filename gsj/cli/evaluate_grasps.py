@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     import numpy as np
 
     from gsj import atomic, configlib
@@ -52,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = resolve_config(cfg)
     if not str(args.out).endswith(".npz"):
         raise GsjError(f"--out {args.out}: give a file name ending in .npz")
+    if Path(args.out).is_dir():
+        raise GsjError(f"--out {args.out} is an existing directory; give a file path ending in .npz")
     grasps = load_grasps(args.grasps, max_width=cfg.gripper.max_width)
     if grasps.shape[0] == 0:
         raise GsjError(f"grasp file {args.grasps!r} holds 0 grasps; nothing to evaluate")

@@ -27,14 +27,14 @@ def run(args: argparse.Namespace) -> int:
     split = args.split or cfg.split
     workdir = Path(args.workdir)
     path = Path(args.predictions) if args.predictions else workdir / "predictions" / f"{split}.npz"
-    preds = predict.load_predictions(path)
+    preds = _nonempty(predict.load_predictions(path), path)
     out = Path(args.out) if args.out else workdir / "sweep"
     choose = cfg.get("choose_split", "val")
     vpath = Path(args.val_predictions) if args.val_predictions else workdir / "predictions" / f"{choose}.npz"
     require(choose != split, f"--config.choose_split={choose!r} is the reported split: tau_p must be chosen on "
             "validation predictions, not on the split it is reported on")
     if vpath.is_file():
-        choose_preds = predict.load_predictions(vpath)
+        choose_preds = _nonempty(predict.load_predictions(vpath), vpath)
         require(str(choose_preds["camera"]) == str(preds["camera"]),
                 f"{vpath} is for camera {str(choose_preds['camera'])!r}, {path} for {str(preds['camera'])!r}")
     else:
@@ -107,3 +107,12 @@ def _other_splits(workdir: Path, split: str) -> dict:
     except (GsjError, OSError, ValueError, KeyError) as e:
         print(f"note: Table I shows the {split} split only ({e})")
         return {}
+
+
+def _nonempty(preds: dict, path: Path) -> dict:
+    """preds, refused when it holds no grasp (every table would be n/a)."""
+    from gsj.errors import require
+    require(preds["p_overconfident"].shape[0] > 0,
+            f"predictions file {path} holds 0 predictions: nothing to sweep (is the split empty? "
+            "re-run gsj eval on a split that has records)")
+    return preds

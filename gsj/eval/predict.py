@@ -10,6 +10,7 @@ Written with ``np.savez_compressed`` (never pickle).
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -78,7 +79,7 @@ def load_predictions(path) -> dict:
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (ValueError, OSError, EOFError) as e:
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
         raise GsjError(f"predictions file {path} is not a readable .npz ({type(e).__name__}: {e}); "
                        f"re-run gsj eval") from e
     return validate_predictions(data, source=str(path))

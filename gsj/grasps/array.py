@@ -12,6 +12,7 @@ rectangle's height (jaw size) in pixels.
 from __future__ import annotations
 
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -156,8 +157,8 @@ def load_grasps(path: str | os.PathLike, *, max_width: float | None = 0.1) -> np
         raise GsjError(f"grasp file {str(p)!r} does not exist")
     try:
         a = np.load(p, allow_pickle=False)
-    except (ValueError, OSError) as e:
-        raise GsjError(f"grasp file {str(p)!r} is not a plain .npy array ({e})") from e
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise GsjError(f"grasp file {str(p)!r} is not a plain .npy array ({type(e).__name__}: {e})") from e
     if isinstance(a, np.lib.npyio.NpzFile):
         raise GsjError(f"grasp file {str(p)!r} is an .npz archive; give the (N, 17) .npy array")
     return validate_grasps(a, source=str(p), max_width=max_width)

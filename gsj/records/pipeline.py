@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from gsj import atomic
-from gsj.errors import GsjError
+from gsj.errors import GsjError, failure_message
 from gsj.records import crops, schema, synthetic
 
 CAMERAS = ("kinect", "realsense")
@@ -146,7 +146,18 @@ def skip_counts(res: dict) -> dict:
 
 
 def view_examples(cfg_json: str, out_dir: str, fingerprint: str, scene_view):
-    """All (key, example) records of one view (a Beam FlatMap function)."""
+    """All (key, example) records of one view (a Beam FlatMap function).
+
+    A full disk or a memory error becomes a GsjError here, in the worker: Beam hands other
+    exceptions to the caller as a RuntimeError holding only their text.
+    """
+    try:
+        yield from _view_examples(cfg_json, out_dir, fingerprint, scene_view)
+    except (OSError, MemoryError) as e:
+        raise GsjError(failure_message(e, (f"--out {out_dir}",))) from e
+
+
+def _view_examples(cfg_json: str, out_dir: str, fingerprint: str, scene_view):
     cfg = json.loads(cfg_json)
     scene, view = (int(x) for x in scene_view)
     res, ctx, _ = view_results(cfg, out_dir, scene, view, fingerprint)

@@ -226,8 +226,9 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
     # exception itself carries the message, so Beam's own log stays quiet.
     beam_logger.setLevel(logging.CRITICAL)
     try:
+        options = _beam_options(cfg, list(beam_options))
         builder.download_and_prepare(download_config=tfds.download.DownloadConfig(
-            beam_options=_beam_options(cfg, list(beam_options))))
+            beam_options=options, beam_runner=builder_lib.local_runner(options)))
     except Exception as e:
         # Beam re-raises worker errors (in-process: the same type, message extended with
         # "[while running ...]"; multi-processing: a RuntimeError holding the remote traceback).
@@ -236,6 +237,11 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
             if not isinstance(e, GsjError):
                 text = text.split("GsjError:", 1)[-1].strip().splitlines()[0]
             raise GsjError(text.split(" [while running", 1)[0].strip()) from e
+        # A worker's OSError outside view_examples (TFDS writing a shard) arrives as text only.
+        from gsj.errors import os_error_in_text, os_error_message
+        os_error = os_error_in_text(text)
+        if os_error is not None:
+            raise GsjError(os_error_message(os_error, (f"--out {out}",))) from e
         raise
     finally:
         beam_logger.setLevel(level)

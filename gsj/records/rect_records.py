@@ -55,14 +55,21 @@ def write_rect_records(records_dir, split: str, records) -> int:
     from array_record.python.array_record_module import ArrayRecordWriter
     path = record_path(records_dir, split)
     path.parent.mkdir(parents=True, exist_ok=True)
-    writer = ArrayRecordWriter(str(path), "group_size:1")
     n = 0
     try:
-        for rec in records:
-            writer.write(rec)
-            n += 1
-    finally:
-        writer.close()
+        writer = ArrayRecordWriter(str(path), "group_size:1")
+        try:
+            for rec in records:
+                writer.write(rec)
+                n += 1
+        finally:
+            writer.close()
+    except RuntimeError as e:  # ArrayRecord reports a failed write() as RuntimeError text
+        from gsj.errors import os_error_in_text
+        os_error = os_error_in_text(str(e), path)
+        if os_error is None:
+            raise
+        raise os_error from e
     return n
 
 

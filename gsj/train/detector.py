@@ -405,6 +405,8 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
     train_data / eval_data: loaded splits (as ``load_detector_split``) instead of the records.
     """
     workdir = Path(workdir)
+    from gsj.configlib import DETECTOR_RULES, check_settings
+    check_settings(cfg, DETECTOR_RULES, "the detector config")  # before anything is written
     in_channels(cfg)
     make_optimizer(cfg)          # bad input fails before anything is written
     train = train_data if train_data is not None else load_detector_split(cfg, cfg.data.train_split)

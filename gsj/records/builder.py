@@ -6,6 +6,13 @@ builder runs on the local DirectRunner (multi-processing) or any Beam runner. On
 config per (camera, estimator); its version carries the schema version (major). Records are
 keyed by (scene, view, grasp) and written unshuffled, i.e. sorted by key. No TensorFlow needed.
 
+Shard bytes are a function of the records alone (the same in every process): TFDS serialises
+each record as a ``tf.train.Example`` whose features are a protobuf map, and protobuf writes a
+map in its hash-table order unless asked for ``deterministic=True``; the upb backend seeds that
+hash from a memory address, so the order (and the shard bytes) changed from process to process.
+``DeterministicExampleWriter`` (TFDS's hook for custom writers) re-serialises each record with
+sorted map keys before it reaches the ArrayRecord file.
+
 Layout under ``<out>/tfds``: ``gsj_overconfidence/<camera>_<estimator>/<version>/`` holding
 ``gsj_overconfidence-<split>.array_record-<i>-of-<n>``, ``dataset_info.json``, ``features.json``.
 """
@@ -16,6 +23,8 @@ import functools
 import json
 
 import tensorflow_datasets as tfds
+from tensorflow_datasets.core import writer as tfds_writer
+from tensorflow_datasets.proto import tf_example_pb2
 
 from gsj.records import pipeline, schema
 
@@ -47,6 +56,30 @@ def make_config(cfg: dict, out_dir, fingerprint: str, splits) -> OverconfidenceC
         splits=splits)
 
 
+def canonical_example_bytes(serialized: bytes) -> bytes:
+    """A serialised ``tf.train.Example`` with its feature map in sorted key order (same record, same bytes)."""
+    return tf_example_pb2.Example.FromString(serialized).SerializeToString(deterministic=True)
+
+
+class DeterministicExampleWriter(tfds_writer.ExampleWriter):
+    """TFDS's example writer, with every record re-serialised by ``canonical_example_bytes``."""
+
+    def write(self, path, examples):
+        return super().write(path, ((key, canonical_example_bytes(ex)) for key, ex in examples))
+
+
+class _LocalDatasetInfo(tfds.core.DatasetInfo):
+    """DatasetInfo of a dataset that is never on TFDS's GCS bucket.
+
+    TFDS's ``initialize_from_bucket`` (called for every builder without a dataset_info.json yet)
+    makes a ``tmp*tfds`` directory in TMPDIR and, with GCS disabled, returns without removing it:
+    one leftover per prep.
+    """
+
+    def initialize_from_bucket(self) -> None:
+        pass
+
+
 class OverconfidenceBuilder(tfds.core.GeneratorBasedBuilder):
     """Overconfidence supervisor records (one per estimated grasp after NMS)."""
 
@@ -70,9 +103,12 @@ class OverconfidenceBuilder(tfds.core.GeneratorBasedBuilder):
     def _log_download_done(self) -> None:
         pass
 
+    def _example_writer(self) -> tfds_writer.ExampleWriter:
+        return DeterministicExampleWriter(file_format=self.info.file_format)
+
     def _info(self) -> tfds.core.DatasetInfo:
         cfg = json.loads(self.builder_config.prep_json)
-        return tfds.core.DatasetInfo(
+        return _LocalDatasetInfo(
             builder=self,
             description=("Estimated grasps with ground truth (collision, empty, min friction) and crops "
                          "of the observed depth: points in the grasp frame and an S x S depth crop."),
@@ -91,3 +127,34 @@ class OverconfidenceBuilder(tfds.core.GeneratorBasedBuilder):
         bc = self.builder_config
         fn = functools.partial(pipeline.view_examples, bc.prep_json, bc.out_dir, bc.fingerprint)
         return beam.Create([list(v) for v in views]) | beam.Reshuffle() | beam.FlatMap(fn)
+
+
+def local_runner(options):
+    """The runner for ``--runner=DirectRunner`` (the default): ``FnApiDirectRunner``; None for any other runner."""
+    from apache_beam.options.pipeline_options import StandardOptions
+    runner = options.view_as(StandardOptions).runner
+    return FnApiDirectRunner() if runner in (None, "DirectRunner", "SwitchingDirectRunner") else None
+
+
+def _runner_base():
+    from apache_beam.runners.runner import PipelineRunner
+    return PipelineRunner
+
+
+class FnApiDirectRunner(_runner_base()):
+    """Beam's DirectRunner for a batch pipeline, without its Prism detour.
+
+    Beam's ``DirectRunner`` first tries the Prism runner, which downloads a binary from GitHub
+    (a download at run time; offline it fails and leaves ``beam-temp*`` / ``tmp*`` directories in
+    TMPDIR), then falls back to the FnApiRunner. This runs the FnApiRunner the way the
+    DirectRunner does (pipeline options handed to the workers: direct_running_mode,
+    direct_num_workers, the harness log level).
+    """
+
+    def run_pipeline(self, pipeline, options):
+        from apache_beam.portability.api import beam_provision_api_pb2
+        from apache_beam.runners.portability.fn_api_runner import fn_runner
+        from apache_beam.runners.portability.portable_runner import JobServiceHandle
+        encoded = JobServiceHandle.encode_pipeline_options(options.get_all_options())
+        info = fn_runner.ExtendedProvisionInfo(beam_provision_api_pb2.ProvisionInfo(pipeline_options=encoded))
+        return fn_runner.FnApiRunner(provision_info=info).run_pipeline(pipeline, options)

@@ -129,7 +129,7 @@ def best_matmul_size(sizes=MATMUL_SIZES, reps: int = REPS) -> dict:
     return {"best_n": max(rates, key=rates.get), "flops_per_s": {str(n): r for n, r in rates.items()}}
 
 
-def matmul_rep(fn, min_s: float = FLOOR_REP_S, min_calls: int = 3) -> float:
+def matmul_rep(fn, min_s: float = FLOOR_REP_S, min_calls: int = 1) -> float:
     """One rep of the floor: fn() called until ``min_s`` seconds and ``min_calls`` calls have
     passed; the median seconds per call (a single 10 ms matmul would sample one instant of the
     load beside a workload step that may take seconds)."""

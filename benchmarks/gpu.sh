@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One prepared script for a machine with an NVIDIA GPU and jax/flax/optax preinstalled:
+# One prepared script for a machine with an NVIDIA GPU and this checkout installed (pip install -e .):
 #   bash benchmarks/gpu.sh            # full sizes (supervisor `paper` preset, ZF at 400x400)
 #   bash benchmarks/gpu.sh --smoke    # tiny sizes, to check the script on a CPU
 # Prints one table and a JSON line; record the figures with the card's name in RESULTS.md.
@@ -7,5 +7,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null || echo "no nvidia-smi"
-"$PY" -c "import jax, flax, optax; print('jax', jax.__version__, 'flax', flax.__version__, jax.devices())"
+"$PY" -c "import jax, flax, optax, ml_collections; print('jax', jax.__version__, 'flax', flax.__version__, jax.devices())"
 exec "$PY" benchmarks/gpu_bench.py "$@"

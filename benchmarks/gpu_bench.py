@@ -11,7 +11,8 @@
   FLOP/s of each workload as a fraction of it (supervisor FLOPs from XLA's cost analysis of the
   step, detector FLOPs from ``gsj.models.zf.forward_flops``).
 
-Needs jax, flax, optax, ml_collections and this checkout on PYTHONPATH (no data).
+Needs this checkout's dependencies (``pip install -e .``: jax, flax, optax, ml_collections, orbax, ...;
+no data).
 `--smoke` shrinks everything so it runs on a CPU in seconds (used to check the script).
 Prints a table, then one JSON line (benchmarks/_common.emit).
 """
@@ -79,11 +80,11 @@ def detector_fps(batch: int, size: int, width: float, repeats: int, mm: int) -> 
     """Detector.detect end to end (forward + decoding + NMS / top-N), as benchmarks/detector.py."""
     from gsj import configlib
     from gsj.models.zf import forward_flops
-    from gsj.train.detector import init_state
     from gsj.train.detector import Detector, anchor_set, in_channels, make_model
     cfg = configlib.load_config(str(Path(__file__).resolve().parents[1] / "configs" / "detector.py") + ":1s3r")
     cfg.model.width = width
-    det = Detector(cfg, init_state(cfg, make_model(cfg), size)["params"], size)
+    x = jnp.zeros((1, size, size, in_channels(cfg)), jnp.float32)   # speed does not depend on the weights
+    det = Detector(cfg, make_model(cfg).init(jax.random.key(0), x)["params"], size)
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 255, (batch, size, size, 3)).astype(np.uint8)
     dep = np.full((batch, size, size), 0.6, np.float32)

@@ -166,8 +166,8 @@ def row_cells(r: dict) -> tuple[str, str, str, str]:
     if "failed" in r:
         return f"**failed** ({r['failed']})", "", "", ""
     skipped = _g(r, "figures", "skipped")
-    if skipped:
-        return f"skipped: {skipped}", "", "", ""
+    if skipped:   # the reason up to its first "; " (the how-to that may follow is in RESULTS.md's details)
+        return f"skipped: {str(skipped).split('; ')[0]}", "", "", ""
     try:
         return ROWS.get(r["benchmark"], _generic)(r)
     except (KeyError, TypeError, ZeroDivisionError):   # a benchmark whose keys changed: still one honest row

@@ -39,7 +39,8 @@ LABELS = {"benchmark": "labels",
           "ratio": {"vectorised_over_per_object_loop": 30.8, "vectorised_over_per_object_loop_cpu": 41.2,
                     "vectorised_over_old_loop": 213.6}}
 FAILED = {"benchmark": "records", "failed": "exit 1", "wall_s": 3.2, "args": [], "stderr_tail": "boom\nValueError: x\n"}
-SKIPPED = {"benchmark": "cgn_quality", "figures": {"skipped": "no imported weights"}, "baseline": {}, "ratio": {}}
+SKIPPED = {"benchmark": "cgn_quality", "figures": {"skipped": "no imported weights; build them: a long how-to"},
+           "baseline": {}, "ratio": {}}
 UNKNOWN = {"benchmark": "newthing", "figures": {"a_per_s": 12.345, "name": "x", "flag": True, "nested": {}},
            "baseline": {"floor_s": 0.5}, "ratio": {"r": 2.0}}
 RESULTS = {"run": RUN, "benchmarks": [SWEEP, LABELS, FAILED, SKIPPED, UNKNOWN]}

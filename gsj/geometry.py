@@ -9,6 +9,7 @@ Conventions: 4x4 homogeneous transforms ``T_a_b`` map points in frame b to frame
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -86,15 +87,8 @@ def is_rotation(R: np.ndarray, atol: float = 1e-4) -> np.ndarray:
 
 
 def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
-    """n uniformly distributed rotations (n, 3, 3) (from uniform unit quaternions)."""
-    q = rng.normal(size=(n, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    """n uniformly distributed rotations (n, 3, 3): normalised Gaussian quaternions (w, x, y, z)."""
+    return Rotation.from_quat(rng.normal(size=(n, 4)), scalar_first=True).as_matrix()
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -149,3 +143,33 @@ def backproject(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
     """depth (H, W) metres (0 = invalid) -> points (H, W, 3) camera frame (0 where invalid)."""
     depth_m = np.asarray(depth_m, dtype=np.float64)
     return pixel_rays(K, *depth_m.shape) * depth_m[..., None]
+
+
+def voxel_downsample(points: np.ndarray, voxel_m: float, *extra: np.ndarray):
+    """Mean of the points in each occupied voxel (open3d's ``voxel_down_sample``).
+
+    points (M, 3), voxel edge ``voxel_m`` (metres; <= 0: no downsampling, inputs returned as
+    float64); voxel of a point = floor(p / voxel_m). Returns the (K, 3) float64 means, rows in
+    lexicographic order of the voxel index (so independent of the input order), followed by the
+    per-voxel means of each ``extra`` (M, k) array (e.g. normals), if given. The voxel index is
+    packed into one int64 so the grouping is a 1-D sort; sums per voxel are bincounts, in input
+    order.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    arrays = [points] + [np.asarray(a, dtype=np.float64).reshape(points.shape[0], -1) for a in extra]
+    if points.shape[0] == 0 or not voxel_m > 0:
+        return tuple(arrays) if extra else points
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    if float(np.prod(span.astype(np.float64))) < 2.0 ** 62:
+        _, inv, counts = np.unique((keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2],
+                                   return_inverse=True, return_counts=True)
+    else:   # a cloud too wide to pack: group the index rows directly (same order)
+        _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    outs = []
+    for a in arrays:
+        sums = np.stack([np.bincount(inv, weights=a[:, j], minlength=counts.shape[0]) for j in range(a.shape[1])], 1)
+        outs.append(sums / counts[:, None])
+    return tuple(outs) if extra else outs[0]

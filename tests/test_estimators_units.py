@@ -7,15 +7,13 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from gsj import geometry
-from gsj.estimators.antipodal import (cap_per_object, extrude_contours, fit_support_plane,
-                                      slab_contacts, voxel_mean)
+from gsj.estimators.antipodal import cap_per_object, extrude_contours, fit_support_plane, slab_contacts
 from gsj.estimators.normals import estimate_normals, window_offsets
 from gsj.estimators.plot import gripper_segments
 from gsj.estimators.views import (fibonacci_views, grasp_angles, sample_views_in_cone,
                                   viewpoint_params_to_matrix)
 from gsj.grasps import array as ga
 from gsj.grasps.gripper import GripperModel
-from gsj.labels.scene_points import voxel_downsample
 
 K = geometry.intrinsics(300.0, 300.0, 79.5, 59.5)
 
@@ -154,15 +152,6 @@ def test_slab_contacts_two_walls():
     # Nothing in reach: empty slab.
     out = slab_contacts(pts, np.array([[1.0, 0, 0]]), R, (0.04,), GripperModel())
     assert out["count"][0, 0] == 0 and out["i1"][0, 0] == -1
-
-
-def test_voxel_mean_matches_labels_voxel_downsample():
-    rng = np.random.default_rng(3)
-    p = rng.normal(size=(5000, 3)) * 0.05
-    ref = voxel_downsample(p, 0.01)
-    got, extra = voxel_mean(p, 0.01, p * 2)
-    assert np.allclose(np.sort(got, axis=0), np.sort(ref, axis=0))
-    assert np.allclose(extra, got * 2)
 
 
 def test_cap_per_object_matches_a_loop():

@@ -52,35 +52,10 @@ from gsj.labels.force_closure import min_friction_from_contacts
 _CHUNK_ELEMENTS = 3_000_000  # candidate x point pairs per block (bounds temporary memory)
 
 
-def voxel_mean(points: np.ndarray, voxel_m: float, *extra: np.ndarray):
-    """Mean of the points (M, 3) (and of each extra (M, k) array) per occupied voxel.
-
-    Same result as ``gsj.labels.scene_points.voxel_downsample`` (rows ordered by voxel key), with
-    the voxel key packed into one int64 so the grouping is a 1-D sort. Returns the (K, 3) means,
-    followed by the means of the extras.
-    """
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if points.shape[0] == 0 or voxel_m <= 0:
-        return (points, *extra) if extra else points
-    keys = np.floor(points / voxel_m).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    outs = []
-    for a in (points, *extra):
-        a = np.asarray(a, dtype=np.float64).reshape(points.shape[0], -1)
-        sums = np.zeros((counts.shape[0], a.shape[1]))
-        for j in range(a.shape[1]):  # per coordinate: bincount is much faster than add.at
-            sums[:, j] = np.bincount(inv, weights=a[:, j], minlength=counts.shape[0])
-        outs.append(sums / counts[:, None])
-    return tuple(outs) if extra else outs[0]
-
-
 def observed_scene_points(depth_m: np.ndarray, K: np.ndarray, voxel_m: float) -> np.ndarray:
     """The observed scene cloud (M, 3) float64, camera frame: valid pixels, voxel-averaged."""
     pts = geometry.backproject(np.asarray(depth_m, dtype=np.float64), K)[depth_m > 0]
-    return voxel_mean(pts, voxel_m)
+    return geometry.voxel_downsample(pts, voxel_m)
 
 
 def fit_support_plane(depth_m: np.ndarray, K: np.ndarray, label: np.ndarray, *, min_points: int = 200,
@@ -347,7 +322,7 @@ def estimate_antipodal(view, rng: np.random.Generator, cfg) -> np.ndarray:
         if plane is not None and bool(acfg.extrude_hidden):
             ext_p, ext_n = extrude_contours(nrm["points"], nrm["normals"], nrm["contour"], plane[0],
                                             plane[1], float(acfg.extrude_step_m), float(acfg.extrude_max_m))
-            ext_p, ext_n = voxel_mean(ext_p, float(acfg.extrude_step_m), ext_n)
+            ext_p, ext_n = geometry.voxel_downsample(ext_p, float(acfg.extrude_step_m), ext_n)
             ext_n = ext_n / np.maximum(np.linalg.norm(ext_n, axis=1, keepdims=True), 1e-12)
             if len(ext_p) > int(acfg.max_hidden_points):
                 sub = np.sort(rng.choice(len(ext_p), size=int(acfg.max_hidden_points), replace=False))
@@ -356,7 +331,7 @@ def estimate_antipodal(view, rng: np.random.Generator, cfg) -> np.ndarray:
     scene = observed_scene_points(depth_m, K, float(acfg.scene_voxel_m))
     hidden = [c[3] for c in clouds if len(c[3])]
     if hidden:
-        scene = np.concatenate([scene, voxel_mean(np.concatenate(hidden), float(acfg.scene_voxel_m))])
+        scene = np.concatenate([scene, geometry.voxel_downsample(np.concatenate(hidden), float(acfg.scene_voxel_m))])
     tree = cKDTree(scene)
     # Pass 2: candidates, estimated antipodality, collision and support.
     out = []
@@ -371,7 +346,7 @@ def estimate_antipodal(view, rng: np.random.Generator, cfg) -> np.ndarray:
                         scores=cand["antipodality"][keep], heights=gripper.height,
                         depths=cand["depth"][keep], object_ids=lab - 1)
         chk = points_in_gripper(g, scene, gripper, tree=tree)
-        support = np.minimum(1.0, chk["inner_count"] / float(acfg.support_full)) ** float(acfg.support_power)
+        support = np.minimum(1.0, chk["inner_count"] / float(acfg.support_full))
         score = cand["antipodality"][keep] * support
         g[:, SCORE] = np.clip(score, 0.0, 1.0)
         g = g[~chk["collision"] & (score >= float(acfg.min_score))]

@@ -4,23 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gsj import geometry
 from gsj.errors import GsjError
-
-
-def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """Mean of the points in each occupied voxel (open3d's voxel_down_sample): (M, 3) -> (K, 3).
-
-    Output rows are ordered by voxel key, so the result does not depend on the input order.
-    """
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if points.shape[0] == 0:
-        return points
-    keys = np.floor(points / voxel_size).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    sums = np.zeros((counts.shape[0], 3))
-    np.add.at(sums, inv, points)
-    return sums / counts[:, None]
 
 
 def check_mesh(mesh, object_id) -> None:
@@ -48,7 +33,7 @@ def sample_model_points(mesh, voxel_size: float = 0.008, *, samples_per_voxel: f
     s = np.sqrt(r1)
     a, b, c = tri[face, 0], tri[face, 1], tri[face, 2]
     pts = (1 - s)[:, None] * a + (s * (1 - r2))[:, None] * b + (s * r2)[:, None] * c
-    return voxel_downsample(pts, voxel_size)
+    return geometry.voxel_downsample(pts, voxel_size)
 
 
 def table_points(size: float = 1.0, thickness: float = 0.05, grid: float = 0.008) -> np.ndarray:

@@ -36,6 +36,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import scipy.io
+from scipy.spatial.transform import Rotation
 
 from gsj import atomic, geometry
 from gsj.errors import GsjError
@@ -138,35 +139,14 @@ def encode_meta(object_ids: np.ndarray, poses_cam_obj: np.ndarray, K: np.ndarray
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """(3,3) rotation -> unit quaternion (4,) [w, x, y, z] with w >= 0 (transforms3d order)."""
-    R = np.asarray(R, dtype=np.float64)
-    tr = np.trace(R)
-    # Shepperd: divide by the largest of 4w^2, 4x^2, 4y^2, 4z^2 for numerical stability.
-    cand = np.array([tr, R[0, 0], R[1, 1], R[2, 2]])
-    i = int(np.argmax(cand))
-    if i == 0:
-        s = 2.0 * np.sqrt(max(1.0 + tr, 1e-300))
-        q = np.array([s / 4, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif i == 1:
-        s = 2.0 * np.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 1e-300))
-        q = np.array([(R[2, 1] - R[1, 2]) / s, s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif i == 2:
-        s = 2.0 * np.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 1e-300))
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = 2.0 * np.sqrt(max(1.0 + R[2, 2] - R[0, 0] - R[1, 1], 1e-300))
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4])
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
+    """(3,3) rotation -> unit quaternion (4,) [w, x, y, z] with w >= 0: the annotation xml's
+    ``ori_in_world`` (graspnetAPI reads it with transforms3d, scalar first)."""
+    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat(canonical=True, scalar_first=True)
 
 
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """[w, x, y, z] (normalised here) -> (3,3) rotation."""
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+def quaternion_to_matrix(q) -> np.ndarray:
+    """[w, x, y, z] (normalised here; ValueError if zero) -> (3,3) rotation."""
+    return Rotation.from_quat(np.asarray(q, dtype=np.float64), scalar_first=True).as_matrix()
 
 
 def encode_annotation(object_ids: np.ndarray, poses_cam_obj: np.ndarray, models_dir: str = "models") -> bytes:

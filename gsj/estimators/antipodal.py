@@ -346,7 +346,7 @@ def estimate_antipodal(view, rng: np.random.Generator, cfg) -> np.ndarray:
                         scores=cand["antipodality"][keep], heights=gripper.height,
                         depths=cand["depth"][keep], object_ids=lab - 1)
         chk = points_in_gripper(g, scene, gripper, tree=tree)
-        support = np.minimum(1.0, chk["inner_count"] / float(acfg.support_full))
+        support = np.minimum(1.0, chk["inner_count"] / float(acfg.support_full)) ** float(acfg.support_power)
         score = cand["antipodality"][keep] * support
         g[:, SCORE] = np.clip(score, 0.0, 1.0)
         g = g[~chk["collision"] & (score >= float(acfg.min_score))]

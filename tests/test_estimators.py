@@ -385,3 +385,35 @@ def test_antipodality_is_the_friction_formula_on_the_contacts_and_true_normals()
     assert {0, 1, 2} <= set(np.round(k).astype(int).tolist())  # several angles, several answers
     assert np.all(cand["antipodality"][faces] <= 1 - np.tan(theta[faces]) / a.mu_max + 1e-6)
     assert np.ptp(cand["antipodality"][faces]) > 0.3
+
+
+def test_estimated_score_is_antipodality_times_the_support_of_the_points_between_the_fingers(box_scene):
+    # The estimator's final score on the clean rendered box: score = a * min(1, inner / support_full)
+    # ** support_power, with inner the observed scene points between the fingers. Two runs with
+    # the same seed draw the same candidates: one with support_power = 0 (score = a), one with
+    # support_full = 2000 (a support well below 1 that differs between grasps); inner is counted
+    # here on the observed cloud (the 'ray' contour model adds no hidden points to it).
+    from gsj.estimators.antipodal import observed_scene_points
+    from gsj.grasps.gripper import gripper_from_config
+    from gsj.labels.collision import points_in_gripper
+    _, view, _ = box_scene
+    runs = []
+    for power, full in ((0.0, 30), (0.5, 2000)):
+        cfg = default_config("antipodal")
+        cfg.antipodal.contour_model = "ray"
+        cfg.antipodal.support_power, cfg.antipodal.support_full = power, full
+        cfg.antipodal.max_per_view = cfg.antipodal.max_per_object = 1000
+        cfg.antipodal.min_score = 1e-6
+        runs.append(make_estimator("antipodal", cfg)(view, np.random.default_rng(0)))
+    g_a, g_s = runs
+    key = {row[1:].tobytes(): row[0] for row in g_a}
+    both = np.array([row[1:].tobytes() in key for row in g_s])
+    assert both.sum() >= 10
+    g = g_s[both]
+    a = np.array([key[row[1:].tobytes()] for row in g])
+    scene = observed_scene_points(view.depth_m.astype(np.float64), view.K, cfg.antipodal.scene_voxel_m)
+    chk = points_in_gripper(g, scene, gripper_from_config(None))
+    assert not chk["collision"].any()
+    support = np.minimum(1.0, chk["inner_count"] / 2000.0) ** 0.5
+    assert np.ptp(support) > 0.05 and support.max() < 1
+    np.testing.assert_allclose(g[:, ga.SCORE], a * support, rtol=1e-5, atol=1e-7)

@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 import types
 from pathlib import Path
 
@@ -211,6 +212,59 @@ def test_killed_and_resumed_run_matches_uninterrupted(uninterrupted, tmp_path, c
         for k in ra:
             np.testing.assert_allclose(rb[k], ra[k], rtol=1e-6, atol=1e-7, err_msg=f"step {ra['step']} {k}")
     assert {"train/loss", "val/accuracy", "val/overconfident_f1", "val/confident_recall"} <= set().union(*a)
+
+
+@pytest.mark.slow
+def test_sigkill_mid_epoch_on_the_records_loader_then_resume_matches_uninterrupted(tmp_path, tmp_path_factory,
+                                                                                     compilation_cache):
+    """Real records (gsj prep, synthetic source) through grain; killed between two mid-epoch checkpoints."""
+    from _records_util import synthetic_records
+    from gsj.train.inference import load_params
+    rec, _, _ = synthetic_records(tmp_path_factory)
+    base = tiny_cfg(**{"data.source": "records", "data.records_dir": str(rec)})
+    steps_per_epoch = len(tdata.split_labels(base, base.data.train_split)) // base.batch_size
+    assert steps_per_epoch >= 4
+    every = steps_per_epoch // 2 + 1          # checkpoints at `every` (mid epoch 1), 2 * every, ...
+    assert every % steps_per_epoch and (2 * every) % steps_per_epoch
+    stop = every + 3                          # killed fetching this step's batch: 2 steps done after the checkpoint
+    overrides = {"num_epochs": 2, "checkpoint_every_steps": every}
+    cfg = tiny_cfg(**{"data.source": "records", "data.records_dir": str(rec), **overrides})
+    workdir_a, workdir_b = tmp_path / "a", tmp_path / "b"
+    loop.train_and_evaluate(cfg, workdir_a, log=lambda s: None)
+
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(compilation_cache), PYTHONPATH=str(ROOT),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    marker = tmp_path / "stopped"
+    cmd = [sys.executable, str(ROOT / "tests" / "_train_child.py"), str(marker), str(stop), "train",
+           "--config", "configs/supervisor.py:tiny", f"--config.data.records_dir={rec}",
+           *[f"--config.{k}={v}" for k, v in overrides.items()], "--workdir", str(workdir_b)]
+    log = (tmp_path / "child.log").open("w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 600     # a bound on a hung child, not a timing window
+        while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert marker.exists(), (tmp_path / "child.log").read_text()[-3000:]
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+        log.close()
+    assert proc.returncode == -signal.SIGKILL
+    manager = ck.make_manager(workdir_b)
+    assert manager.all_steps() == [every]  # the only checkpoint: mid epoch 1; steps every+1, every+2 are lost
+    manager.close()
+    assert max(r["step"] for r in tmetrics.read_metrics(workdir_b)) > every  # logged past the checkpoint
+
+    logs = []
+    loop.train_and_evaluate(cfg, workdir_b, log=logs.append)
+    assert f"resuming from the checkpoint at step {every}" in logs
+    a, b = _comparable(tmetrics.read_metrics(workdir_a)), _comparable(tmetrics.read_metrics(workdir_b))
+    assert [r["step"] for r in a] == [r["step"] for r in b]
+    assert a == b  # every logged number (train loss windows, evaluations) identical
+    (_, _, pa, sa), (_, _, pb, sb) = load_params(workdir_a), load_params(workdir_b)
+    assert sa == sb == 2 * steps_per_epoch
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(pa), jax.tree_util.tree_leaves(pb)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=jax.tree_util.keystr(path))
 
 
 def test_uninterrupted_run_learns_and_writes_its_workdir(uninterrupted):

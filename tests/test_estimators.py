@@ -399,7 +399,7 @@ def test_estimated_score_is_antipodality_times_the_support_of_the_points_between
     _, view, _ = box_scene
     runs = []
     for power, full in ((0.0, 30), (0.5, 2000)):
-        cfg = default_config("antipodal")
+        cfg = default_config("fast")
         cfg.antipodal.contour_model = "ray"
         cfg.antipodal.support_power, cfg.antipodal.support_full = power, full
         cfg.antipodal.max_per_view = cfg.antipodal.max_per_object = 1000

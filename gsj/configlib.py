@@ -202,3 +202,10 @@ DETECTOR_RULES = {
     "eval.batch_size": "int>0", "eval.max_top_n": "int>0", "eval.pre_nms_top": "int>0", "eval.angles": "int>0",
     "eval.fps_batches": "int>0",
 }
+PREP_RULES = {
+    "num_points": "int>0", "crop_size": "int>0", "radius_m": ">0", "crop_chunk": "int>0", "max_views_per_scene": "int>=0",
+    "test_fraction": "[0,1)", "val_fraction": "[0,1)", "nms_translation_m": ">=0", "nms_rotation_deg": ">=0",
+    "max_grasps": "int>=0", "seed": "int>=0", "synthetic.num_scenes": "int>0", "synthetic.num_views": "int>0",
+    "synthetic.height": "int>0", "synthetic.width": "int>0", "synthetic.num_grasps": "int>0",
+    "synthetic.noise_m": ">=0", "synthetic.sleep_s": ">=0", "beam.direct_num_workers": "int>=0",
+}

@@ -148,3 +148,69 @@ def test_non_graspnet_data_root_refused(tmp_path):
         run_prep(prep_config("tiny"), tmp_path / "out2", progress=False)
     with pytest.raises(GsjError, match="camera"):
         run_prep(prep_config(camera="webcam"), tmp_path / "out3", progress=False)
+
+
+# ----------------------------------------------------------------------------- deterministic bytes
+
+def test_canonical_example_bytes_do_not_depend_on_the_feature_map_order():
+    # Without deterministic=True the bytes follow the map's hash-table layout, which here depends
+    # on the insertion order (and, across processes, on upb's address-seeded hash).
+    from tensorflow_datasets.proto import tf_example_pb2, tf_feature_pb2
+
+    from gsj.records.builder import canonical_example_bytes
+
+    keys = list(schema.features(4, 2).keys())  # the record's 16 feature names
+    assert len(keys) == 16
+    out = set()
+    for seed in range(20):
+        order = np.random.default_rng(seed).permutation(keys)
+        f = {k: tf_feature_pb2.Feature(int64_list=tf_feature_pb2.Int64List(value=[keys.index(k)])) for k in order}
+        ex = tf_example_pb2.Example(features=tf_feature_pb2.Features(feature=f))
+        data = canonical_example_bytes(ex.SerializeToString())
+        assert tf_example_pb2.Example.FromString(data) == ex  # the same record
+        assert canonical_example_bytes(data) == data
+        out.add(data)
+    assert len(out) == 1
+
+
+def _prep_subprocess(out, tmpdir, hashseed, *extra):
+    import os
+    import subprocess
+    import sys
+
+    from _records_util import PREP_CONFIG, REPO
+    env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONHASHSEED": str(hashseed), "TMPDIR": str(tmpdir)}
+    return subprocess.run([sys.executable, "-m", "gsj.cli", "prep", "--config", f"{PREP_CONFIG}:synthetic",
+                           "--out", str(out), "--no-progress", *extra],
+                          env=env, cwd=str(tmpdir.parent), capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.slow
+def test_shards_are_byte_identical_across_processes_and_leave_tmpdir_empty(tmp_path):
+    """Two `gsj prep` processes (different hash seeds and address layouts, in-process vs two
+    worker processes) write byte-identical shards, TFDS metadata, raw arrays and view caches;
+    neither leaves anything in its TMPDIR, on success or on failure."""
+    runs = []
+    for i, extra in enumerate([(), ("--config.beam.direct_running_mode=multi_processing",
+                                    "--config.beam.direct_num_workers=2")]):
+        tmpdir = tmp_path / f"tmp{i}"
+        tmpdir.mkdir()
+        r = _prep_subprocess(tmp_path / f"out{i}", tmpdir, 11 + i, *extra)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert sorted(tmpdir.iterdir()) == []  # no beam-temp*, tmp*tfds, ...
+        runs.append(tmp_path / f"out{i}")
+    a, b = runs
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name not in ("prep.json", "prep_report.json"))
+    assert sum(".array_record-" in str(p) for p in files) == 3  # train, val, test shards
+    assert files == sorted(p.relative_to(b) for p in b.rglob("*")
+                           if p.is_file() and p.name not in ("prep.json", "prep_report.json"))
+    for rel in files:
+        assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+    assert json.loads((a / "prep.json").read_text())["shards"] == json.loads((b / "prep.json").read_text())["shards"]
+    # A prep that fails in a Beam worker cleans its temporary directories too.
+    tmpdir = tmp_path / "tmp_fail"
+    tmpdir.mkdir()
+    r = _prep_subprocess(tmp_path / "out_fail", tmpdir, 13, "--config.synthetic.num_grasps=100000")
+    assert r.returncode == 2 and "synthetic.num_grasps" in r.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in r.stderr
+    assert sorted(tmpdir.iterdir()) == []

@@ -186,6 +186,8 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
     cfg = cfg.to_dict() if hasattr(cfg, "to_dict") else dict(cfg)
     cfg = json.loads(json.dumps(cfg, default=list))  # plain JSON types (tuples -> lists)
     pipeline.camera_id(cfg["camera"])
+    from gsj.configlib import PREP_RULES, check_settings
+    check_settings(cfg, PREP_RULES, "the prep config")
     require(cfg["num_points"] > 0 and cfg["crop_size"] > 0 and cfg["radius_m"] > 0,
             "config keys num_points, crop_size and radius_m must be positive")
     out = Path(out)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gsj import geometry
+from gsj.errors import require
 
 MU_LIST = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
 
@@ -71,6 +72,8 @@ def synthetic_results(view: SyntheticView, rng: np.random.Generator, *, num_gras
     if sleep_s:
         time.sleep(sleep_s)
     rows, cols = np.nonzero(view.depth_m > 0)
+    require(num_grasps <= len(rows), f"config key synthetic.num_grasps={num_grasps}: a synthetic view has only "
+            f"{len(rows)} pixels with depth to put grasps on; lower it (or raise synthetic.height / width)")
     pick = rng.choice(len(rows), size=num_grasps, replace=False)
     z = view.depth_m[rows[pick], cols[pick]].astype(np.float64)
     K = view.K

@@ -71,9 +71,9 @@ def _single(args, sup, tau_p: float) -> int:
     if args.camera and sup.camera and args.camera != sup.camera:
         notes.append(f"note: the supervisor was trained on {sup.camera} records, this view is {args.camera}")
     if args.scene is not None:
-        train = {int(s) for split, svs in sup.splits.items() if split != "test" for s, _ in svs}
-        if int(args.scene) in train:
-            notes.append(f"note: scene {args.scene} is one of the supervisor's training scenes")
+        for split, what in (("train", "training scenes"), ("val", "validation scenes (tau_p is chosen on them)")):
+            if int(args.scene) in {int(s) for s, _ in sup.splits.get(split, [])}:
+                notes.append(f"note: scene {args.scene} is one of the supervisor's {what}")
     if args.grasps:
         from gsj.grasps.array import load_grasps
         g = load_grasps(args.grasps)
@@ -94,7 +94,7 @@ def _single(args, sup, tau_p: float) -> int:
     outs = ", ".join(x for x in (args.out, args.scores, args.plot) if x)
     print(f"{name}: {len(g)} grasps from {origin}; {n_sup} supervised ({len(g) - n_sup} without depth within "
           f"{sup.crop['radius_m']:g} m), {int(keep.sum())} kept (p <= {tau_p:g}), {n_sup - int(keep.sum())} rejected; "
-          f"crops + forward {dt:.2f} s ({len(g) / max(dt, 1e-9):.0f} grasps/s) -> {outs}")
+          f"crops + forward {dt:.2f} s (with the network's one-off compile) -> {outs}")
     return 0
 
 

@@ -287,3 +287,83 @@ def test_depth_mm_quantisation_property(depths):
     ok = d < 65.5345
     assert np.all(np.abs(back[ok] - d[ok]) <= 0.0005 + 1e-12)  # half a millimetre
     assert np.all(mm[~ok] == 65535)
+
+
+# ----------------------------------------------------------------------------- check: rigid poses, unfinished views
+
+def test_rigid_errors_known_values():
+    R = geometry.rot_z(0.7) @ geometry.rot_x(-1.2)
+    T = geometry.make_transform(R, [0.1, 0.2, 0.9])
+    scaled = T.copy()
+    scaled[:3, :3] *= 1.01                       # R^T R = 1.0201 I, det = 1.030301
+    mirrored = T.copy()
+    mirrored[:3, 0] *= -1                        # orthonormal, det -1
+    bottom = T.copy()
+    bottom[3, 2] = 0.5
+    nan = T.copy()
+    nan[1, 3] = np.nan
+    err = graspnet.rigid_errors(np.stack([T, scaled, mirrored, bottom, nan]))
+    assert err[0] < 1e-12
+    np.testing.assert_allclose(err[1:4], [1.01 ** 3 - 1, 2.0, 0.5], rtol=1e-9)
+    assert err[4] == np.inf
+
+
+def _set_object_pose(meta, i, fn):
+    m = scipy.io.loadmat(meta)
+    poses = np.array(m["poses"], np.float64)
+    poses[:, :, i] = fn(poses[:, :, i])
+    m = {k: v for k, v in m.items() if not k.startswith("__")}
+    m["poses"] = poses
+    scipy.io.savemat(meta, m)
+
+
+def test_check_refuses_non_rigid_and_non_finite_poses(world_root, tmp_path, capsys):
+    root = _copy(world_root, tmp_path)
+    meta = graspnet.meta_path(root, 0, "kinect", 1)
+    ids = graspnet.read_meta(meta)["object_ids"]
+    for change, words in [(lambda P: np.concatenate([P[:, :3] * 1.01, P[:, 3:]], 1), "not a rigid transform"),
+                          (lambda P: np.concatenate([-P[:, :1], P[:, 1:]], 1), "not a rigid transform"),
+                          (lambda P: np.where(np.arange(4) == 3, np.nan, P), "non-finite")]:
+        shutil.copy(graspnet.meta_path(world_root, 0, "kinect", 1), meta)
+        _set_object_pose(meta, 1, change)
+        rc, cap = _check(root, capsys)
+        assert rc == 2 and len(cap.err.strip().splitlines()) == 1
+        assert str(meta) in cap.err and words in cap.err and f"object {int(ids[1])}" in cap.err
+        assert "world ok" not in cap.out
+    # float32 rounding of a rigid pose (what real GraspNet .mat files hold) is accepted.
+    shutil.copy(graspnet.meta_path(world_root, 0, "kinect", 1), meta)
+    _set_object_pose(meta, 1, lambda P: P.astype(np.float32).astype(np.float64))
+    rc, cap = _check(root, capsys)
+    assert rc == 0, cap.err
+    # Camera poses and the table alignment are checked too.
+    cam = graspnet.camera_dir(root, 1, "realsense") / "camera_poses.npy"
+    poses = np.load(cam)
+    poses[1, :3, :3] *= 2.0
+    np.save(cam, poses)
+    rc, cap = _check(root, capsys)
+    assert rc == 2 and str(cam) in cap.err and "camera pose 1" in cap.err and "not a rigid" in cap.err
+
+
+def test_check_flags_unfinished_views(world_root, tmp_path, capsys):
+    root = _copy(world_root, tmp_path)
+    cdir = graspnet.camera_dir(root, 0, "kinect")
+    (cdir / graspnet.DONE_DIR / "0001.json").unlink()  # gsj world was killed before the marker
+    rc, cap = _check(root, capsys)
+    assert rc == 2 and str(cdir) in cap.err and "view 1 is unfinished" in cap.err
+    assert ".gsj_done/0001.json" in cap.err and "gsj world --resume" in cap.err
+    shutil.copy(graspnet.camera_dir(world_root, 0, "kinect") / graspnet.DONE_DIR / "0001.json",
+                cdir / graspnet.DONE_DIR / "0001.json")
+    rgb = graspnet.image_path(root, 1, "realsense", "rgb", 0)
+    rgb.unlink()  # a view with its depth, label and meta but no rgb
+    rc, cap = _check(root, capsys)
+    assert rc == 2 and "view 0 is unfinished" in cap.err and "rgb/0000.png" in cap.err
+    shutil.copy(graspnet.image_path(world_root, 1, "realsense", "rgb", 0), rgb)
+    # A copy of the real dataset has no world.json and no markers: views are judged by their files.
+    (root / "world.json").unlink()
+    for d in root.rglob(graspnet.DONE_DIR):
+        shutil.rmtree(d)
+    rc, cap = _check(root, capsys)
+    assert rc == 0, cap.err
+    graspnet.annotation_path(root, 0, "kinect", 0).unlink()
+    rc, cap = _check(root, capsys)
+    assert rc == 2 and "annotations/0000.xml" in cap.err and "complete or remove" in cap.err

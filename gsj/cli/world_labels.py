@@ -1,0 +1,29 @@
+"""``gsj world-labels --root ROOT --config configs/world_labels.py:quick [--resume]``: dense grasp
+labels (grasp_label/) and scene collision labels (collision_label/) of a generated world."""
+
+from __future__ import annotations
+
+import argparse
+
+from gsj.cli.common import add_config_argument, config_from_args
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--root", required=True, help="a world written by 'gsj world' (GraspNet-1Billion layout)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an interrupted run: finished objects and scenes are kept")
+    parser.add_argument("--beam-option", action="append", default=[], metavar="OPT",
+                        help="a Beam pipeline option, e.g. --beam-option=--direct_num_workers=2 (repeatable)")
+    add_config_argument(parser, default="configs/world_labels.py:quick")
+
+
+def run(args: argparse.Namespace) -> int:
+    from gsj.world.labels import label_world
+
+    s = label_world(args.root, config_from_args(args), resume=args.resume, beam_options=args.beam_option)
+    rate = s["grasps"] / s["object_seconds"] if s["object_seconds"] > 0 else float("nan")
+    crate = s["collision_grasps"] / s["scene_seconds"] if s["scene_seconds"] > 0 else float("nan")
+    print(f"world labels: {s['objects']} objects ({s['points']:,} grasp points, {s['grasps'] / 1e6:.1f} M grasps, "
+          f"{rate:,.0f} grasps/s), {s['scenes']} scenes (collision {crate:,.0f} grasps/s) -> {s['root']} "
+          f"({s['labelled_objects']} objects and {s['labelled_scenes']} scenes labelled now, {s['seconds']:.1f} s)")
+    return 0

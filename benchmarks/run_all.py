@@ -6,7 +6,7 @@
    ``_common.MATMUL_SIZES``) and hands it to every benchmark (``GSJ_BENCH_MATMUL_N``), so the
    fractions of matmul FLOP/s of train and detector are against one floor.
 2. Runs each benchmark with the arguments in ``ARGS`` (the sizes of a ``make bench`` run on 2
-   shared CPU cores, chosen to finish in about 20 minutes; ``QUICK_ARGS`` with --quick: each
+   shared CPU cores, chosen to finish in about 30 minutes under load; ``QUICK_ARGS`` with --quick: each
    benchmark in a small mode, to check it runs), each under --timeout seconds.
 3. Writes benchmarks/results.json: ``{"run": {...}, "benchmarks": [...]}`` with every
    benchmark, a failed or timed-out one included (its exit status and stderr tail), and
@@ -36,15 +36,17 @@ import readme_table  # noqa: E402
 # per seed and camera (an experiment reported on its own, not a timing); readme_table.py: the tables.
 NOT_BENCHMARKS = ("run_all.py", "gpu_bench.py", "readme_table.py", "seeds.py")
 
-# make bench sizes. Defaults everywhere except: train's paper preset times 1 step after its
-# warm-up step (one paper-size step is 30-200 s on 2 shared cores; the JSON line says so),
-# records preps 2 views x 20 grasps 5 times (each prep is a whole Beam pipeline),
-# detector's batches 1 and 4 (5 timed detect() calls each), labels' old loop on 30 grasps.
+# make bench sizes (each benchmark's defaults otherwise), chosen so one run of everything fits in
+# ~30 minutes on 2 CPU cores shared with other jobs (load average 15-25): train's paper preset
+# times 1 step after its warm-up step (one paper-size step is 30-200 s here; its JSON line says
+# so); records preps 2 views x 20 grasps (one warm-up + 5 timed preps per size, each a whole Beam
+# pipeline); detector times batches 1 and 4; labels' old loop runs on 30 grasps; render 5 rounds.
 ARGS = {
     "train": ["--paper-steps", "1"],
     "records": ["--views", "2", "--grasps", "20"],
     "detector": ["--batches", "1,4"],
     "labels": ["--old-loop", "30"],
+    "render": ["--rounds", "5"],
 }
 QUICK_ARGS = {
     "sweep": ["--n", "100000", "--loop-points", "5"],

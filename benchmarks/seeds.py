@@ -80,7 +80,8 @@ def summarize(out: Path, cameras: list[str], seeds: list[int]) -> dict:
 def markdown(per: dict) -> str:
     lines = []
     for cam, res in per.items():
-        lines += [f"#### {cam} ({len(res['seeds'])} seeds: {', '.join(map(str, res['seeds']))})", "",
+        extra = f"; train overrides {' '.join(res['train_overrides'])}" if res.get("train_overrides") else ""
+        lines += [f"#### {cam} ({len(res['seeds'])} seeds: {', '.join(map(str, res['seeds']))}{extra})", "",
                   "| figure (test scenes) | mean +- std | per seed |", "|---|---|---|"]
         for k, (m, sd, n) in res["stats"].items():
             pct = k.startswith(("argmax: kept", "val-chosen: kept", "argmax: confident after",
@@ -105,6 +106,9 @@ def main(argv=None) -> int:
     ap.add_argument("--records", default=None, help="a directory holding <camera>/ records (default: OUT/records)")
     ap.add_argument("--demo-config", default=str(REPO / "configs" / "demo.py") + ":default")
     ap.add_argument("--summarize-only", action="store_true", help="only the tables, from finished runs")
+    ap.add_argument("--no-prep", action="store_true", help="the --records DIR is a finished gsj prep: do not rerun it")
+    ap.add_argument("--train-override", action="append", default=[],
+                    help="an extra --config.key=value for gsj train (repeatable; recorded in seeds.json)")
     args = ap.parse_args(argv)
 
     from gsj import configlib
@@ -125,10 +129,11 @@ def main(argv=None) -> int:
                                           *cfg.world_overrides], world, keep_partial=True, resume_argv=("--resume",)))
         for cam in cameras:
             rec = records / cam
-            stages.append(Stage(f"prep-{cam}", ["prep", "--config", resolve_spec(cfg.prep),
-                                                f"--config.data_root={world}", f"--config.camera={cam}",
-                                                "--out", str(rec), "--no-progress", *cfg.prep_overrides],
-                                rec, keep_partial=True))
+            if not args.no_prep:
+                stages.append(Stage(f"prep-{cam}", ["prep", "--config", resolve_spec(cfg.prep),
+                                                    f"--config.data_root={world}", f"--config.camera={cam}",
+                                                    "--out", str(rec), "--no-progress", *cfg.prep_overrides],
+                                    rec, keep_partial=True))
             for s in seeds:
                 wd = out / "supervisor" / cam / f"seed_{s}"
                 stages += [
@@ -136,7 +141,7 @@ def main(argv=None) -> int:
                                                   f"--config.data.records_dir={rec}", f"--config.seed={s}",
                                                   "--config.progress=false",
                                                   f"--config.compilation_cache_dir={out / 'jax_cache'}",
-                                                  *cfg.train_overrides], wd, keep_partial=True),
+                                                  *cfg.train_overrides, *args.train_override], wd, keep_partial=True),
                     Stage(f"eval-{cam}-seed{s}", ["eval", "--workdir", str(wd), "--no-progress"], wd / "predictions",
                           keep_partial=True),
                     Stage(f"sweep-{cam}-seed{s}", ["sweep", "--workdir", str(wd), *cfg.sweep_overrides], wd / "sweep",
@@ -145,6 +150,8 @@ def main(argv=None) -> int:
         for i, st in enumerate(stages, 1):
             run_stage(out, st, i, len(stages))
     per = summarize(out, cameras, seeds)
+    for cam in per:
+        per[cam]["train_overrides"] = list(cfg.train_overrides) + list(args.train_override)
     md = markdown(per)
     print(md)
     if not args.summarize_only or out.is_dir():

@@ -146,14 +146,96 @@ def _pct(x) -> str:
 
 
 def supervisor_summary(sweep_json: dict) -> dict:
-    """Headline numbers of one camera from its sweep.json: rates before/after filtering, lift, kept."""
+    """Headline numbers of one camera from its sweep.json: rates before/after filtering, lift, kept, Table II."""
     out = {}
     for name, pt in sweep_json.get("points", {}).items():
         # as gsj sweep computed them (gsj/eval/reports.py documents the keys)
         out[name] = dict(before=pt.get("confident_rate"), after=pt.get("remaining_confident_rate"),
                          lift=pt.get("lift"), kept=pt.get("kept_confident_fraction"),
-                         tau_p=pt.get("tau_p"), n_eligible=pt.get("n_eligible"), n_remaining=pt.get("n_remaining"))
+                         tau_p=pt.get("tau_p"), n_eligible=pt.get("n_eligible"), n_remaining=pt.get("n_remaining"),
+                         precision=pt.get("precision_confident"), recall=pt.get("recall_confident"),
+                         f1=pt.get("f1_confident"), accuracy=pt.get("accuracy"))
     return out
+
+
+def paper_row(camera: str) -> dict | None:
+    """The paper's argmax figures of ``camera`` (seeds/000 Tables I-III) in ``supervisor_summary``'s keys."""
+    from gsj.eval.tables import PAPER
+    if camera not in PAPER["table3"]:
+        return None
+    n_e, _, before = PAPER["table1"][camera]["test"]
+    n_r, _, after = PAPER["table3"][camera]
+    acc, prec, rec, f1 = PAPER["table2"][camera]["confident"]
+    return dict(before=before / 100, after=after / 100, lift=after / before, kept=rec, tau_p=0.5, n_eligible=n_e,
+                n_remaining=n_r, precision=prec, recall=rec, f1=f1, accuracy=acc)
+
+
+def _num(x, digits: int = 2) -> str:
+    return "n/a" if x is None else f"{float(x):.{digits}f}"
+
+
+HEADLINE_HEADER = ["| operating point | tau_p | labelled | confident before | remaining | confident after | lift "
+                   "| kept confident | confident P / R / F1 | accuracy |", "|---|---|---|---|---|---|---|---|---|---|"]
+
+
+def headline_row(label: str, s: dict, tau: str) -> str:
+    lift = "n/a" if s["lift"] is None else f"{s['lift']:.2f}x"
+    def pct(x):
+        return "n/a" if x is None else f"{100.0 * float(x):.2f}%"
+    return (f"| {label} | {tau} | {s['n_eligible']:,} | {pct(s['before'])} | {s['n_remaining']:,} | "
+            f"{pct(s['after'])} | {lift} | {pct(s['kept'])} | {_num(s['precision'])} / {_num(s['recall'])} / "
+            f"{_num(s['f1'])} | {_num(s['accuracy'])} |")
+
+
+def supervisor_section(cam: str, sj: dict, train_seed: int | None) -> list[str]:
+    """REPORT.md lines of one camera: the paper's rule, the validation-chosen point, AP, calibration."""
+    summ = supervisor_summary(sj)
+    paper = paper_row(cam)
+    seed = "unknown" if train_seed is None else str(train_seed)
+    lines = [f"Test scenes, reported once; one training run (seed {seed}): mean +- std over 3 training seeds "
+             "is in benchmarks/RESULTS.md (`benchmarks/seeds.py`).", ""]
+    lines += HEADLINE_HEADER
+    pname = f"paper, {cam} (argmax)"
+    if "paper point" in summ:
+        lines.append(headline_row("ours: the paper's rule (argmax)", summ["paper point"], "0.5"))
+        if paper:
+            lines.append(headline_row(pname, paper, "0.5"))
+    chosen = sj.get("chosen") or None
+    if "chosen point" in summ and chosen:
+        lines.append(headline_row("ours: validation-chosen", summ["chosen point"],
+                                  f"{chosen['tau_p']:g} (chosen on {chosen['split']})"))
+        if paper:
+            lines.append(headline_row(pname, paper, "0.5"))
+    lines.append("")
+    if chosen:
+        lines += [f"The validation-chosen tau_p maximises the confident rate after filtering on the validation "
+                  f"scenes with recall(confident) >= {chosen['min_recall_confident']:g}; test was not looked at.", ""]
+    else:
+        lines += ["No validation-chosen point (no validation predictions, or no tau_p meets the recall).", ""]
+    ap = sj.get("ap")
+    if ap:
+        lines += [f"GraspNet AP on the test views ({ap['num_views']} views, graspnetAPI's protocol: <= "
+                  f"{ap['per_object']} grasps per object, top {ap['top_k']} per view, mu ladder), %:", "",
+                  "| ranking | grasps | AP | AP0.4 | AP0.8 |", "|---|---|---|---|---|"]
+        # sweep.json is written with sorted keys: the estimator first, then the re-ranking, then the filters
+        order = sorted(ap["rankings"], key=lambda k: ({"estimator": 0, "re-ranked": 1}.get(k, 2), "val" in k, k))
+        for name in order:
+            r = ap["rankings"][name]
+            lines.append(f"| {name} | {r['n_grasps']:,} | {100 * r['ap']:.2f} | {100 * r['ap_mu']['0.4']:.2f} | "
+                         f"{100 * r['ap_mu']['0.8']:.2f} |")
+        lines.append("")
+    cal = sj.get("calibration")
+    if cal and cal.get("ece") is not None:
+        lines += [f"Calibration of p(overconfident) on test: ECE {cal['ece']:.3f} over {cal['n']:,} labelled grasps "
+                  "(reliability.png).", ""]
+    return lines
+
+
+def _train_seed(workdir: Path) -> int | None:
+    try:
+        return int(json.loads((workdir / "config.json").read_text())["seed"])
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def write_report(out: Path, cfg) -> str:
@@ -169,16 +251,8 @@ def write_report(out: Path, cfg) -> str:
     for cam in cfg.cameras:
         sweep_dir = d["supervisor"] / cam / "sweep"
         sj = _read_json(sweep_dir / "sweep.json", f"sweep-{cam}")
-        lines += [f"## Supervisor, {cam} (held-out scenes)", ""]
-        summ = supervisor_summary(sj)
-        if summ:
-            lines += ["| operating point | tau_p | eligible | confident before | remaining | confident after "
-                      "| lift | kept confident |", "|---|---|---|---|---|---|---|---|"]
-            for name, s in summ.items():
-                lift = "n/a" if s["lift"] is None else f"{s['lift']:.2f}x"
-                lines.append(f"| {name} | {s['tau_p']} | {s['n_eligible']} | {_pct(s['before'])} | "
-                             f"{s['n_remaining']} | {_pct(s['after'])} | {lift} | {_pct(s['kept'])} |")
-            lines += ["", "Paper (Kinect): 21% -> 57% (2.7x), keeping 61% of the confident grasps.", ""]
+        lines += [f"## Supervisor, {cam} (held-out test scenes)", ""]
+        lines += supervisor_section(cam, sj, _train_seed(d["supervisor"] / cam))
         summary_md = sweep_dir / "SUMMARY.md"
         if summary_md.is_file():
             lines += [summary_md.read_text().replace("\n# ", "\n### ").replace("# ", "### ", 1), ""]

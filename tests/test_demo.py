@@ -54,7 +54,10 @@ def test_artifacts_exist_and_parse(mini_demo):
             assert z["est_score"].shape == p.shape
         sj = json.loads((wd / "sweep" / "sweep.json").read_text())
         assert "paper point" in sj["points"]
-        for png in ("fig1_cross_score.png", "pr_curves.png", "heatmap_confident_rate.png"):
+        with np.load(wd / "predictions" / "val.npz", allow_pickle=False) as z:
+            assert set(np.unique(z["scene"])) == set(json.loads((wd / "splits.json").read_text())["val"])
+        for png in ("fig1_cross_score.png", "pr_curves.png", "heatmap_confident_rate.png",
+                    "graspnet_precision_at_k.png", "reliability.png"):
             assert (wd / "sweep" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     ev = out / "detector" / "eval"
     assert list(ev.glob("*.md")) and list(ev.glob("*.png"))
@@ -68,11 +71,29 @@ def test_report_tables_match_the_sweep(mini_demo):
     assert [r[0] for r in stages[:-1]] == [s.name for s in plan(cfg, out)]
     assert float(stages[-1][1]) == pytest.approx(sum(float(r[1]) for r in stages[:-1]), abs=0.2)
     rows = _table_rows(report, "| operating point | tau_p |")
-    sj = json.loads((out / "supervisor" / cfg.cameras[0] / "sweep" / "sweep.json").read_text())
-    paper = [r for r in rows if r[0] == "paper point"][0]
-    pt = sj["points"]["paper point"]
-    assert int(paper[2]) == pt["n_eligible"]
-    assert float(paper[3].rstrip("%")) == pytest.approx(100 * pt["confident_rate"], abs=0.06)
+    cam = cfg.cameras[0]
+    sj = json.loads((out / "supervisor" / cam / "sweep" / "sweep.json").read_text())
+    # the paper's rule first, the paper's row of the same camera beside it, then the validation-chosen point
+    assert rows[0][0] == "ours: the paper's rule (argmax)" and rows[1][0] == f"paper, {cam} (argmax)"
+    argmax, pt = rows[0], sj["points"]["paper point"]
+    assert argmax[1] == "0.5" and int(argmax[2].replace(",", "")) == pt["n_eligible"]
+    assert float(argmax[3].rstrip("%")) == pytest.approx(100 * pt["confident_rate"], abs=0.006)
+    paper_cells = {"kinect": ["21.24%", "57.07%", "2.69x", "61.00%", "0.57 / 0.61 / 0.59", "0.82"],
+                   "realsense": ["22.23%", "53.58%", "2.41x", "63.00%", "0.54 / 0.63 / 0.58", "0.80"]}[cam]
+    assert [rows[1][i] for i in (3, 5, 6, 7, 8, 9)] == paper_cells
+    chosen = sj["chosen"]
+    assert chosen["split"] == "val" and chosen["tau_p"] == sj["chosen_tau_p"]
+    val_row = [r for r in rows if r[0] == "ours: validation-chosen"][0]
+    cp = sj["points"]["chosen point"]
+    assert val_row[1] == f"{chosen['tau_p']:g} (chosen on val)" and int(val_row[4].replace(",", "")) == cp["n_remaining"]
+    assert float(val_row[5].rstrip("%")) == pytest.approx(100 * cp["remaining_confident_rate"], abs=0.006)
+    assert "one training run (seed 0)" in report
+    # GraspNet AP before / after, as the sweep computed it
+    ap_rows = _table_rows(report, "| ranking | grasps | AP |")
+    assert [r[0] for r in ap_rows[:2]] == ["estimator", "re-ranked"] and len(ap_rows) == len(sj["ap"]["rankings"])
+    for r in ap_rows:
+        assert float(r[2]) == pytest.approx(100 * sj["ap"]["rankings"][r[0]]["ap"], abs=0.006)
+    assert f"ECE {sj['calibration']['ece']:.3f}" in report
     assert "### Table I: dataset statistics" in report
     # the detector table carries eval.json's top-1 / top-3 accuracy (3 decimals)
     ev = json.loads((out / "detector" / "eval" / "eval.json").read_text())

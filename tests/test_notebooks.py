@@ -85,10 +85,12 @@ def test_notebook_executes(path, mini_demo, tmp_path, monkeypatch):
     assert not errors
     images = sum(1 for c in nb.cells if c.cell_type == "code" for o in c.outputs
                  if o.output_type == "display_data" and "image/png" in o.get("data", {}))
-    # 01: Fig. 1 per split + crops per class; 02: curves, PR, heatmap + crops of the mistakes
-    assert images >= {"01_dataset": 4, "02_supervisor": 4}.get(path.stem, 1), f"{path.name} showed {images} figures"
+    # 01: Fig. 1 per split + crops per class; 02: curves, PR, heatmap, precision@k, reliability + crops
+    assert images >= {"01_dataset": 4, "02_supervisor": 6}.get(path.stem, 1), f"{path.name} showed {images} figures"
     text = json.dumps([c.outputs for c in nb.cells if c.cell_type == "code"])
     if path.stem == "01_dataset":
         assert "Table I" in text and "paper: kinect - test" in text
     if path.stem == "02_supervisor":
         assert "Table II" in text and "Table III" in text and "| removed but confident |" in text
+        assert "(validation-chosen)" in text and "GraspNet AP before / after the supervisor" in text
+        assert "ECE = " in text and "| estimator |" in text and "| re-ranked |" in text

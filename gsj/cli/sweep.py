@@ -51,17 +51,16 @@ def run(args: argparse.Namespace) -> int:
     def num(x):
         return "n/a" if x != x else f"{x:.3f}"
 
+    names = {"paper point": "paper point (argmax)", "chosen point": f"validation-chosen point (tau_p from {choose})"}
     for name, pt in summary["points"].items():
-        print(f"{name}: tau_score {pt['tau_score']:g}, tau_mu {pt['tau_mu']:g}, overconfident iff p > "
+        print(f"{names.get(name, name)}: tau_score {pt['tau_score']:g}, tau_mu {pt['tau_mu']:g}, overconfident iff p > "
               f"{pt['tau_p']:g}: labelled {pt['n_eligible']:,}, confident {pct(pt['confident_rate'])} "
               f"-> after filtering {pct(pt['remaining_confident_rate'])} (remaining {pt['n_remaining']:,}); "
               f"accuracy {num(pt['accuracy'])}, recall(confident) {num(pt['recall_confident'])}")
     if summary["chosen_tau_p"] is None and choose_preds is not None:
         print(f"chosen point: none (no tau_p reaches recall(confident) >= {cfg.min_recall_confident:g} on {choose})")
-    elif summary["chosen_tau_p"] is not None:
-        print(f"  (chosen point: tau_p {summary['chosen_tau_p']:g} chosen on the {choose} split, reported on {split})")
     ap_res = summary["ap"]
-    print(f"GraspNet AP on {split} ({len(ap_res['views'])} views; AP / AP0.4 / AP0.8, %):")
+    print(f"GraspNet AP on {split} ({len(ap_res['views'])} views, graspnetAPI's protocol; AP / AP0.4 / AP0.8, %):")
     for name, r in ap_res["rankings"].items():
         print(f"  {name}: {100 * r['ap']:.2f} / {100 * r['ap_mu'][0.4]:.2f} / {100 * r['ap_mu'][0.8]:.2f} "
               f"({r['n_grasps']:,} grasps)")

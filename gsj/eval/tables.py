@@ -229,7 +229,8 @@ def headline_table(points: dict[str, dict], camera: str | None = None) -> Table:
     """The paper's claim per operating point: confident rate before -> after filtering, lift, kept fraction."""
     rows = []
     for name, pt in points.items():
-        rows.append([f"ours: {name}", pt["tau_p"], int(pt["n_eligible"]), _pct(pt["confident_rate"]),
+        label = {"paper point": "the paper's rule (argmax)", "chosen point": "validation-chosen tau_p"}.get(name, name)
+        rows.append([f"ours: {label}", pt["tau_p"], int(pt["n_eligible"]), _pct(pt["confident_rate"]),
                      int(pt["n_remaining"]), _pct(pt["remaining_confident_rate"]), pt["lift"],
                      _pct(pt["kept_confident_fraction"]), _pct(pt["majority_accuracy"])])
     cam = _paper_camera(camera)

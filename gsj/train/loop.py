@@ -272,7 +272,8 @@ def record_splits(cfg) -> dict | None:
     if cfg.data.eval_split == "test":
         raise GsjError("config key data.eval_split='test': per-epoch validation must not look at the test scenes; "
                        "use 'val' (carved out of the training scenes by gsj prep)")
-    return scenes
+    rank = {"train": 0, "val": 1, "test": 2}
+    return {k: scenes[k] for k in sorted(scenes, key=lambda k: (rank.get(k, 3), k))}
 
 
 def class_weights_for(cfg, train_labels: np.ndarray) -> np.ndarray:

@@ -42,7 +42,8 @@ def plot_grasps_on_depth(path, depth_m: np.ndarray, K: np.ndarray, grasps: np.nd
 
     depth_m (H, W) metres (0 = no reading, drawn black); K (3, 3); grasps (N, 17) camera frame.
     values (N,) in [0, 1], optional: colour by these instead of the score, green at or
-    below ``values_centre`` and red above it (NaN grey), the colour bar labelled ``values_label``.
+    below ``values_centre`` and red above it (NaN grey), the colour bar labelled ``values_label``;
+    the lowest values are drawn on top.
     """
     import matplotlib
     matplotlib.use("Agg")
@@ -51,6 +52,8 @@ def plot_grasps_on_depth(path, depth_m: np.ndarray, K: np.ndarray, grasps: np.nd
 
     g = np.asarray(grasps)
     order = np.argsort(g[:, SCORE].astype(np.float64), kind="stable")  # ascending: best drawn last
+    if values is not None:  # by value, descending (NaN first): the lowest values drawn last, on top
+        order = np.argsort(-np.nan_to_num(np.asarray(values, np.float64), nan=np.inf), kind="stable")
     if max_grasps is not None:
         order = order[-max_grasps:]
     g = g[order]

@@ -4,11 +4,14 @@
     gsj demo --out /tmp/mini --config configs/demo.py:mini   # a miniature run (the tests use it)
 
 It runs, in-process, exactly the commands the README documents, one stage after another:
-world -> prep (per camera) -> train -> eval -> sweep (per camera) -> rect-prep -> detector-train
--> detector-eval -> REPORT.md. Each finished stage leaves OUT/.done/<stage>.json, so a second
-run (or a run after an interruption) skips what is done. It prints one line per stage with its
-time, then the report's tables (Tables I-III per camera with the paper's numbers beside ours,
-the detector table).
+world -> prep (per camera) -> train (validating on the val scenes) -> eval (val + test) -> sweep
+(per camera: tau_p chosen on val, reported on test) -> rect-prep -> detector-train ->
+detector-eval -> REPORT.md. Each finished stage leaves OUT/.done/<stage>.json, so a second run
+(or a run after an interruption) skips what is done. It prints one line per stage with its
+time, then the report: per camera the paper's rule (argmax) and the validation-chosen point,
+each beside the paper's row of the same camera, GraspNet AP before/after the supervisor, the
+ECE, Tables I-III; then the detector table. The per-camera stages are built in
+``gsj.demo.plan``: a new stage is one more ``Stage`` there.
 
 Every stage's command is `<command> --config <file:preset> <overrides...>`; the overrides here
 are plain `--config.key=value` strings, the same ones a user would type.
@@ -22,9 +25,10 @@ def get_config(preset=None):
     c = ml_collections.ConfigDict()
     c.cameras = ("kinect", "realsense")
     c.world = "configs/world.py:quick"
-    # The quick world at 24 scenes x 10 views (18 train / 6 test scenes): 6x the samples of
-    # the 8 x 5 preset. The supervisor is data-bound: on the kinect records the lift of the
-    # confident rate at the chosen tau_p was 1.29x (8 x 5), 1.74x (16 x 8), 2.24x (24 x 10).
+    # The quick world at 24 scenes x 10 views: 15 train / 3 validation / 6 test scenes
+    # (configs/prep.py's test_fraction and val_fraction), 6x the samples of the 8 x 5 preset.
+    # The size was chosen from test-split lifts before the validation split existed and has
+    # not been re-decided on validation (README, "Known limits").
     c.world_overrides = ("--config.num_scenes=24", "--config.num_views=10")
     c.prep = "configs/prep.py:quick"
     c.prep_overrides = ()

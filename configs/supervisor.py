@@ -15,11 +15,10 @@ again to resume. On the paper presets (kinect, realsense: P=1000 points, 512x512
 4, Adam 1e-4 x0.7 at epoch 30, 32 epochs) the paper reports accuracy 0.82 / 0.80 and F1 0.88 /
 0.87 (overconfident), 0.59 / 0.58 (confident) on Kinect / RealSense.
 `quick` is CPU-sized for the demo (width 1/8, P=256, S=32 subsampled from prep quick's 128,
-plus the gripper width and depth as inputs): on the quick world's kinect records (1,188
-training samples) it ends near balanced accuracy 0.6 after ~1.5-2 min on 2 CPU cores.
+plus the gripper width and depth and the estimator's score as inputs; the demo's preset).
 `tiny` (width 1/16, 2-level U-Net, P=32, S=16) is for the tests. `data.source='synthetic'`
 trains on an in-memory toy set instead of records (no prep needed): `gsj train --config
-configs/supervisor.py:quick --config.data.source=synthetic --workdir /tmp/sup` reaches test
+configs/supervisor.py:quick --config.data.source=synthetic --workdir /tmp/sup` reaches val
 accuracy 1.0 after the first epoch (about 1 min for all 8).
 """
 
@@ -98,11 +97,11 @@ def get_config(preset=None):
         c.data.crop_size = 32
         c.data.crop_fit = "resize"
         c.model.width = 0.125
-        # Not in the paper: the gripper width and depth as inputs (they vary per grasp; on the
-        # quick world's kinect records, balanced test accuracy 0.58-0.60 without, 0.61-0.66 with).
+        # Not in the paper: the gripper width and depth as inputs (they vary per grasp), and the
+        # estimator's own score. Both were switched on after comparisons on the test split,
+        # before the validation split existed; they have not been re-compared on validation, so
+        # no figure is quoted here (README, "Known limits").
         c.model.grasp_geometry = True
-        # Not in the paper either: the estimator's own score as an input. On the demo world
-        # (16 scenes x 8 views, kinect) the lift at tau_p = 0.5 went 1.42x -> 1.59x with it.
         c.model.score_input = True
         c.optim.lr = 1e-3
         c.optim.decay_epochs = (6,)

@@ -214,3 +214,32 @@ def test_shards_are_byte_identical_across_processes_and_leave_tmpdir_empty(tmp_p
     assert r.returncode == 2 and "synthetic.num_grasps" in r.stderr.strip().splitlines()[-1]
     assert "Traceback" not in r.stderr
     assert sorted(tmpdir.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_rect_records_are_byte_identical_across_processes(tmp_path_factory, tmp_path):
+    """Rect records are npz archives (fixed zip timestamps) in ArrayRecord: no protobuf map, and
+    the same bytes from two processes; only rects.json's timing differs."""
+    import os
+    import subprocess
+    import sys
+
+    from _records_util import REPO
+    from world_fixtures import tiny_world
+    world = tiny_world(tmp_path_factory)
+    outs = []
+    for seed in (3, 4):
+        out = tmp_path / f"rects{seed}"
+        env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONHASHSEED": str(seed)}
+        r = subprocess.run([sys.executable, "-m", "gsj.cli", "rect-prep", "--config", str(REPO / "configs" / "rects.py")
+                            + ":tiny", f"--config.data_root={world}", "--out", str(out)],
+                           env=env, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        outs.append(out)
+    names = sorted(p.name for p in outs[0].iterdir())
+    assert names == ["rects.json", "rects_test.array_record", "rects_train.array_record"]
+    for name in names[1:]:
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    a, b = (json.loads((o / "rects.json").read_text()) for o in outs)
+    a.pop("seconds"), b.pop("seconds")
+    assert a == b

@@ -46,7 +46,14 @@ def resolve_spec(spec: str) -> str:
 
 def layout(out: Path) -> dict[str, Path]:
     return dict(world=out / "world", records=out / "records", supervisor=out / "supervisor",
-                rects=out / "rects", detector=out / "detector")
+                rects=out / "rects", detector=out / "detector", filter=out / "filter")
+
+
+def held_out_scene(cfg) -> int:
+    """The last scene of the demo's world: a test scene under prep's split rule (the last scenes)."""
+    over = dict(a[len("--config."):].split("=", 1) for a in cfg.world_overrides if a.startswith("--config."))
+    w = configlib.apply_overrides(configlib.load_config(resolve_spec(cfg.world)), over, source=cfg.world)
+    return int(w.first_scene) + int(w.num_scenes) - 1
 
 
 def plan(cfg, out: Path) -> list[Stage]:
@@ -68,6 +75,12 @@ def plan(cfg, out: Path) -> list[Stage]:
             Stage(f"sweep-{cam}", ["sweep", "--workdir", str(wd), *cfg.sweep_overrides], wd / "sweep",
                   keep_partial=True),
         ]
+    if cfg.cameras:  # gsj filter on one held-out view of the first camera, as a robot would run it
+        cam, fdir = cfg.cameras[0], d["filter"]
+        stages.append(Stage(f"filter-{cam}", [
+            "filter", "--workdir", str(d["supervisor"] / cam), "--data-root", str(world), "--camera", cam,
+            "--scene", str(held_out_scene(cfg)), "--view", "0", "--config", resolve_spec("configs/estimator.py:fast"),
+            "--out", str(fdir / "kept.npy"), "--scores", str(fdir / "p.npz"), "--plot", str(fdir / "kept.png")], fdir))
     if cfg.detector:
         rects, det = d["rects"], d["detector"]
         stages += [
@@ -238,6 +251,39 @@ def _train_seed(workdir: Path) -> int | None:
         return None
 
 
+def filter_section(out: Path, cfg) -> list[str]:
+    """REPORT.md lines of the filter stage: its command, what it kept, its p beside gsj eval's, the overlay."""
+    import numpy as np
+
+    cam, fdir = cfg.cameras[0], layout(out)["filter"]
+    argv = _read_json(out / DONE / f"filter-{cam}.json", f"filter-{cam}")["argv"]
+    path = fdir / "p.npz"
+    require(path.is_file(), f"{path} is missing: the filter-{cam} stage did not write it; delete "
+                            f"{out / DONE / f'filter-{cam}.json'} and run the demo again")
+    with np.load(path, allow_pickle=False) as z:
+        p, kept, g, tau = z["p_overconfident"], z["kept"], z["grasp"], float(z["tau_p"])
+    scene, view = int(argv[argv.index("--scene") + 1]), int(argv[argv.index("--view") + 1])
+    lines = [f"## gsj filter on a held-out view ({cam}, scene {scene}, view {view})", "",
+             "The supervisor on a view as a robot has it (the depth image, K and the label image for the "
+             "estimator; no poses, meshes or ground truth):", "", "```", "gsj " + " ".join(argv), "```", "",
+             f"{len(g)} grasps, {int((~np.isnan(p)).sum())} supervised, {int(kept.sum())} kept "
+             f"(p_overconfident <= {tau:g}), {int((~np.isnan(p)).sum() - kept.sum())} rejected."]
+    preds = layout(out)["supervisor"] / cam / "predictions" / "test.npz"
+    if preds.is_file():
+        with np.load(preds, allow_pickle=False) as z:
+            sel = (z["scene"] == scene) & (z["view"] == view)
+            pe, ge = z["p_overconfident"][sel], z["grasp"][sel] if "grasp" in z.files else None
+        rows = np.flatnonzero(~np.isnan(p))
+        if ge is not None and len(ge) == len(rows) and np.array_equal(ge, g[rows]):
+            diff = float(np.abs(p[rows] - pe).max()) if len(rows) else 0.0
+            lines.append(f"Its p and gsj eval's p of the same {len(rows)} records of this view differ by at most "
+                         f"{diff:.1e} (the crops and the network are gsj prep's and gsj eval's own code).")
+        else:
+            lines.append("gsj eval's test predictions hold other grasps for this view: no comparison.")
+    lines += ["", f"![filter overlay: kept green, rejected red]({(fdir / 'kept.png').relative_to(out)})", ""]
+    return lines
+
+
 def write_report(out: Path, cfg) -> str:
     """Builds OUT/REPORT.md from the stages' outputs; returns its text."""
     d = layout(out)
@@ -258,6 +304,8 @@ def write_report(out: Path, cfg) -> str:
             lines += [summary_md.read_text().replace("\n# ", "\n### ").replace("# ", "### ", 1), ""]
         pngs = sorted(p.relative_to(out) for p in sweep_dir.glob("*.png"))
         lines += [f"![{p.stem}]({p})" for p in pngs] + [""]
+    if cfg.cameras:
+        lines += filter_section(out, cfg)
     if cfg.detector:
         ev = d["detector"] / "eval"
         lines += ["## Rectangle detector (held-out images)", ""]

@@ -295,3 +295,24 @@ def test_bad_inputs(demo_view, tmp_path, capsys):
     _bad(["filter", *wd, "--data-root", d["root"], "--camera", d["cam"], "--dump", dump, "--out", tmp_path / "mine"],
          capsys, "was not written by gsj filter")
     assert sorted(p.name for p in (tmp_path / "mine").iterdir()) == ["notes.txt"]
+
+
+@pytestmark_demo
+def test_demo_filters_a_held_out_view_and_reports_it(mini_demo):
+    cfg, out, text, logs = mini_demo
+    cam = cfg.cameras[0]
+    marker = json.loads((out / ".done" / f"filter-{cam}.json").read_text())
+    argv = marker["argv"]
+    scene, view = int(argv[argv.index("--scene") + 1]), int(argv[argv.index("--view") + 1])
+    prep = json.loads((out / "records" / cam / "prep.json").read_text())
+    assert [scene, view] in prep["splits"]["test"]  # a held-out view
+    with np.load(out / "filter" / "p.npz", allow_pickle=False) as z:
+        p, kept, g = z["p_overconfident"], z["kept"], z["grasp"]
+    with np.load(out / "supervisor" / cam / "predictions" / "test.npz", allow_pickle=False) as z:
+        sel = (z["scene"] == scene) & (z["view"] == view)
+        np.testing.assert_array_equal(z["grasp"][sel], g[~np.isnan(p)])
+        np.testing.assert_allclose(p[~np.isnan(p)], z["p_overconfident"][sel], rtol=0, atol=1e-6)
+    assert np.array_equal(np.load(out / "filter" / "kept.npy"), g[kept])
+    assert (out / "filter" / "kept.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "![filter overlay: kept green, rejected red](filter/kept.png)" in text
+    assert f"{len(g)} grasps, {int((~np.isnan(p)).sum())} supervised, {int(kept.sum())} kept" in text

@@ -136,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
           f"-> {args.out}" + (f", {args.scores}" if args.scores else ""))
     if res["problems"]:
         shown = "; ".join(res["problems"][:6]) + (f"; ... ({len(res['problems'])} in all)" if len(res["problems"]) > 6 else "")
-        raise GsjError(f"dump {args.dump}: {len(res['problems'])} views not filtered ({shown}); the other "
+        n = len(res["problems"])
+        raise GsjError(f"dump {args.dump}: {n} view{'s' if n > 1 else ''} not filtered ({shown}); the other "
                        f"{res['views']} views are in {args.out}; add the missing files and run again")
     return 0

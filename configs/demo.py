@@ -5,7 +5,8 @@
 
 It runs, in-process, exactly the commands the README documents, one stage after another:
 world -> prep (per camera) -> train (validating on the val scenes) -> eval (val + test) -> sweep
-(per camera: tau_p chosen on val, reported on test) -> rect-prep -> detector-train ->
+(per camera: tau_p chosen on val, reported on test) -> filter (gsj filter on one held-out view of the
+first camera, with its overlay PNG) -> rect-prep -> detector-train ->
 detector-eval -> REPORT.md. Each finished stage leaves OUT/.done/<stage>.json, so a second run
 (or a run after an interruption) skips what is done. It prints one line per stage with its
 time, then the report: per camera the paper's rule (argmax) and the validation-chosen point,

@@ -7,7 +7,6 @@ is a real tmpfs mounted for the test (needs root; skipped otherwise).
 
 import errno
 import re
-import shutil
 import subprocess
 import uuid
 from pathlib import Path

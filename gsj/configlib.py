@@ -209,3 +209,12 @@ PREP_RULES = {
     "synthetic.height": "int>0", "synthetic.width": "int>0", "synthetic.num_grasps": "int>0",
     "synthetic.noise_m": ">=0", "synthetic.sleep_s": ">=0", "beam.direct_num_workers": "int>=0",
 }
+RECT_RULES = {
+    "seed": "int>=0", "crop_size": "int>0", "render_size": "int>0", "pixel_size_m": ">0", "camera_height_m": ">0",
+    "grasps_per_scene": "int>0", "widths_m": ">0", "grasp_depth_m": ">0", "min_clearance_m": ">=0",
+    "friction_threshold": ">0", "voxel_size_m": ">0", "empty_thresh": "int>=0", "mu_list": ">0",
+    "gripper.height": ">0", "gripper.finger_width": ">0", "gripper.depth_base": ">=0", "gripper.max_width": ">0",
+    "rect_height_m": ">0", "dedupe_dist_px": ">=0", "dedupe_angle_deg": ">=0", "crops_per_image": "int>0",
+    "crop_jitter": "[0,1)", "min_crop_dist_px": ">=0", "vertical_tolerance_deg": ">=0",
+    "patch_rect_width_frac": "(0,1]", "patch_rect_height_frac": "(0,1]",
+}

@@ -304,3 +304,32 @@ def test_os_error_message_names_path_and_fix():
     assert failure_message(OSError(errno.EROFS, "Read-only file system"), ("--out o",)) == \
         "writing --out o: read-only file system; that file system is mounted read-only; write somewhere else"
     assert failure_message(ValueError("x")) is None  # a bug: the traceback stays
+
+
+@pytest.mark.parametrize("command,override,key", [
+    ("prep", "--config.synthetic.num_grasps=0", "synthetic.num_grasps"),
+    ("prep", "--config.test_fraction=1.5", "test_fraction"),
+    ("rect-prep", "--config.pixel_size_m=0", "pixel_size_m"),
+    ("rect-prep", "--config.crop_size=-8", "crop_size"),
+])
+def test_prep_and_rect_prep_refuse_invalid_numeric_settings(world_root, tmp_path, capsys, command, override, key):
+    cfg = f"{PREP_CONFIG}:synthetic" if command == "prep" else f"{RECT_CONFIG}:tiny"
+    extra = [] if command == "prep" else [f"--config.data_root={world_root}"]
+    rc, lines = run_cli([command, "--config", cfg, *extra, override, "--out", tmp_path / "out"], capsys)
+    assert_one_line(rc, lines, f"--config.{key}=")
+    assert not (tmp_path / "out").exists()
+
+
+def test_check_settings_known_cases():
+    import ml_collections
+
+    from gsj.configlib import check_settings
+    from gsj.errors import GsjError
+    cfg = ml_collections.ConfigDict(dict(a=1, b=0.5, c=(1, 2), d=dict(e=True)))
+    check_settings(cfg, {"a": "int>0", "b": "(0,1]", "c": "int>0", "missing.key": ">0"})
+    for rules in ({"a": "int>=0"}, {"b": ">0"}):
+        check_settings(cfg, rules)
+    for rules, msg in [({"b": "int>0"}, "--config.b=0.5"), ({"c": "[0,1]"}, "--config.c=(1, 2)"),
+                       ({"d.e": ">0"}, "--config.d.e=True")]:  # a bool is not a number
+        with pytest.raises(GsjError, match=re.escape(msg)):
+            check_settings(cfg, rules)

@@ -122,6 +122,8 @@ def run_rect_prep(cfg, out) -> dict:
     from gsj.rects.synthetic import crops_around_rects
     require(cfg.source in ("synthetic", "cornell", "jacquard", "patches"),
             f"--config.source={cfg.source!r}: use synthetic, cornell, jacquard or patches")
+    from gsj.configlib import RECT_RULES, check_settings
+    check_settings(cfg, RECT_RULES, "the rects config")
     require(bool(cfg.data_root), "--config.data_root is empty: give a gsj world output (or a dataset copy)")
     root = Path(cfg.data_root)
     require(root.is_dir(), f"--config.data_root={root}: not a directory")

@@ -64,9 +64,6 @@ def _single(args, sup, tau_p: float) -> int:
                              "or a bare capture (--depth, --K)")
         view = supervise.read_view(args.data_root, args.scene, args.camera, args.view, args.depth_scale)
         name = f"scene {args.scene} {args.camera} view {args.view}"
-    require(str(args.out).endswith(".npy"), f"--out {args.out}: the kept grasps are a .npy array; end it in .npy")
-    require(not args.scores or str(args.scores).endswith(".npz"), f"--scores {args.scores}: end it in .npz")
-    require(not args.plot or str(args.plot).endswith(".png"), f"--plot {args.plot}: end it in .png")
     notes = []
     if args.camera and sup.camera and args.camera != sup.camera:
         notes.append(f"note: the supervisor was trained on {sup.camera} records, this view is {args.camera}")
@@ -126,6 +123,10 @@ def run(args: argparse.Namespace) -> int:
         require(args.data_root and args.camera, "--dump needs --data-root (the views' depth and camK.npy) and --camera")
         require(args.scene is None and args.view is None and not args.depth and not args.plot,
                 "--dump filters every view of the dump folder: drop --scene/--view/--depth/--plot")
+    else:  # checked before the (slow) model load
+        require(str(args.out).endswith(".npy"), f"--out {args.out}: the kept grasps are a .npy array; end it in .npy")
+        require(not args.scores or str(args.scores).endswith(".npz"), f"--scores {args.scores}: end it in .npz")
+        require(not args.plot or str(args.plot).endswith(".png"), f"--plot {args.plot}: end it in .png")
     sup = supervise.load(args.workdir, step=args.step, records_dir=args.records_dir, tau_p=tau)
     print(f"tau_p = {sup.tau_p:g} ({sup.tau_p_source})")
     if not args.dump:

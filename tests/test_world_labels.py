@@ -13,6 +13,9 @@ import pytest
 from gsj.world import consumers, graspnet
 from world_fixtures import tiny_world
 
+# the labelled world is built once per worker: keep its tests on one worker
+pytestmark = pytest.mark.xdist_group("world_labels")
+
 
 @pytest.fixture(scope="module")
 def world_root(tmp_path_factory):
@@ -161,7 +164,7 @@ def _cylinder_contacts(c, yy, r, h):
     s_in, s_out = np.maximum(s1, zlo), np.minimum(s2, zhi)
 
     def normal(s, side):
-        p = c + s[..., None] * yy
+        p = c + np.where(np.isfinite(s), s, 0)[..., None] * yy
         radial = np.concatenate([p[..., :2] / r, np.zeros_like(p[..., :1])], -1)
         return np.where(side[..., None], radial, np.array([0.0, 0.0, 1.0]))
 

@@ -258,6 +258,7 @@ def _load_grasp_like_graspnetapi(root, scene, ann_id, camera, fric_coef_thresh=0
     return np.concatenate(out)
 
 
+@pytest.mark.slow
 def test_label_files_have_graspnet_keys_shapes_and_dtypes(labelled_world):
     root, summary = labelled_world
     ids = [int(x) for x in (root / "scenes" / "scene_0000" / "object_id_list.txt").read_text().split()]
@@ -279,6 +280,7 @@ def test_label_files_have_graspnet_keys_shapes_and_dtypes(labelled_world):
     assert "collision_label" not in r.stderr  # the scene present has its collision labels
 
 
+@pytest.mark.slow
 def test_graspnetapi_loadgrasp_grasps_agree_with_gsj_evaluation(labelled_world):
     from gsj.labels.evaluate import evaluate_view_grasps
 
@@ -296,6 +298,7 @@ def test_graspnetapi_loadgrasp_grasps_agree_with_gsj_evaluation(labelled_world):
     assert agree / total >= 0.99, agree / total
 
 
+@pytest.mark.slow
 def test_collision_labels_equal_the_per_view_labellers_collision(labelled_world):
     from gsj.labels.evaluate import evaluate_view_grasps
 

@@ -89,15 +89,19 @@ def _records(r):
             "")
 
 
+def _steps(n: int) -> str:
+    return f"median of {n} timed steps" if n != 1 else "1 timed step"
+
+
 def _train(r):
     f, b, q = r["figures"], r["baseline"], r["ratio"]
     quick, paper = f["quick"], f.get("paper")
-    fig = f"quick {num(quick['samples_per_s'])} samples/s ({quick['steps_timed']} steps)"
+    fig = f"quick {num(quick['samples_per_s'])} samples/s ({_steps(quick['steps_timed'])})"
     floor = f"{b['matmul_n']}x{b['matmul_n']} f32 matmul, interleaved: {num(b['quick_matmul_flops_per_s'] / 1e9)}"
     rat = f"{num(q['quick_fraction_of_matmul'])}"
     if paper:
         fig += (f"; paper {num(paper['samples_per_s'])} samples/s at batch {paper['batch_size']} "
-                f"({num(paper['flops_per_sample'] / 1e9)} GFLOP/sample, {paper['steps_timed']} steps)")
+                f"({num(paper['flops_per_sample'] / 1e9)} GFLOP/sample, {_steps(paper['steps_timed'])})")
         floor += f" / {num(b['paper_matmul_flops_per_s'] / 1e9)}"
         rat += f" / {num(q['paper_fraction_of_matmul'])}"
     return fig, floor + " GFLOP/s", rat + " of matmul FLOP/s", ""
@@ -189,12 +193,14 @@ def run_line(results: dict) -> str:
     run = results["run"]
     m = run.get("machine", {})
     mins, secs = divmod(int(round(run["wall_s"])), 60)
+    rates = sorted((int(n), r) for n, r in run["matmul"]["flops_per_s"].items())   # JSON keys sort as text
+    sizes = ", ".join(f"{n}: {r / 1e9:.1f}" for n, r in rates)
     return (f"One `make bench` run, {run['start_utc']}, {mins} min {secs:02d} s in all; {m.get('cpu', '?')}, "
             f"{m.get('cores', '?')} cores, jax {m.get('jax', '?')} on {m.get('platform', '?')}, load average "
             f"{num(run.get('load_average_start', float('nan')))} at the start, "
             f"{num(run.get('load_average_end', float('nan')))} at the end; matmul floor "
-            f"{run['matmul']['best_n']}x{run['matmul']['best_n']} float32 (best of "
-            f"{', '.join(run['matmul']['flops_per_s'])} at the start).")
+            f"{run['matmul']['best_n']}x{run['matmul']['best_n']} float32 (the best median of "
+            f"{sizes} GFLOP/s at the start).")
 
 
 def readme_block(results: dict) -> str:

@@ -27,7 +27,7 @@ rt = _module()
 
 RUN = {"start_utc": "2026-12-16 16:35 UTC", "wall_s": 1085.4,
        "machine": {"cpu": "Intel(R) Xeon(R) Processor", "cores": 2, "jax": "0.10.2", "platform": "cpu"},
-       "matmul": {"best_n": 1024, "flops_per_s": {"512": 2e10, "1024": 3e10, "2048": 2.5e10}},
+       "matmul": {"best_n": 1024, "flops_per_s": {"1024": 3e10, "2048": 2.5e10, "512": 2e10}},   # as JSON sorts
        "load_average_start": 7.5, "load_average_end": 9.25}
 SWEEP = {"benchmark": "sweep",
          "figures": {"n_predictions": 1000000, "grid_points": 12726, "sweep_s": 0.0421},
@@ -80,7 +80,7 @@ def test_run_line_known_answer():
     assert rt.run_line(RESULTS) == (
         "One `make bench` run, 2026-12-16 16:35 UTC, 18 min 05 s in all; Intel(R) Xeon(R) Processor, 2 cores, "
         "jax 0.10.2 on cpu, load average 7.5 at the start, 9.25 at the end; matmul floor 1024x1024 float32 "
-        "(best of 512, 1024, 2048 at the start).")
+        "(the best median of 512: 20.0, 1024: 30.0, 2048: 25.0 GFLOP/s at the start).")
 
 
 def test_results_block_lists_every_figure_and_the_failure():

@@ -153,9 +153,18 @@ def _filter(r):
             "")
 
 
+def _world_labels(r):
+    f, b, q = r["figures"], r["baseline"], r["ratio"]
+    return (f"dense friction labels {num(f['dense_grasps_per_s'])} grasps/s, collision labels "
+            f"{num(f['collision_grasps_per_s'])} grasps/s; tiny world {num(f['tiny_world_labels_s'])} s",
+            f"per-view labeller {num(b['per_view_grasps_per_s'])} grasps/s (same grasps)",
+            f"{num(q['dense_over_per_view'])}x / {num(q['collision_over_per_view'])}x",
+            "")
+
+
 ROWS = {"render": _render, "labels": _labels, "estimate": _estimate, "records": _records,
         "train": _train, "sweep": _sweep, "detector": _detector, "cgn_quality": _cgn_quality,
-        "filter": _filter}
+        "filter": _filter, "world_labels": _world_labels}
 
 
 def _generic(r):

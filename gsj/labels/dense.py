@@ -36,8 +36,10 @@ NUM_VIEWS, NUM_ANGLES, NUM_DEPTHS = 300, 12, 4
 DEPTHS = (0.01, 0.02, 0.03, 0.04)
 
 
-def generate_views(n: int, phi: float = (np.sqrt(5) - 1) / 2, center=np.zeros(3), radius: float = 1.0):
-    """graspnetAPI's ``generate_views``: n points (n, 3) of a Fibonacci lattice on a sphere."""
+def generate_views(n: int, phi: float = float((np.sqrt(5) - 1) / 2), center=np.zeros(3, dtype=np.float32),
+                   radius: float = 1.0):
+    """graspnetAPI's ``generate_views``: n points (n, 3) float32 of a Fibonacci lattice on a sphere
+    (float32 as on the numpy 1.x graspnetAPI pins, where the float64 scalar phi does not promote)."""
     idx = np.arange(n, dtype=np.float32)
     z = (2 * idx + 1) / n - 1
     x = np.sqrt(1 - z ** 2) * np.cos(2 * idx * np.pi * phi)

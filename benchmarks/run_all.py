@@ -57,6 +57,7 @@ QUICK_ARGS = {
     "render": ["--rounds", "5"],
     "estimate": ["--views", "3"],
     "filter": ["--skip-paper"],
+    "world_labels": ["--spacing", "0.05", "--sample", "600"],
 }
 
 

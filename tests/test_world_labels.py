@@ -370,4 +370,4 @@ def test_a_model_without_a_watertight_mesh_is_refused_with_its_id(world_root, tm
     ply.write_bytes(graspnet.encode_ply(open_mesh))
     r = _label_cli(root)
     assert r.returncode == 2 and "model 2 is not a watertight mesh" in r.stderr and "Traceback" not in r.stderr
-    assert not list((root / "grasp_label").glob("*.npz"))
+    assert not (root / "grasp_label").exists()  # nothing written: a fixed model relabels without --resume

@@ -217,12 +217,12 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=()) -> dict:
     for d in ("grasp_label", "collision_label"):
         if (root / d).is_dir():
             remove_stale_temporaries(root / d)
-    atomic.write_json(root / "grasp_label" / LABELS_JSON, dict(config=cfg, format="GraspNet-1Billion"))
     scenes = graspnet.scene_ids(root)
     ids = sorted({int(i) for s in scenes for i in (graspnet.scene_dir(root, s) / "object_id_list.txt")
                   .read_text().split()})
-    for oid in ids:  # refuse before any work: one line naming the model
+    for oid in ids:  # refuse before anything is written: one line naming the model
         _mesh(root, oid)
+    atomic.write_json(root / "grasp_label" / LABELS_JSON, dict(config=cfg, format="GraspNet-1Billion"))
     todo_obj = [i for i in ids if not (object_marker(root, i).is_file() and grasp_label_path(root, i).is_file())]
     todo_scn = [s for s in scenes if not (scene_marker(root, s).is_file() and collision_label_path(root, s).is_file())]
     _run_beam(functools.partial(label_object, str(root), cfg), todo_obj, beam_options)

@@ -21,7 +21,9 @@ imported weights) the script prints why and emits a JSON line with ``"skipped"``
 Without torch-cluster (``--cluster shim``, the default when it does not import) the helper
 registers a pure-torch ``torch_cluster`` with the two kernels the forward pass reaches: ``fps``
 (its CPU kernel's rule: running minimum of squared distances, first index of the maximum) and
-``knn`` (the k nearest by squared distance); ``radius`` is replaced anyway (below).
+``knn`` (the k nearest by squared distance); ``radius`` is replaced anyway (below). On the
+fixture's scene the shim's reference outputs are bit-identical to those with torch_cluster
+1.6.3's compiled fps and knn kernels (checked once, 2026-12-16).
 
 ``--write-fixture PATH`` runs the reference once on the wheel's own sample scene 002330
 (``convert.sample_scene_points``: 20,000 points, centred) and saves its outputs (npz, no

@@ -87,7 +87,7 @@ def test_report_tables_match_the_sweep(mini_demo):
     cp = sj["points"]["chosen point"]
     assert val_row[1] == f"{chosen['tau_p']:g} (chosen on val)" and int(val_row[4].replace(",", "")) == cp["n_remaining"]
     assert float(val_row[5].rstrip("%")) == pytest.approx(100 * cp["remaining_confident_rate"], abs=0.006)
-    assert "one training run (seed 0)" in report
+    assert "one training run (seed 0)" in report and "over 3 training seeds" in report
     # GraspNet AP before / after, as the sweep computed it
     ap_rows = _table_rows(report, "| ranking | grasps | AP |")
     assert [r[0] for r in ap_rows[:2]] == ["estimator", "re-ranked"] and len(ap_rows) == len(sj["ap"]["rankings"])

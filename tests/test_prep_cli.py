@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -18,35 +17,42 @@ from gsj.records.prep import run_prep
 
 @pytest.mark.xdist_group("records_synthetic")
 def test_prep_killed_with_sigkill_then_resumed_gives_identical_records(tmp_path_factory, tmp_path):
+    """The child (tests/_prep_child.py) stops itself right after its 2nd view cache; the test
+    waits for that stop (waitpid WUNTRACED) and SIGKILLs: no timing window, whatever the load."""
     ref, _, ref_report = synthetic_records(tmp_path_factory)
     out = tmp_path / "killed"
-    sleep = "0.25"
+    stop_after = 2
     n_views = ref_report["num_views"]
+    assert n_views > stop_after
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "gsj.cli", "prep", "--config", f"{PREP_CONFIG}:synthetic",
-         f"--config.synthetic.sleep_s={sleep}", "--out", str(out), "--no-progress"],
-        cwd=str(tmp_path), env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    cache = out / "cache" / "kinect"
-    deadline = time.time() + 120
+        [sys.executable, str(REPO / "tests" / "_prep_child.py"), str(stop_after), "prep",
+         "--config", f"{PREP_CONFIG}:synthetic", "--config.beam.direct_running_mode=multi_threading",
+         "--out", str(out), "--no-progress"],
+        cwd=str(tmp_path), env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        while time.time() < deadline and proc.poll() is None:
-            if cache.is_dir() and len(list(cache.glob("*.npz"))) >= 2:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, "prep finished before it could be killed"
+        _, status = os.waitpid(proc.pid, os.WUNTRACED)
+        assert os.WIFSTOPPED(status), f"prep ended before its stop point: {proc.stderr.read().decode()[-2000:]}"
         os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
-            proc.wait(timeout=30)
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=60)
+        proc.stderr.close()
     assert proc.returncode == -signal.SIGKILL
-    done = len(list(cache.glob("*.npz")))
-    assert 2 <= done < n_views
+    cache = out / "cache" / "kinect"
+    cached = sorted(cache.glob("*.npz"))
+    assert len(cached) == stop_after and not list(cache.glob(".*tmp*"))  # exactly the 2 renamed, nothing torn
     assert json.loads((out / "prep.json").read_text())["status"] == "running"
     assert not (out / "prep_report.json").exists()
-    # Resume with the same command: only the unfinished views are computed.
-    rep = run_prep(prep_config(**{"synthetic.sleep_s": sleep}), out, progress=False)
-    assert rep["views_from_cache"] >= done
+    # Resume with the same config (and Beam's default multi-processing runner): only the unfinished
+    # views are computed; the cached ones are read, not rewritten (same inode and mtime).
+    before = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in cached}
+    rep = run_prep(prep_config(), out, progress=False)
+    assert rep["views_from_cache"] == stop_after
+    assert {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in cached} == before
+    assert len(list(cache.glob("*.npz"))) == n_views
     for split in ("train", "test"):
         assert_records_equal(decoded_records(out, split), decoded_records(ref, split))
         a, b = read_raw_arrays(out, split), read_raw_arrays(ref, split)

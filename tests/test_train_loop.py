@@ -183,30 +183,43 @@ def _comparable(records):
 
 
 def test_killed_and_resumed_run_matches_uninterrupted(uninterrupted, tmp_path, compilation_cache):
+    """The child (tests/_train_child.py) blocks for good fetching step 11's batch, 3 steps past the
+    epoch-1 checkpoint (step 8), and writes a marker; the test waits for the marker, then SIGKILLs."""
     workdir_a, _ = uninterrupted
     workdir_b = tmp_path / "run_b"
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(compilation_cache),
+    cfg = tiny_cfg(num_epochs=4)
+    steps_per_epoch = len(tdata.split_labels(cfg, cfg.data.train_split)) // cfg.batch_size
+    total = 4 * steps_per_epoch
+    stop = steps_per_epoch + 3                # steps_per_epoch + 1 .. + 2 done after the checkpoint, then lost
+    assert stop < 2 * steps_per_epoch and int(cfg.checkpoint_every_steps) == 0
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(compilation_cache), PYTHONPATH=str(ROOT),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    cmd = [sys.executable, "-m", "gsj.cli", "train", "--config", "configs/supervisor.py:tiny",
-           "--config.data.source=synthetic", "--config.num_epochs=4", "--workdir", str(workdir_b)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    seen = []
-    for line in proc.stdout:
-        seen.append(line)
-        if line.startswith("saved checkpoint at step 8"):
-            proc.send_signal(signal.SIGKILL)
-            break
-    proc.wait(timeout=60)
-    assert proc.returncode == -signal.SIGKILL, "".join(seen)
+    marker = tmp_path / "stopped"
+    cmd = [sys.executable, str(ROOT / "tests" / "_train_child.py"), str(marker), str(stop), "train",
+           "--config", "configs/supervisor.py:tiny", "--config.data.source=synthetic", "--config.num_epochs=4",
+           "--workdir", str(workdir_b)]
+    log = (tmp_path / "child.log").open("w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 600     # a bound on a hung child, not a timing window
+        while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert marker.exists(), (tmp_path / "child.log").read_text()[-3000:]
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+        log.close()
+    assert proc.returncode == -signal.SIGKILL
+    assert f"saved checkpoint at step {steps_per_epoch}" in (tmp_path / "child.log").read_text()
     manager = ck.make_manager(workdir_b)
-    steps = manager.all_steps()
+    assert manager.all_steps() == [steps_per_epoch]  # killed after the first checkpoint, before the second
     manager.close()
-    assert 8 in steps and 32 not in steps  # killed after the first checkpoint, before the end
     logs = []
-    loop.train_and_evaluate(tiny_cfg(num_epochs=4), workdir_b, log=logs.append)
-    assert any("resuming from the checkpoint at step" in s for s in logs)
+    loop.train_and_evaluate(cfg, workdir_b, log=logs.append)
+    assert f"resuming from the checkpoint at step {steps_per_epoch}" in logs
     a, b = _comparable(tmetrics.read_metrics(workdir_a)), _comparable(tmetrics.read_metrics(workdir_b))
-    assert [r["step"] for r in a] == [r["step"] for r in b]
+    assert [r["step"] for r in a] == [r["step"] for r in b] and a[-1]["step"] == total
+    assert a == b  # every logged number identical (the loop below names the first differing one)
     for ra, rb in zip(a, b):
         assert ra.keys() == rb.keys()
         for k in ra:

@@ -135,13 +135,16 @@ def rotated_test_set(data: dict, seed: int):
 
 
 def measure_fps(detector: Detector, batch_sizes=(1, 2, 4, 8, 16, 32), min_time: float = 1.0) -> dict:
-    """Images/s of the jitted forward (+ box decoding) at each batch size (after compiling)."""
+    """Images/s of ``detector.detect`` end to end (forward, box decoding, NMS, top-N) per batch size.
+
+    The same scope as the HOG+SVM baseline's s/frame (windows, SVM, NMS), timed after compiling.
+    """
     s = detector.image_size
     out = {}
     for bs in batch_sizes:
         rgb = np.zeros((bs, s, s, 3), np.uint8)
         dep = np.zeros((bs, s, s), np.float32)
-        fwd = lambda: [x.block_until_ready() for x in detector.forward(detector.params, rgb, dep)]
+        fwd = lambda: detector.detect(rgb, dep, batch_size=bs)
         fwd()
         n, t0 = 0, time.perf_counter()
         while n < 3 or time.perf_counter() - t0 < min_time:

@@ -182,6 +182,22 @@ def _comparable(records):
     return [{k: v for k, v in r.items() if not k.startswith("perf/")} for r in records]
 
 
+def _run_child_until_stopped(cmd, env, marker, log_path):
+    """Run ``tests/_train_child.py`` until it writes ``marker`` and blocks, then SIGKILL its group."""
+    log = log_path.open("w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 600     # a bound on a hung child, not a timing window
+        while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert marker.exists(), log_path.read_text()[-3000:]
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+        log.close()
+    assert proc.returncode == -signal.SIGKILL
+
+
 def test_killed_and_resumed_run_matches_uninterrupted(uninterrupted, tmp_path, compilation_cache):
     """The child (tests/_train_child.py) blocks for good fetching step 11's batch, 3 steps past the
     epoch-1 checkpoint (step 8), and writes a marker; the test waits for the marker, then SIGKILLs."""
@@ -198,18 +214,7 @@ def test_killed_and_resumed_run_matches_uninterrupted(uninterrupted, tmp_path, c
     cmd = [sys.executable, str(ROOT / "tests" / "_train_child.py"), str(marker), str(stop), "train",
            "--config", "configs/supervisor.py:tiny", "--config.data.source=synthetic", "--config.num_epochs=4",
            "--workdir", str(workdir_b)]
-    log = (tmp_path / "child.log").open("w")
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 600     # a bound on a hung child, not a timing window
-        while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert marker.exists(), (tmp_path / "child.log").read_text()[-3000:]
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=60)
-        log.close()
-    assert proc.returncode == -signal.SIGKILL
+    _run_child_until_stopped(cmd, env, marker, tmp_path / "child.log")
     assert f"saved checkpoint at step {steps_per_epoch}" in (tmp_path / "child.log").read_text()
     manager = ck.make_manager(workdir_b)
     assert manager.all_steps() == [steps_per_epoch]  # killed after the first checkpoint, before the second
@@ -251,18 +256,7 @@ def test_sigkill_mid_epoch_on_the_records_loader_then_resume_matches_uninterrupt
     cmd = [sys.executable, str(ROOT / "tests" / "_train_child.py"), str(marker), str(stop), "train",
            "--config", "configs/supervisor.py:tiny", f"--config.data.records_dir={rec}",
            *[f"--config.{k}={v}" for k, v in overrides.items()], "--workdir", str(workdir_b)]
-    log = (tmp_path / "child.log").open("w")
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 600     # a bound on a hung child, not a timing window
-        while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert marker.exists(), (tmp_path / "child.log").read_text()[-3000:]
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=60)
-        log.close()
-    assert proc.returncode == -signal.SIGKILL
+    _run_child_until_stopped(cmd, env, marker, tmp_path / "child.log")
     manager = ck.make_manager(workdir_b)
     assert manager.all_steps() == [every]  # the only checkpoint: mid epoch 1; steps every+1, every+2 are lost
     manager.close()
@@ -397,7 +391,7 @@ def test_train_on_prep_records_end_to_end(tmp_path, capsys):
     """gsj prep (synthetic stand-in views) -> gsj train tiny -> checkpoint -> inference on records batches."""
     from gsj.cli import main
     from gsj.records import class_counts, make_supervisor_loader
-    from gsj.train.inference import load_for_inference, load_params
+    from gsj.train.inference import load_for_inference
     rec, wd = tmp_path / "rec", tmp_path / "wd"
     assert main(["prep", "--config", "configs/prep.py:synthetic", "--out", str(rec)]) == 0
     counts = class_counts(rec, "train")

@@ -20,23 +20,20 @@ def config_from_args(args: argparse.Namespace):
     return configlib.apply_overrides(cfg, getattr(args, "config_overrides", {}), source=args.config)
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (a batch size, a count)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
-    return value
+def _int_at_least(minimum: int, wording: str):
+    """An argparse type accepting integers >= ``minimum``; ``wording`` names the range in errors."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {wording}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be {wording}, got {value}")
+        return value
+    return parse
 
 
-def nonnegative_int(text: str) -> int:
-    """argparse type: an integer >= 0 (0 meaning "all" or "none" where the flag says so)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
-    return value
+#: argparse type: an integer >= 1 (a batch size, a count).
+positive_int = _int_at_least(1, "a positive integer")
+#: argparse type: an integer >= 0 (0 meaning "all" or "none" where the flag says so).
+nonnegative_int = _int_at_least(0, "an integer >= 0")

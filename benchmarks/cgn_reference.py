@@ -61,7 +61,6 @@ port seconds / reference seconds (port timing includes nothing of the first comp
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys

@@ -223,7 +223,6 @@ def scene_collision_labels(objects: list, scene_points: np.ndarray, gripper) -> 
         ymax = float(half.max()) + fw
         reach = np.sqrt(max(float(depth.max()), db + fw) ** 2 + (0.5 * gripper.max_width + fw) ** 2 + h2 ** 2)
         cands = tree.query_ball_point(t, reach + 1e-9, return_sorted=False)
-        n_g = n_v * n_a
         for i, cand in enumerate(cands):
             if not cand:
                 continue

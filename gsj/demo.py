@@ -206,7 +206,7 @@ def supervisor_section(cam: str, sj: dict, train_seed: int | None) -> list[str]:
     paper = paper_row(cam)
     seed = "unknown" if train_seed is None else str(train_seed)
     lines = [f"Test scenes, reported once; these figures come from one training run (seed {seed}). Mean +- std "
-             "over 3 training seeds (on a 2-epoch schedule) is in benchmarks/RESULTS.md (`benchmarks/seeds.py`).", ""]
+             "over 3 training seeds (this config, 8 epochs) is in benchmarks/RESULTS.md (`benchmarks/seeds.py`).", ""]
     lines += HEADLINE_HEADER
     pname = f"paper, {cam} (argmax)"
     if "paper point" in summ:

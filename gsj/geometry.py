@@ -76,14 +76,19 @@ def rotation_angle_between(R1: np.ndarray, R2: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
 
 
-def is_rotation(R: np.ndarray, atol: float = 1e-4) -> np.ndarray:
-    """Per matrix (..., 3, 3): finite, orthonormal and det +1 within atol."""
+def rotation_errors(R: np.ndarray) -> np.ndarray:
+    """Per matrix (..., 3, 3): max of |R^T R - I| and |det R - 1| (0 for a rotation); inf if not finite."""
     R = np.asarray(R, dtype=np.float64)
     finite = np.all(np.isfinite(R), axis=(-1, -2))
     Rs = np.where(finite[..., None, None], R, np.eye(3))
-    ortho = np.all(np.abs(np.swapaxes(Rs, -1, -2) @ Rs - np.eye(3)) <= atol, axis=(-1, -2))
-    det = np.abs(np.linalg.det(Rs) - 1.0) <= atol
-    return finite & ortho & det
+    ortho = np.abs(np.swapaxes(Rs, -1, -2) @ Rs - np.eye(3)).max(axis=(-1, -2))
+    det = np.abs(np.linalg.det(Rs) - 1.0)
+    return np.where(finite, np.maximum(ortho, det), np.inf)
+
+
+def is_rotation(R: np.ndarray, atol: float = 1e-4) -> np.ndarray:
+    """Per matrix (..., 3, 3): finite, orthonormal and det +1 within atol."""
+    return rotation_errors(R) <= atol
 
 
 def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:

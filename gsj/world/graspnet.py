@@ -475,11 +475,8 @@ def rigid_errors(T: np.ndarray) -> np.ndarray:
     """(n,) deviation of (n, 4, 4) transforms from rigid: max over |R^T R - I|, |det R - 1| and the
     bottom row's |[0, 0, 0, 1] - row|; inf where any entry is not finite."""
     T = np.asarray(T, np.float64).reshape(-1, 4, 4)
-    R = T[:, :3, :3]
-    orth = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
-    det = np.abs(np.linalg.det(R) - 1.0)
     row = np.abs(T[:, 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1)
-    err = np.maximum(np.maximum(orth, det), row)
+    err = np.maximum(geometry.rotation_errors(T[:, :3, :3]), row)
     return np.where(np.isfinite(T).all(axis=(1, 2)), err, np.inf)
 
 

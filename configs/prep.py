@@ -61,7 +61,7 @@ def get_config(preset=None):
 
     # Stand-in views (source='synthetic').
     c.synthetic = ml_collections.ConfigDict(dict(
-        num_scenes=4, num_views=3, height=96, width=128, num_grasps=12, noise_m=0.0, sleep_s=0.0))
+        num_scenes=4, num_views=3, height=96, width=128, num_grasps=12, noise_m=0.0))
 
     # Apache Beam (DirectRunner locally; any runner via options).
     c.beam = ml_collections.ConfigDict(dict(

@@ -207,7 +207,7 @@ PREP_RULES = {
     "test_fraction": "[0,1)", "val_fraction": "[0,1)", "nms_translation_m": ">=0", "nms_rotation_deg": ">=0",
     "max_grasps": "int>=0", "seed": "int>=0", "synthetic.num_scenes": "int>0", "synthetic.num_views": "int>0",
     "synthetic.height": "int>0", "synthetic.width": "int>0", "synthetic.num_grasps": "int>0",
-    "synthetic.noise_m": ">=0", "synthetic.sleep_s": ">=0", "beam.direct_num_workers": "int>=0",
+    "synthetic.noise_m": ">=0", "beam.direct_num_workers": "int>=0",
 }
 RECT_RULES = {
     "seed": "int>=0", "crop_size": "int>0", "render_size": "int>0", "pixel_size_m": ">0", "camera_height_m": ">0",

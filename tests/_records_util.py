@@ -11,7 +11,7 @@ PREP_CONFIG = str(REPO / "configs" / "prep.py")
 
 
 def prep_config(preset: str = "synthetic", **overrides):
-    """configs/prep.py:<preset> with dotted-key overrides (``**{"synthetic.sleep_s": 0.1}``)."""
+    """configs/prep.py:<preset> with dotted-key overrides (``**{"synthetic.num_grasps": 8}``)."""
     from gsj import configlib
 
     cfg = configlib.load_config(f"{PREP_CONFIG}:{preset}")

@@ -75,7 +75,7 @@ def _estimate_and_evaluate(cfg: dict, ctx: _Context, scene: int, view: int) -> d
     rng = np.random.default_rng(view_seed(cfg["seed"], scene, cfg["camera"], view))
     if cfg["source"] == "synthetic":
         s = cfg["synthetic"]
-        res = synthetic.synthetic_results(ctx.view, rng, num_grasps=s["num_grasps"], sleep_s=s["sleep_s"])
+        res = synthetic.synthetic_results(ctx.view, rng, num_grasps=s["num_grasps"])
         res.pop("contact_found")
         return res
     import ml_collections

@@ -10,7 +10,6 @@ the documented skips: one behind the camera, one far from every observed point.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,15 +61,12 @@ def ladder(mu: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(mu), out, np.float32(-1.0)).astype(np.float32)
 
 
-def synthetic_results(view: SyntheticView, rng: np.random.Generator, *, num_grasps: int = 12,
-                      sleep_s: float = 0.0) -> dict:
+def synthetic_results(view: SyntheticView, rng: np.random.Generator, *, num_grasps: int = 12) -> dict:
     """Grasps and ground truth for one synthetic view (the stand-in of estimate+NMS+evaluate).
 
     Returns dict(grasps (N, 17) float32, object_id (N,) int32, collision, empty, contact_found
     (N,) bool, min_friction, min_friction_ladder (N,) float32, num_estimated int).
     """
-    if sleep_s:
-        time.sleep(sleep_s)
     rows, cols = np.nonzero(view.depth_m > 0)
     require(num_grasps <= len(rows), f"config key synthetic.num_grasps={num_grasps}: a synthetic view has only "
             f"{len(rows)} pixels with depth to put grasps on; lower it (or raise synthetic.height / width)")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -148,7 +149,10 @@ def test_estimator_config_estimates_as_prep_did(demo_view, tmp_path, capsys):
         p = z["p_overconfident"]
     rows, p_eval = _eval_p(d, view)
     np.testing.assert_allclose(p[rows], p_eval, rtol=0, atol=1e-6)
-    assert out.splitlines()[0].startswith("tau_p = 0.5 (the paper's argmax rule") or "validation-chosen" in out
+    # no --tau-p: the mini demo's sweep chose one on validation, and that is the default
+    chosen = json.loads((Path(d["wd"]) / "sweep" / "sweep.json").read_text())["chosen"]
+    assert chosen["split"] == "val"
+    assert out.splitlines()[0].startswith(f"tau_p = {chosen['tau_p']:g} (validation-chosen")
 
 
 @pytestmark_demo

@@ -1,0 +1,450 @@
+"""Contact-GraspNet training targets from GraspNet-format labels (generated worlds or GraspNet-1Billion).
+
+Contact-GraspNet (Sundermeyer et al., ICRA 2021; NVlabs/contact_graspnet) learns, per point of
+the observed cloud, whether a successful grasp's jaw contact lies there, and that grasp's
+baseline, approach and width. Its labels come in two steps, which this module follows:
+
+1. **Grasps -> contacts** (``tools/create_contact_infos.py``, ``mesh_utils.grasp_contact_location``,
+   ``tf_train_ops.load_contact_grasps``): every successful, collision-free grasp of the scene
+   gives its two jaw contacts on the mesh as TWO rows, ``scene_contact_points (M, 2, 3)`` ->
+   contact 0 with direction ``-(c0 - c1) / |c0 - c1|`` and contact 1 with the flipped direction
+   ``(c0 - c1) / |c0 - c1|`` (each row's baseline points from it towards the other jaw's contact),
+   width ``|c0 - c1|`` ("finger diffs", at least float32 eps), approach = the grasp's approach
+   axis (its z column). ``num_pos_contacts: 8000`` grasps (16000 rows) per scene are sampled.
+2. **Contacts -> points** (``contact_graspnet.compute_labels``): the rows moved into the camera
+   frame; a point is a positive contact iff the mean squared distance of its ``k`` nearest
+   rows is < ``max_radius**2`` (config.yaml ``DATA.labels``: ``k: 1``, ``max_radius: 0.005``),
+   and takes the (normalised mean) baseline, approach and width of those ``k`` rows. Its
+   ``filter_z`` (``z_val: -0.1``: drop rows whose camera-frame baseline has z <= -0.1, i.e.
+   contacts on the far side of the object) masks the mesh-frame copy of the rows while the
+   distances use the camera-frame copy, so in the released code it has no effect; here it is
+   ``point_targets(..., z_val=None)`` (the released behaviour), ``z_val=-0.1`` the intended one.
+   The loss then rebuilds, at every positive point, the grasp ``build_6d_grasp(approach,
+   baseline, point, width)`` (columns baseline, approach x baseline, approach; translation
+   ``contact + width/2 * baseline - gripper_depth * approach``, gripper_depth 0.1034).
+
+What differs, because the labels differ: CGN's grasps are ACRONYM's (flex simulation success);
+here a grasp is a cell of GraspNet's dense grid (``grasp_label/%03d_labels.npz``: grasp point x
+300 views x 12 angles x 4 depths, graspnetAPI's ``loadGrasp`` frame) that is GOOD: force
+closure at friction <= ``mu`` (``0 < score <= mu``, compared in float32 as graspnetAPI does)
+and not in collision in that scene (``collision_label/scene_%04d/collision_labels.npz``,
+``arr_i`` = the scene's i-th object in the view's meta order, as graspnetAPI's loadGrasp pairs
+them). Its jaw contacts are the labeller's own (``gsj.labels.dense``): both jaws start at the
+gripper's maximum opening on the fingertip line ``t + depth * approach`` and close along the
+closing axis onto the first front-facing surface (``dense.first_front_hits``, the same embree
+casts that gave the stored score; in the labels' ``graspnetapi`` mode each jaw closes only to
+the fingertip centre and a jaw starting inside takes its exit, dex-net's ``close_fingers``);
+jaw 1 (from ``-y``) is row 2k, jaw 2 row 2k+1. The gripper's maximum opening and the mode come
+from ``grasp_label/labels.json`` (what ``gsj world-labels`` used), else (a GraspNet-1Billion
+copy, dex-net's labels) gsj's default gripper (0.1 m, GraspNet's) and ``graspnetapi``.
+
+Cost: a scene's good cells (a few bytes each) are found once per process and kept (LRU,
+``CACHE_SCENES`` scenes, revalidated by file mtimes); per view only the sampled grasps are
+ray-cast (``max_grasps // 2`` grasps, 2 rays each) and the points' nearest contacts come from
+one KD-tree query: no Python loop over grasps or points.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from gsj.errors import GsjError
+
+GRIPPER_DEPTH = 0.1034     # cgn: hand base -> contact along the approach (build_6d_grasp default)
+LABEL_RADIUS = 0.005       # cgn config.yaml DATA.labels.max_radius
+NUM_POS_CONTACTS = 8000    # cgn config.yaml DATA.labels.num_pos_contacts (grasps; 2 rows each)
+Z_VAL = -0.1               # cgn config.yaml DATA.labels.z_val (filter_z: see the module docstring)
+CACHE_SCENES = 32
+DEPTH_KINDS = ("noisy", "clean")
+
+
+def default_target_config():
+    """The target settings view_example reads (CGN's config.yaml defaults), as a ConfigDict."""
+    import ml_collections
+
+    c = ml_collections.ConfigDict()
+    c.num_points = 20000                 # cgn DATA.raw_num_points (the network's input size)
+    c.max_grasps = 2 * NUM_POS_CONTACTS  # contact rows (2 per grasp): cgn's 8000 grasps
+    c.radius = LABEL_RADIUS
+    c.mu = 0.4                           # good = force closure at friction <= mu (seed 000's cut)
+    c.gripper_depth = GRIPPER_DEPTH
+    c.depth = "noisy"                    # 'noisy' (the sensor's depth) or 'clean' (generated worlds)
+    c.z_val = ml_collections.FieldReference(None, field_type=float)  # None = cgn's released rule
+    return c
+
+
+# ------------------------------------------------------------------------------ scene cache
+class _SceneGood:
+    """The good cells of one scene's objects (view meta order), model frame, compact.
+
+    Per object: object id, grasp points (Np, 3) float64, and per good cell its point index,
+    view index, stored angle, depth and width (the opening) and score (the friction level).
+    """
+
+    def __init__(self, object_ids, points, pidx, vidx, angle, depth, width, score, num_views):
+        self.object_ids = object_ids
+        self.points, self.pidx, self.vidx = points, pidx, vidx
+        self.angle, self.depth, self.width, self.score = angle, depth, width, score
+        self.num_views = num_views
+        self.counts = np.array([len(p) for p in pidx], np.int64)
+
+
+_CACHE: "collections.OrderedDict[tuple, _SceneGood]" = collections.OrderedDict()
+_LOCK = threading.Lock()
+
+
+def _npz(path: Path, keys, what: str) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            missing = [k for k in keys if k not in f.files]
+            if missing:
+                raise GsjError(f"{path}: {what} has no {', '.join(missing)} (GraspNet-1Billion's keys: "
+                               f"{', '.join(keys)})")
+            return {k: f[k] for k in keys}
+    except GsjError:
+        raise
+    except Exception as e:  # corrupt / truncated zip, bad .npy header
+        raise GsjError(f"{path}: {what} is not a readable .npz ({type(e).__name__}: {e}); "
+                       "relabel with 'gsj world-labels'") from e
+
+
+def _label_files(root: Path, scene: int, object_ids) -> tuple[list[Path], Path]:
+    from gsj.world.labels import collision_label_path, grasp_label_path
+
+    grasp = [grasp_label_path(root, oid) for oid in object_ids]
+    for oid, p in zip(object_ids, grasp):
+        if not p.is_file():
+            raise GsjError(f"{p}: grasp labels of object {int(oid)} (in scene {int(scene)}) are missing; "
+                           f"run 'gsj world-labels --root {root}' (training skips scene {int(scene)})")
+    coll = collision_label_path(root, scene)
+    if not coll.is_file():
+        raise GsjError(f"{coll}: collision labels of scene {int(scene)} are missing; run "
+                       f"'gsj world-labels --root {root}' (training skips scene {int(scene)})")
+    return grasp, coll
+
+
+def _scene_good(root: Path, scene: int, object_ids: np.ndarray, mu: float) -> _SceneGood:
+    """The scene's good cells (cached; the cache key holds the files' mtimes)."""
+    grasp_paths, coll_path = _label_files(root, scene, object_ids)
+    key = (str(root.resolve()), int(scene), tuple(int(i) for i in object_ids), float(np.float32(mu)),
+           tuple(p.stat().st_mtime_ns for p in grasp_paths), coll_path.stat().st_mtime_ns)
+    with _LOCK:
+        hit = _CACHE.get(key)
+        if hit is not None:
+            _CACHE.move_to_end(key)
+            return hit
+    n = len(object_ids)
+    coll = _npz(coll_path, [f"arr_{i}" for i in range(n)], f"collision labels of scene {int(scene)} "
+                f"({n} objects in its views)")
+    mu32 = np.float32(mu)
+    points, pidx, vidx, angle, depth, width, score = [], [], [], [], [], [], []
+    num_views = None
+    for i, (oid, path) in enumerate(zip(object_ids.tolist(), grasp_paths)):
+        lab = _npz(path, ["points", "offsets", "scores"], f"grasp labels of object {oid}")
+        s = np.asarray(lab["scores"], np.float32)
+        off = lab["offsets"]
+        c = np.asarray(coll[f"arr_{i}"], bool)
+        if s.ndim != 4 or off.shape != s.shape + (3,) or lab["points"].shape != (s.shape[0], 3):
+            raise GsjError(f"{path}: grasp labels of object {oid} have points {lab['points'].shape}, offsets "
+                           f"{off.shape}, scores {s.shape}; expected (Np, 3), (Np, V, A, D, 3), (Np, V, A, D)")
+        if c.shape != s.shape:
+            raise GsjError(f"{coll_path}: arr_{i} (object {oid} of scene {int(scene)}) has shape {c.shape}, "
+                           f"its grasp labels {path.name} have {s.shape}; relabel the scene")
+        if num_views is None:
+            num_views = s.shape[1]
+        elif s.shape[1] != num_views:
+            raise GsjError(f"{path}: {s.shape[1]} views, the scene's other objects {num_views}")
+        # graspnetAPI loadGrasp: mask = (fric_coefs <= thresh) & (fric_coefs > 0) & ~collision (float32)
+        flat = np.flatnonzero(((s <= mu32) & (s > 0) & ~c).reshape(-1))
+        p_i, v_i, _, _ = np.unravel_index(flat, s.shape)
+        o = off.reshape(-1, 3)
+        points.append(np.asarray(lab["points"], np.float64))
+        pidx.append(p_i.astype(np.int32))
+        vidx.append(v_i.astype(np.int32))
+        angle.append(o[flat, 0].astype(np.float32))
+        depth.append(o[flat, 1].astype(np.float32))
+        width.append(o[flat, 2].astype(np.float32))
+        score.append(s.reshape(-1)[flat])
+    good = _SceneGood(np.asarray(object_ids, np.int64), points, pidx, vidx, angle, depth, width, score,
+                      num_views or 1)
+    with _LOCK:
+        _CACHE[key] = good
+        while len(_CACHE) > CACHE_SCENES:
+            _CACHE.popitem(last=False)
+    return good
+
+
+def label_rules(root) -> tuple[float, str]:
+    """(max_width, mode) the labeller cast its jaws with: ``grasp_label/labels.json``'s scene
+    config (``gsj world-labels``; labels from before modes existed are ``exact``), else, for a
+    GraspNet-1Billion copy (dex-net's labels), the default gripper (0.1 m) and ``graspnetapi``."""
+    from gsj.grasps.gripper import gripper_from_config
+    from gsj.labels.config import resolve_config
+
+    path = Path(root) / "grasp_label" / "labels.json"
+    if not path.is_file():
+        return float(gripper_from_config(resolve_config(None).gripper).max_width), "graspnetapi"
+    try:
+        scene_cfg = json.loads(path.read_text())["config"]["scene"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise GsjError(f"{path}: unreadable labels manifest ({type(e).__name__}: {e}); relabel") from e
+    c = resolve_config(scene_cfg)
+    return float(gripper_from_config(c.gripper).max_width), str(c.get("mode", "exact"))
+
+
+_VIEWS: dict[int, np.ndarray] = {}
+
+
+def _views(n: int) -> np.ndarray:
+    from gsj.labels import dense
+
+    if n not in _VIEWS:
+        _VIEWS[n] = dense.generate_views(n)
+    return _VIEWS[n]
+
+
+def _object_contacts(mesh, points, pidx, vidx, angle, depth, num_views, max_width, mode, chunk=250_000):
+    """Jaw contacts of the given good cells on ``mesh`` (model frame), as the labeller finds them.
+
+    Rotation = graspnetAPI's ``batch_viewpoint_params_to_matrix(-view, stored angle)``; fingertip
+    centre c = point + depth * approach; jaws from c -+ (max_width/2) y closing along -+y over the
+    whole opening onto front faces (mode ``exact``), or only to c, an exit counting (``graspnetapi``),
+    as ``dense.dense_object_labels`` casts them -> (found (k,), p1 (k, 3), p2 (k, 3), R (k, 3, 3)) float64.
+    """
+    from gsj.labels import dense
+
+    k = len(pidx)
+    found = np.zeros(k, bool)
+    p1 = np.zeros((k, 3))
+    p2 = np.zeros((k, 3))
+    rot = np.zeros((k, 3, 3))
+    half = 0.5 * max_width
+    reach = half if mode == "graspnetapi" else 2 * half
+    kw = dict(back_faces=True) if mode == "graspnetapi" else {}
+    for s in range(0, k, chunk):  # chunks of rays, not a loop over grasps
+        sl = slice(s, s + chunk)
+        R = dense.viewpoint_params_to_matrix(-_views(num_views)[vidx[sl]], angle[sl]).astype(np.float64)
+        x, y = R[:, :, 0], R[:, :, 1]
+        c = points[pidx[sl]] + depth[sl].astype(np.float64)[:, None] * x
+        n = len(c)
+        ok, hit, _ = dense.first_front_hits(mesh, np.concatenate([c - half * y, c + half * y]),
+                                            np.concatenate([y, -y]), np.full(2 * n, reach), **kw)
+        found[sl] = ok[:n] & ok[n:]
+        p1[sl], p2[sl], rot[sl] = hit[:n], hit[n:], R
+    return found, p1, p2, rot
+
+
+# ------------------------------------------------------------------------------ public API
+def _empty_gt() -> dict:
+    return dict(contacts=np.zeros((0, 3), np.float32), baseline=np.zeros((0, 3), np.float32),
+                approach=np.zeros((0, 3), np.float32), width=np.zeros((0,), np.float32),
+                poses=np.zeros((0, 4, 4), np.float32), object_id=np.zeros((0,), np.int32),
+                score=np.zeros((0,), np.float32), grasp=np.zeros((0, 17), np.float32))
+
+
+def cgn_poses(contacts, baseline, approach, width, gripper_depth=GRIPPER_DEPTH) -> np.ndarray:
+    """CGN's ``build_6d_grasp`` (NumPy, float64): (G, 4, 4) with columns baseline, approach x
+    baseline, approach; translation contact + width/2 * baseline - gripper_depth * approach."""
+    b = np.asarray(baseline, np.float64)
+    a = np.asarray(approach, np.float64)
+    T = np.zeros((len(b), 4, 4))
+    T[:, :3, 0] = b
+    T[:, :3, 1] = np.cross(a, b)
+    T[:, :3, 2] = a
+    T[:, :3, 3] = (np.asarray(contacts, np.float64) + 0.5 * np.asarray(width, np.float64)[:, None] * b
+                   - float(gripper_depth) * a)
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def view_gt_grasps(view, *, mu: float = 0.4, gripper_depth: float = GRIPPER_DEPTH, max_grasps=None,
+                   seed=0) -> dict:
+    """``gt_grasps`` of an already loaded ``gsj.world.graspnet.View`` (see there)."""
+    from gsj.world import graspnet
+
+    root = Path(view.root)
+    if max_grasps is not None and int(max_grasps) < 0:
+        raise GsjError(f"max_grasps={max_grasps}: must be >= 0 (contact rows; None = all)")
+    good = _scene_good(root, view.scene, np.asarray(view.object_ids, np.int64), mu)
+    total = int(good.counts.sum())
+    if max_grasps is None or 2 * total <= int(max_grasps):
+        chosen = np.arange(total)
+    else:  # cgn load_contact_grasps: a random subset of the scene's grasps, without replacement
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        chosen = np.sort(rng.choice(total, size=int(max_grasps) // 2, replace=False))
+    if chosen.size == 0:
+        return _empty_gt()
+    starts = np.concatenate([[0], np.cumsum(good.counts)])
+    max_width, mode = label_rules(root)
+    meshes = graspnet.load_meshes(root, good.object_ids)
+    parts = []
+    for i, oid in enumerate(good.object_ids.tolist()):  # one batch of rays per object
+        sel = chosen[(chosen >= starts[i]) & (chosen < starts[i + 1])] - starts[i]
+        if sel.size == 0:
+            continue
+        found, p1, p2, Rg = _object_contacts(meshes[oid], good.points[i], good.pidx[i][sel], good.vidx[i][sel],
+                                             good.angle[i][sel], good.depth[i][sel], good.num_views, max_width, mode)
+        T = np.asarray(view.poses[i], np.float64)
+        R, t = T[:3, :3], T[:3, 3]
+        f = found
+        Rc = np.einsum("ij,kjl->kil", R, Rg[f])
+        # graspnetAPI loadGrasp's 17 floats: score 1.1 - friction, width, height 0.02, depth, R, t, id
+        g17 = np.concatenate([1.1 - good.score[i][sel][f, None].astype(np.float64), good.width[i][sel][f, None],
+                              np.full((int(f.sum()), 1), 0.02), good.depth[i][sel][f, None], Rc.reshape(-1, 9),
+                              good.points[i][good.pidx[i][sel][f]] @ R.T + t, np.full((int(f.sum()), 1), oid)], 1)
+        parts.append((p1[f] @ R.T + t, p2[f] @ R.T + t, Rc[:, :, 0],
+                      np.full(int(f.sum()), oid, np.int32), good.score[i][sel][f], g17))
+    if not parts:
+        return _empty_gt()
+    p1, p2, a, oid, score, g17 = (np.concatenate(x) for x in zip(*parts))
+    d01 = p1 - p2
+    w = np.maximum(np.linalg.norm(d01, axis=1), np.finfo(np.float32).eps)
+    g = len(w)
+    contacts = np.empty((2 * g, 3))
+    baseline = np.empty((2 * g, 3))
+    contacts[0::2], contacts[1::2] = p1, p2
+    baseline[0::2] = -d01 / w[:, None]   # row 2k: from jaw 1's contact towards jaw 2's
+    baseline[1::2] = d01 / w[:, None]    # row 2k+1: flipped (cgn load_contact_grasps)
+    approach = np.repeat(a / np.linalg.norm(a, axis=1, keepdims=True), 2, axis=0)
+    width = np.repeat(w, 2)
+    poses = cgn_poses(contacts, baseline, approach, width, gripper_depth)
+    return dict(contacts=contacts.astype(np.float32), baseline=baseline.astype(np.float32),
+                approach=approach.astype(np.float32), width=width.astype(np.float32),
+                poses=poses.astype(np.float32), object_id=np.repeat(oid, 2),
+                score=np.repeat(score, 2).astype(np.float32), grasp=np.repeat(g17, 2, axis=0).astype(np.float32))
+
+
+def gt_grasps(root, scene, camera, view, *, mu: float = 0.4, gripper_depth: float = GRIPPER_DEPTH,
+              max_grasps=None, seed=0) -> dict:
+    """The view's good grasps as CGN's contact rows, in the camera frame of that view (float32).
+
+    Good = force closure at friction <= ``mu`` in the dense labels and not in collision in the
+    scene's collision labels (module docstring). Each grasp gives two rows, 2k (jaw 1) and 2k+1
+    (jaw 2): contacts (G, 3), baseline (G, 3) unit from the row's contact towards the other
+    jaw's, approach (G, 3) unit, width (G,) contact-to-contact distance, poses (G, 4, 4) CGN's
+    grasp pose (``cgn_poses``); extra: object_id (G,) int32, score (G,) the stored friction level,
+    grasp (G, 17) the grid cell as graspnetAPI's loadGrasp gives it (score 1.1 - friction, the
+    stored opening, height 0.02, depth, R, t = the grasp point, object id).
+    ``max_grasps``: at most this many ROWS (``max_grasps // 2`` grasps drawn without
+    replacement, seeded by ``seed``); None = every good grasp of the scene (can be millions).
+    Labels missing for an object of the scene -> GsjError naming the object and the file.
+    """
+    from gsj.world import graspnet
+
+    return view_gt_grasps(graspnet.load_view(root, scene, camera, view), mu=mu, gripper_depth=gripper_depth,
+                          max_grasps=max_grasps, seed=seed)
+
+
+def point_targets(points, gt: dict, radius: float, *, z_val=None) -> dict:
+    """CGN's ``compute_labels`` (k = 1) for points (N, 3) in the frame of ``gt``'s rows.
+
+    contact (N,) float32 1 iff the nearest row's squared distance < radius**2 (strict, as cgn);
+    baseline, approach (N, 3), width (N,) of that row (zeros where contact == 0); gt_index (N,)
+    int32 its row (-1 where none). ``z_val``: None = cgn's released code (its filter_z has no
+    effect); a float keeps only rows whose baseline z > z_val (cgn's intended filter_z).
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    n = len(pts)
+    out = dict(contact=np.zeros(n, np.float32), baseline=np.zeros((n, 3), np.float32),
+               approach=np.zeros((n, 3), np.float32), width=np.zeros(n, np.float32),
+               gt_index=np.full(n, -1, np.int32))
+    c = np.asarray(gt["contacts"], np.float64).reshape(-1, 3)
+    rows = np.arange(len(c))
+    if z_val is not None:
+        rows = rows[np.asarray(gt["baseline"], np.float64).reshape(-1, 3)[:, 2] > float(z_val)]
+    if n == 0 or rows.size == 0 or not radius > 0:
+        return out
+    tree = cKDTree(c[rows])
+    d, j = tree.query(pts, k=1, distance_upper_bound=float(radius) * (1 + 1e-6) + 1e-12)
+    near = np.isfinite(d)
+    r = rows[np.where(near, j, 0)]
+    d2 = np.sum((pts - c[r]) ** 2, axis=1)
+    hit = near & (d2 < float(radius) ** 2)
+    idx = np.where(hit, r, -1)
+    out["contact"] = hit.astype(np.float32)
+    out["gt_index"] = idx.astype(np.int32)
+    for k in ("baseline", "approach"):
+        out[k] = np.where(hit[:, None], np.asarray(gt[k], np.float32)[r], 0).astype(np.float32)
+    out["width"] = np.where(hit, np.asarray(gt["width"], np.float32)[r], 0).astype(np.float32)
+    return out
+
+
+def _get(cfg, key, default):
+    if cfg is None:
+        return default
+    if hasattr(cfg, "get"):
+        v = cfg.get(key, default)
+    else:
+        v = getattr(cfg, key, default)
+    return default if v is None and key != "z_val" else v
+
+
+def sample_cloud(points: np.ndarray, num_points: int, rng: np.random.Generator) -> np.ndarray:
+    """Row indices (num_points,) of a cloud of M points: a random subset in random order, or, when
+    M < num_points, all M then random repeats (cgn ``regularize_pc_point_count``)."""
+    m = len(points)
+    if m == 0:
+        raise GsjError("the view has no valid depth pixel: no cloud to train on")
+    if m >= num_points:
+        return rng.permutation(m)[:num_points]
+    return np.concatenate([rng.permutation(m), rng.integers(0, m, num_points - m)])
+
+
+def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
+    """One training example of fixed shapes (jit-friendly) for a view; cfg keys: see
+    ``default_target_config`` (num_points, max_grasps rows, radius, mu, gripper_depth, depth,
+    z_val); rng: np.random.Generator or seed (draws the cloud subset and the grasps).
+
+    points (num_points, 3) float32 observed cloud, camera frame (not centred); contact, baseline,
+    approach, width per point (``point_targets`` against the drawn rows); gt_poses
+    (max_grasps, 4, 4), gt_width (max_grasps,), gt_valid (max_grasps,) bool: the drawn rows,
+    padded (identity pose, width 0, invalid). Extra: gt_contacts, gt_baseline, gt_approach
+    (max_grasps, 3) padded with zeros, point_object (num_points,) int32 (label - 1, -1 = table
+    or background), T_table_cam (4, 4) float32.
+    """
+    from gsj.world import graspnet
+
+    d = default_target_config()
+    num_points = int(_get(cfg, "num_points", d.num_points))
+    max_grasps = int(_get(cfg, "max_grasps", d.max_grasps))
+    radius = float(_get(cfg, "radius", d.radius))
+    mu = float(_get(cfg, "mu", d.mu))
+    gripper_depth = float(_get(cfg, "gripper_depth", d.gripper_depth))
+    depth = str(_get(cfg, "depth", d.depth))
+    z_val = _get(cfg, "z_val", None)
+    if depth not in DEPTH_KINDS:
+        raise GsjError(f"depth={depth!r}: choose one of {', '.join(DEPTH_KINDS)}")
+    if num_points < 1 or max_grasps < 0 or not radius > 0:
+        raise GsjError(f"num_points={num_points} (>= 1), max_grasps={max_grasps} (>= 0), radius={radius} (> 0)")
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
+    v = graspnet.load_view(root, scene, camera, view)
+    pts, obj = graspnet.observed_points(v, per_object=True, clean=(depth == "clean"))
+    if len(pts) == 0:
+        raise GsjError(f"{graspnet.image_path(root, scene, camera, 'depth', view)}: view {view} of scene {scene} "
+                       f"({camera}) has no valid depth pixel")
+    order = sample_cloud(pts, num_points, rng)
+    pts, obj = pts[order], obj[order]
+    gt = view_gt_grasps(v, mu=mu, gripper_depth=gripper_depth, max_grasps=max_grasps,
+                        seed=int(rng.integers(0, 2 ** 63 - 1)))
+    tgt = point_targets(pts, gt, radius, z_val=z_val)
+    g = len(gt["width"])
+    poses = np.broadcast_to(np.eye(4, dtype=np.float32), (max_grasps, 4, 4)).copy()
+    poses[:g] = gt["poses"]
+    pad3 = {k: np.zeros((max_grasps, 3), np.float32) for k in ("contacts", "baseline", "approach")}
+    for k in pad3:
+        pad3[k][:g] = gt[k]
+    width = np.zeros(max_grasps, np.float32)
+    width[:g] = gt["width"]
+    valid = np.zeros(max_grasps, bool)
+    valid[:g] = True
+    return dict(points=pts.astype(np.float32), contact=tgt["contact"], baseline=tgt["baseline"],
+                approach=tgt["approach"], width=tgt["width"], gt_poses=poses, gt_width=width, gt_valid=valid,
+                gt_contacts=pad3["contacts"], gt_baseline=pad3["baseline"], gt_approach=pad3["approach"],
+                point_object=obj.astype(np.int32), T_table_cam=np.asarray(v.T_table_cam, np.float32))

@@ -1,0 +1,255 @@
+"""Contact-GraspNet training targets (gsj.estimators.contact_graspnet.targets) against known answers:
+a hand-made label file on a box of known size (contacts, baseline, approach, width, pose written
+out by hand), the full GraspNet grid on a generated box against independent slab intersections,
+point_targets against a brute-force distance matrix, missing labels named."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gsj.errors import GsjError
+from gsj.estimators.contact_graspnet import targets
+from gsj.world import graspnet
+
+# the labelled box world is built once per worker: keep its tests on one worker
+pytestmark = pytest.mark.xdist_group("cgn_targets")
+
+
+@pytest.fixture(scope="module")
+def box_world(tmp_path_factory):
+    """1 scene x 2 views x 2 cameras of one generated box, labelled on the full 300 x 12 x 4 grid."""
+    from gsj import configlib
+    from gsj.world.generate import generate_world
+    from gsj.world.labels import label_world
+    from world_fixtures import REPO, tiny_config
+
+    cfg = tiny_config(num_scenes=1, num_models=1, min_objects=1, max_objects=1)
+    cfg.families = ("box",)
+    root = tmp_path_factory.mktemp("cgn_box") / "world"
+    generate_world(cfg, root, progress=False)
+    label_world(root, configlib.load_config(str(REPO / "configs" / "world_labels.py") + ":tiny"))
+    return root
+
+
+# ------------------------------------------------------------------ a hand-made label file
+EXT = np.array([0.05, 0.04, 0.06])  # the box we put in: x, y, z extents (m), centred
+
+
+def _hand_world(box_world, tmp_path):
+    """The box world with models/000 replaced by a 0.05 x 0.04 x 0.06 box and hand-written labels:
+    1 view (approach -x in the model frame), 2 angles (closing along -y, then +z), 4 depths."""
+    import trimesh
+
+    from gsj.world.labels import collision_label_path, encode_npz, grasp_label_path
+
+    root = tmp_path / "w"
+    shutil.copytree(box_world, root)
+    shutil.rmtree(root / "grasp_label")
+    (root / "models" / "000" / "nontextured.ply").write_bytes(
+        graspnet.encode_ply(trimesh.creation.box(extents=EXT)))
+    points = np.array([[0.025, 0.0, 0.0], [0.025, 0.01, -0.01]], np.float32)   # both on the +x face
+    scores = np.full((2, 1, 2, 4), -1.0, np.float32)
+    scores[0, 0, 0, 0] = 0.1    # good
+    scores[0, 0, 0, 1] = 0.4    # good: 0.4 <= mu 0.4 in float32, as graspnetAPI compares
+    scores[0, 0, 0, 2] = 0.5    # fails at mu 0.4
+    scores[0, 0, 1, 0] = 0.2    # force closure, but collides (below)
+    scores[0, 0, 1, 1] = 0.3    # good
+    scores[1, 0, 0, 3] = 0.2    # good
+    offsets = np.zeros((2, 1, 2, 4, 3), np.float32)
+    offsets[..., 0] = np.array([0.0, np.pi / 2], np.float32)[None, None, :, None]
+    offsets[..., 1] = np.array([0.01, 0.02, 0.03, 0.04], np.float32)
+    offsets[..., 2] = 0.05
+    grasp_label_path(root, 0).parent.mkdir(parents=True, exist_ok=True)
+    grasp_label_path(root, 0).write_bytes(encode_npz(dict(points=points, offsets=offsets, scores=scores)))
+    coll = np.zeros((2, 1, 2, 4), bool)
+    coll[0, 0, 1, 0] = True
+    collision_label_path(root, 0).write_bytes(encode_npz({"arr_0": coll}))
+    return root
+
+
+# The good grasps worked out by hand in the model frame (row 2k = jaw 1, which starts at -y of
+# the grasp frame; angle 0: y = (0, -1, 0), angle pi/2: y = (0, 0, 1); approach x = (-1, 0, 0);
+# fingertip centre = point + depth * approach; jaws close on the faces y = +-0.02 or z = -+0.03).
+HAND = [  # (contact 1, contact 2, baseline of row 2k, width)
+    ((0.015, 0.02, 0.0), (0.015, -0.02, 0.0), (0, -1, 0), 0.04),      # point 0, angle 0, depth 0.01
+    ((0.005, 0.02, 0.0), (0.005, -0.02, 0.0), (0, -1, 0), 0.04),      # point 0, angle 0, depth 0.02
+    ((0.005, 0.0, -0.03), (0.005, 0.0, 0.03), (0, 0, 1), 0.06),       # point 0, angle pi/2, depth 0.02
+    ((-0.015, 0.02, -0.01), (-0.015, -0.02, -0.01), (0, -1, 0), 0.04),  # point 1, angle 0, depth 0.04
+]
+
+
+def test_hand_made_box_labels_give_the_hand_computed_contacts_baseline_approach_width_pose(box_world, tmp_path):
+    root = _hand_world(box_world, tmp_path)
+    view = graspnet.load_view(root, 0, "kinect", 1)
+    T = view.poses[0]
+    gt = targets.gt_grasps(root, 0, "kinect", 1, mu=0.4)
+    assert len(gt["width"]) == 8
+    rows = []
+    for c1, c2, b, w in HAND:
+        rows += [(c1, b, w, c1), (c2, tuple(-np.array(b)), w, c2)]
+    for r, (c, b, w, _) in enumerate(rows):
+        c, b = np.array(c, float), np.array(b, float)
+        a = np.array([-1.0, 0, 0])
+        np.testing.assert_allclose(gt["contacts"][r], T[:3, :3] @ c + T[:3, 3], atol=1e-6)
+        np.testing.assert_allclose(gt["baseline"][r], T[:3, :3] @ b, atol=1e-6)
+        np.testing.assert_allclose(gt["approach"][r], T[:3, :3] @ a, atol=1e-6)
+        assert gt["width"][r] == pytest.approx(w, abs=1e-6)
+        # cgn's pose, by hand: columns b, a x b, a; t = c + w/2 b - 0.1034 a
+        P = np.eye(4)
+        P[:3, 0], P[:3, 1], P[:3, 2] = b, np.cross(a, b), a
+        P[:3, 3] = c + w / 2 * b - 0.1034 * a
+        np.testing.assert_allclose(gt["poses"][r], T @ P, atol=1e-6)
+    assert (gt["object_id"] == 0).all()
+    np.testing.assert_allclose(gt["score"], np.repeat([0.1, 0.4, 0.3, 0.2], 2).astype(np.float32))
+    # mu 0.2 keeps the grasps at 0.1 and 0.2 only
+    gt2 = targets.gt_grasps(root, 0, "kinect", 1, mu=0.2)
+    np.testing.assert_allclose(gt2["contacts"], gt["contacts"][[0, 1, 6, 7]], atol=1e-7)
+    # max_grasps caps the rows; pairs stay together
+    gt3 = targets.gt_grasps(root, 0, "kinect", 1, max_grasps=5, seed=1)
+    assert len(gt3["width"]) == 4
+    np.testing.assert_allclose(gt3["contacts"][0::2] + gt3["width"][0::2, None] * gt3["baseline"][0::2],
+                               gt3["contacts"][1::2], atol=1e-6)
+
+
+def test_view_example_labels_exactly_the_points_within_the_radius_of_its_drawn_rows(box_world):
+    cfg = dict(num_points=3000, max_grasps=400, radius=0.005, depth="clean")
+    ex = targets.view_example(box_world, 0, "realsense", 0, cfg, np.random.default_rng(3))
+    assert ex["points"].shape == (3000, 3) and ex["points"].dtype == np.float32
+    assert ex["gt_poses"].shape == (400, 4, 4) and ex["gt_width"].shape == (400,)
+    assert ex["gt_valid"].sum() == 400  # the box has far more good grasps than 200
+    full = targets.gt_grasps(box_world, 0, "realsense", 0)
+    # every drawn row is a row of the view's good grasps, pairs kept together
+    from scipy.spatial import cKDTree
+    d, j = cKDTree(full["contacts"]).query(ex["gt_contacts"])
+    assert d.max() < 1e-7
+    np.testing.assert_allclose(ex["gt_poses"], full["poses"][j], atol=1e-6)
+    assert (j[0::2] % 2 == 0).all() and (j[1::2] == j[0::2] + 1).all()
+    # brute force over the drawn rows: contact iff the nearest is nearer than 5 mm
+    d2 = ((ex["points"][:, None, :].astype(float) - ex["gt_contacts"][None].astype(float)) ** 2).sum(-1)
+    hit = d2.min(1) < 0.005 ** 2
+    np.testing.assert_array_equal(ex["contact"], hit.astype(np.float32))
+    assert 10 < hit.sum() < 3000
+    near = d2.argmin(1)[hit]
+    np.testing.assert_array_equal(ex["width"][hit], ex["gt_width"][near])
+    np.testing.assert_array_equal(ex["baseline"][hit], ex["gt_baseline"][near])
+    np.testing.assert_array_equal(ex["approach"][hit], ex["gt_approach"][near])
+    assert not ex["width"][~hit].any() and not ex["baseline"][~hit].any()
+    # the observed cloud is the view's clean depth, camera frame
+    view = graspnet.load_view(box_world, 0, "realsense", 0)
+    cloud = graspnet.observed_points(view, clean=True)
+    assert cKDTree(cloud).query(ex["points"])[0].max() == 0
+    # the same rng gives the same example; padding is identity / zero / invalid
+    again = targets.view_example(box_world, 0, "realsense", 0, cfg, np.random.default_rng(3))
+    for k in ex:
+        np.testing.assert_array_equal(ex[k], again[k])
+    small = targets.view_example(box_world, 0, "realsense", 0, dict(cfg, max_grasps=2 * len(full["width"]) + 6), 0)
+    assert small["gt_valid"].sum() == len(full["width"])
+    np.testing.assert_array_equal(small["gt_poses"][-6:], np.broadcast_to(np.eye(4), (6, 4, 4)))
+
+
+# ------------------------------------------------------------- the full grid on a generated box
+def _slab(c, d, half):
+    """Entry / exit parameters of the lines c + s d (unit d) through the box |x_i| <= half_i."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (-half - c) / d
+        t2 = (half - c) / d
+    lo = np.where(np.abs(d) > 1e-12, np.minimum(t1, t2), -np.inf).max(1)
+    hi = np.where(np.abs(d) > 1e-12, np.maximum(t1, t2), np.inf).min(1)
+    return lo, hi
+
+
+def test_every_good_grid_grasp_of_a_box_has_its_slab_contacts(box_world):
+    from gsj.world.labels import read_grasp_label
+
+    mesh = graspnet.load_meshes(box_world, [0])[0]
+    half = mesh.extents / 2
+    view = graspnet.load_view(box_world, 0, "kinect", 0)
+    T = view.poses[0]
+    gt = targets.gt_grasps(box_world, 0, "kinect", 0)
+    _, _, s = read_grasp_label(box_world, 0)
+    coll = np.load(box_world / "collision_label" / "scene_0000" / "collision_labels.npz")["arr_0"]
+    n_good = int(((s <= np.float32(0.4)) & (s > 0) & ~coll).sum())
+    assert n_good > 200 and len(gt["width"]) == 2 * n_good
+    # back to the model frame
+    R, t = T[:3, :3], T[:3, 3]
+    c = (gt["contacts"].astype(float) - t) @ R
+    b = gt["baseline"].astype(float) @ R
+    a = gt["approach"].astype(float) @ R
+    # each row's contact is where its line enters the box along its baseline, and the other
+    # jaw's contact is where it leaves: width = the chord (the box grown by 2 um: a few grasps
+    # close along an edge, their line in a face plane, float32 contacts 1e-8 m outside it)
+    lo, hi = _slab(c, b, half + 2e-6)
+    np.testing.assert_allclose(lo, 0.0, atol=1e-5)
+    np.testing.assert_allclose(hi, gt["width"], atol=1e-5)
+    np.testing.assert_allclose(c[1::2], c[0::2] + gt["width"][0::2, None] * b[0::2], atol=1e-6)
+    np.testing.assert_allclose(b[1::2], -b[0::2], atol=1e-7)
+    np.testing.assert_allclose(a[1::2], a[0::2], atol=0)
+    np.testing.assert_allclose(np.abs((a * b).sum(1)), 0.0, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(b, axis=1), 1.0, atol=1e-6)
+    on_face = np.abs(np.abs(c) - half).min(1)
+    assert on_face.max() < 1e-6
+    # each row is on its own grid cell's fingertip line t + depth x + s y, jaw 1 at s1 <= 0 <= s2
+    g = gt["grasp"].astype(float)
+    Rg = g[:, 4:13].reshape(-1, 3, 3)
+    centre = g[:, 13:16] + g[:, 3:4] * Rg[:, :, 0]
+    s = ((gt["contacts"] - centre) * Rg[:, :, 1]).sum(1)
+    np.testing.assert_allclose(gt["contacts"], centre + s[:, None] * Rg[:, :, 1], atol=1e-6)
+    assert (s[0::2] <= 1e-6).all() and (s[1::2] >= -1e-6).all()
+    np.testing.assert_allclose(gt["approach"], Rg[:, :, 0], atol=1e-6)
+    assert (g[:, 0] >= 1.1 - 0.4 - 1e-6).all() and (g[:, 16] == 0).all()
+    P = gt["poses"].astype(float)
+    RtR = P[:, :3, :3].transpose(0, 2, 1) @ P[:, :3, :3]
+    np.testing.assert_allclose(RtR, np.broadcast_to(np.eye(3), RtR.shape), atol=1e-5)
+    np.testing.assert_allclose(np.linalg.det(P[:, :3, :3]), 1.0, atol=1e-5)
+
+
+# ------------------------------------------------------------------------- point_targets
+def _brute(points, gt, radius, z_val=None):
+    c = gt["contacts"].astype(float)
+    keep = np.ones(len(c), bool) if z_val is None else gt["baseline"][:, 2] > z_val
+    d2 = ((points[:, None, :] - c[None]) ** 2).sum(-1)
+    d2[:, ~keep] = np.inf
+    d2 = np.concatenate([d2, np.full((len(points), 1), np.inf)], 1)  # a far column: no rows -> none
+    j = d2.argmin(1)
+    hit = d2[np.arange(len(points)), j] < radius ** 2
+    return hit, np.where(hit, j, -1)
+
+
+@settings(max_examples=25)
+@given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(0, 300), g=st.integers(0, 120),
+       radius=st.floats(0.001, 0.02), z_val=st.sampled_from([None, -0.1, 0.3]))
+def test_point_targets_follow_the_radius_rule_of_a_brute_force_distance_matrix(seed, n, g, radius, z_val):
+    rng = np.random.default_rng(seed)
+    b = rng.normal(size=(g, 3))
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    gt = dict(contacts=rng.uniform(0, 0.05, (g, 3)).astype(np.float32), baseline=b.astype(np.float32),
+              approach=rng.normal(size=(g, 3)).astype(np.float32), width=rng.uniform(0, 0.08, g).astype(np.float32))
+    points = rng.uniform(0, 0.05, (n, 3))
+    out = targets.point_targets(points, gt, radius, z_val=z_val)
+    hit, j = _brute(points, gt, radius, z_val)
+    np.testing.assert_array_equal(out["contact"], hit.astype(np.float32))
+    np.testing.assert_array_equal(out["gt_index"], j)
+    for k in ("baseline", "approach", "width"):
+        padded = np.concatenate([gt[k], np.zeros((1, *gt[k].shape[1:]), np.float32)])  # row -1: zeros
+        np.testing.assert_array_equal(out[k], padded[j])
+
+
+# ------------------------------------------------------------------------------ bad input
+def test_missing_labels_of_an_object_or_a_scene_name_the_object_and_the_file(box_world, tmp_path):
+    root = tmp_path / "w"
+    shutil.copytree(box_world, root)
+    (root / "grasp_label" / "000_labels.npz").unlink()
+    targets._CACHE.clear()
+    with pytest.raises(GsjError, match=r"000_labels\.npz: grasp labels of object 0 \(in scene 0\) are missing"):
+        targets.gt_grasps(root, 0, "kinect", 0)
+    with pytest.raises(GsjError, match="object 0"):
+        targets.view_example(root, 0, "kinect", 0, dict(num_points=100, max_grasps=10), 0)
+    shutil.copytree(box_world / "grasp_label", root / "grasp_label", dirs_exist_ok=True)
+    (root / "collision_label" / "scene_0000" / "collision_labels.npz").unlink()
+    with pytest.raises(GsjError, match=r"collision_labels\.npz: collision labels of scene 0 are missing"):
+        targets.gt_grasps(root, 0, "kinect", 0)

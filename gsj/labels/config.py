@@ -1,4 +1,19 @@
-"""Defaults of the ground-truth evaluation (graspnetAPI's values), as an ml_collections dict."""
+"""Defaults of the ground-truth evaluation (graspnetAPI's values), as an ml_collections dict.
+
+``mode`` picks the rules where gsj's exact ground truth and graspnetAPI 1.2.11's evaluation
+(``collision_detection`` + dex-net ``get_grasp_score``) differ:
+
+  * ``exact`` (default; ``gsj prep``, ``gsj evaluate-grasps``): collision points are seeded
+    area samples of the model surface averaged per voxel on an origin-anchored grid; each jaw
+    closes over the whole width onto the first front-facing surface; a jaw that starts inside
+    the object finds no contact.
+  * ``graspnetapi`` (default of ``gsj world-labels``): graspnetAPI's rules (a) collision points
+    = the model PLY's *vertices* averaged per ``voxel_size`` voxel on Open3D's grid (origin
+    min_bound - voxel/2, per-voxel centroid: ``voxel_sample_points``); (b) each jaw closes only
+    to the grasp centre, half the width (dex-net ``close_fingers``); (c) a jaw that starts inside
+    the object and exits it takes the exit as its contact. Contact normals stay the exact face
+    normals (dex-net's are fitted to its SDF grid, a median 5 degrees off).
+"""
 
 from __future__ import annotations
 
@@ -11,6 +26,7 @@ from gsj.errors import GsjError
 def default_config() -> ml_collections.ConfigDict:
     """The evaluation settings; every length in metres."""
     c = ml_collections.ConfigDict()
+    c.mode = "exact"                # or "graspnetapi": graspnetAPI 1.2.11's rules (module docstring)
     c.voxel_size = 0.008            # model surfaces sampled at this voxel (graspnetAPI 0.008)
     c.samples_per_voxel = 4.0       # surface samples per voxel face area before voxel averaging
     c.sample_seed = 0               # the surface sampling is seeded: same points every run
@@ -63,7 +79,12 @@ def resolve_config(cfg=None) -> ml_collections.ConfigDict:
     return out
 
 
+MODES = ("exact", "graspnetapi")
+
+
 def _check_values(c) -> None:
+    if c.mode not in MODES:
+        raise GsjError(f"labels config: mode={c.mode!r} is not a labelling mode; use one of {list(MODES)}")
     for k in ("voxel_size", "samples_per_voxel", "table_size", "table_thickness", "table_grid"):
         if not c[k] > 0:
             raise GsjError(f"labels config: {k}={c[k]} must be > 0")

@@ -101,9 +101,10 @@ def sample_grasp_points(mesh, spacing_m: float, seed: int = 0) -> np.ndarray:
     return pts[keep].astype(np.float32)
 
 
-def first_front_hits(mesh, origins, directions, max_dist):
+def first_front_hits(mesh, origins, directions, max_dist, *, back_faces: bool = False):
     """``gsj.labels.force_closure.first_hits`` on embree's first-hit query alone (the hit point
-    from the triangle's plane), about 4x faster for millions of rays: same (found, points, normals)."""
+    from the triangle's plane), about 4x faster for millions of rays: same (found, points, normals);
+    ``back_faces``: a first hit of either facing counts (a ray starting inside exits there)."""
     r = origins.shape[0]
     tri = mesh.ray.intersects_first(origins, directions)
     hit = tri >= 0
@@ -113,7 +114,8 @@ def first_front_hits(mesh, origins, directions, max_dist):
     with np.errstate(divide="ignore", invalid="ignore"):
         denom = np.einsum("ij,ij->i", directions, normal)
         dist = np.einsum("ij,ij->i", v0 - origins, normal) / denom
-        ok = hit & (denom < 0) & (dist >= -1e-9) & (dist <= max_dist + 1e-9)
+        facing = (denom != 0) if back_faces else (denom < 0)
+        ok = hit & facing & (dist >= -1e-9) & (dist <= max_dist + 1e-9)
         pts = np.where(ok[:, None], origins + dist[:, None] * directions, np.nan)
     nrm = np.where(ok[:, None], normal, np.nan)
     return ok, pts.reshape(r, 3), nrm.reshape(r, 3)
@@ -121,8 +123,14 @@ def first_front_hits(mesh, origins, directions, max_dist):
 
 def dense_object_labels(mesh, points: np.ndarray, *, depths=DEPTHS, num_views: int = NUM_VIEWS,
                         num_angles: int = NUM_ANGLES, max_width: float = 0.1, width_margin_m: float = 0.005,
-                        friction_grid=FRICTION_GRID, chunk_grasps: int = 400_000) -> dict:
+                        friction_grid=FRICTION_GRID, chunk_grasps: int = 400_000,
+                        mode: str = "exact") -> dict:
     """Labels of every grid grasp at ``points`` (Np, 3) model frame on ``mesh`` (model frame, metres).
+
+    mode (``gsj.labels.config``): ``exact``, both jaws close from the maximum opening over the
+    whole of it onto front faces; ``graspnetapi``, each jaw closes only to the fingertip centre
+    (half the maximum opening) and a jaw starting inside the object contacts where it exits
+    (dex-net's close_fingers, as graspnetAPI's evaluation would score the grasp).
 
     Returns dict(offsets (Np, V, A, D, 3) float32 (angle, depth, width), scores (Np, V, A, D)
     float32 friction-grid level or -1, min_friction (Np, V, A, D) float32 continuous, inf where
@@ -139,6 +147,9 @@ def dense_object_labels(mesh, points: np.ndarray, *, depths=DEPTHS, num_views: i
     width = np.full_like(mu, float(max_width))
     step = max(1, int(chunk_grasps) // per_point)
     half = 0.5 * float(max_width)
+    if mode not in ("exact", "graspnetapi"):
+        raise ValueError(f"dense_object_labels: unknown mode {mode!r}")
+    reach_max = half if mode == "graspnetapi" else 2 * half
     for s in range(0, n_pts, step):
         p = points[s:s + step]                                          # (P, 3)
         c = p[:, None, None, None, :] + depths[None, None, None, :, None] * x[None, :, :, None, :]
@@ -147,7 +158,8 @@ def dense_object_labels(mesh, points: np.ndarray, *, depths=DEPTHS, num_views: i
         n = c.shape[0]
         origins = np.concatenate([c - half * yy, c + half * yy])
         dirs = np.concatenate([yy, -yy])
-        found, hit, normal = first_front_hits(mesh, origins, dirs, np.full(2 * n, 2 * half))
+        found, hit, normal = first_front_hits(mesh, origins, dirs, np.full(2 * n, reach_max),
+                                              back_faces=mode == "graspnetapi")
         ok = found[:n] & found[n:]
         m = min_friction_from_contacts(hit[:n], normal[:n], hit[n:], normal[n:])
         reach = np.maximum(np.abs(np.einsum("ij,ij->i", hit[:n] - c, yy)),

@@ -13,6 +13,11 @@ for all grasps of a view at once:
    exact mesh of the assigned object (embree ray casts, one batch per object), normals from
    the mesh faces, Nguyen's antipodal test -> continuous min friction, then the ladder.
 
+Config ``mode`` (``gsj.labels.config``): ``exact`` as above; ``graspnetapi`` follows
+graspnetAPI 1.2.11's rules where they differ: the model cloud of steps 1-3 is the mesh's
+vertices voxel-averaged on Open3D's grid, each jaw closes only to the grasp centre, and a jaw
+that starts inside the object takes its exit as the contact (normals stay exact).
+
 The table's pose in the camera frame. GraspNet-1Billion stores, per scene and camera,
 ``cam0_wrt_table.npy`` = T_table_cam0 (camera 0's pose in the table frame, table z up,
 surface z = 0) and ``camera_poses.npy[v]`` = T_cam0_camv (view v's camera in camera 0's
@@ -56,7 +61,8 @@ from gsj.labels.collision import grasp_balls, points_in_gripper
 from gsj.labels.config import resolve_config
 from gsj.labels.force_closure import (grasp_contacts, ladder_from_min_friction,
                                       min_friction_from_contacts)
-from gsj.labels.scene_points import check_mesh, sample_model_points, table_points
+from gsj.labels.scene_points import (check_mesh, sample_model_points, table_points,
+                                     vertex_model_points)
 
 RESULT_KEYS = ("object_id", "collision", "empty", "min_friction", "min_friction_ladder",
                "num_inner_points")
@@ -93,14 +99,27 @@ def table_from_view(view) -> np.ndarray:
     return invert(A @ C)
 
 
-def cached_model_points(mesh, voxel_size: float, samples_per_voxel: float, seed: int) -> np.ndarray:
-    """sample_model_points, cached on the mesh (model frame, (K, 3) float64)."""
-    key = ("_gsj_model_points", float(voxel_size), float(samples_per_voxel), int(seed))
+def cached_model_points(mesh, voxel_size: float, samples_per_voxel: float, seed: int,
+                        mode: str = "exact") -> np.ndarray:
+    """The model cloud of the collision test, cached on the mesh (model frame, (K, 3) float64):
+    ``sample_model_points`` (mode exact) or ``vertex_model_points`` (mode graspnetapi)."""
+    if mode == "graspnetapi":
+        key = ("_gsj_vertex_points", float(voxel_size))
+    else:
+        key = ("_gsj_model_points", float(voxel_size), float(samples_per_voxel), int(seed))
     cache = mesh.metadata.setdefault("_gsj_labels_cache", {})
     if key not in cache:
-        cache[key] = sample_model_points(mesh, voxel_size, samples_per_voxel=samples_per_voxel,
-                                         seed=seed)
+        if mode == "graspnetapi":
+            cache[key] = vertex_model_points(mesh, voxel_size)
+        else:
+            cache[key] = sample_model_points(mesh, voxel_size, samples_per_voxel=samples_per_voxel,
+                                             seed=seed)
     return cache[key]
+
+
+def model_points(mesh, c) -> np.ndarray:
+    """``cached_model_points`` with the settings of a resolved labels config ``c``."""
+    return cached_model_points(mesh, c.voxel_size, c.samples_per_voxel, c.sample_seed, c.mode)
 
 
 @functools.lru_cache(maxsize=8)
@@ -192,7 +211,7 @@ def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: boo
     # 1. GT scene points, camera frame; owner = instance index of each model point.
     model_pts, owner = [], []
     for k, (oid, T) in enumerate(zip(ids.tolist(), T_cam_obj)):
-        p = cached_model_points(meshes[oid], c.voxel_size, c.samples_per_voxel, c.sample_seed)
+        p = model_points(meshes[oid], c)
         model_pts.append(p @ T[:3, :3].T + T[:3, 3])
         owner.append(np.full(p.shape[0], k, np.int32))
     model_pts = np.concatenate(model_pts) if model_pts else np.zeros((0, 3))
@@ -232,7 +251,7 @@ def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: boo
         Ro = np.einsum("ij,njk->nik", T_obj_cam[:3, :3], R[sel])
         go[:, ROTATION] = Ro.reshape(-1, 9)
         go[:, TRANSLATION] = t[sel] @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
-        cts = grasp_contacts(go, meshes[int(ids[k])])
+        cts = grasp_contacts(go, meshes[int(ids[k])], mode=c.mode)
         f = cts["found"]
         m = min_friction_from_contacts(cts["p1"], cts["n1"], cts["p2"], cts["n2"])
         mu[sel] = np.where(f, m, np.inf)

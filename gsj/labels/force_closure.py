@@ -17,6 +17,12 @@ batched over all grasps. Choices, documented:
     face normal points along the ray) finds no contact;
   * no hit within the width -> no contact;
   * no contact at either jaw -> contact_found False, min friction inf, ladder -1.
+
+``mode="graspnetapi"`` follows dex-net's ``close_fingers`` instead (graspnetAPI 1.2.11): each
+jaw's line of action runs from its start only to the grasp centre (half the width, so a jaw
+never finds the surface beyond the centre), and its contact is the first surface it crosses
+either way (a jaw starting inside the object contacts where it exits). Normals stay the exact
+face normals in both modes.
 """
 
 from __future__ import annotations
@@ -79,12 +85,13 @@ def jaw_rays(grasps: np.ndarray):
     return o1, y, o2, -y, w
 
 
-def first_hits(mesh, origins, directions, max_dist):
+def first_hits(mesh, origins, directions, max_dist, *, back_faces: bool = False):
     """First front-facing hit of each ray on ``mesh`` within max_dist.
 
     origins/directions (R, 3) (unit directions), max_dist (R,) metres, mesh frame ->
     (found (R,) bool, points (R, 3), normals (R, 3) unit face normals). A ray whose first hit
-    is a back face (the ray starts inside the mesh) is not found.
+    is a back face (the ray starts inside the mesh) is not found, unless ``back_faces``: then
+    the first hit of either facing counts (the ray's exit from the mesh).
     """
     r = origins.shape[0]
     found = np.zeros(r, dtype=bool)
@@ -98,7 +105,8 @@ def first_hits(mesh, origins, directions, max_dist):
         return found, pts, nrm
     normals = mesh.face_normals[tri]
     dist = np.einsum("ij,ij->i", loc - origins[ray], directions[ray])
-    front = np.einsum("ij,ij->i", normals, directions[ray]) < 0
+    facing = np.einsum("ij,ij->i", normals, directions[ray])
+    front = facing != 0 if back_faces else facing < 0
     ok = front & (dist >= -1e-9) & (dist <= max_dist[ray] + 1e-9)
     found[ray[ok]] = True
     pts[ray[ok]] = loc[ok]
@@ -106,13 +114,18 @@ def first_hits(mesh, origins, directions, max_dist):
     return found, pts, nrm
 
 
-def grasp_contacts(grasps_obj: np.ndarray, mesh):
+def grasp_contacts(grasps_obj: np.ndarray, mesh, *, mode: str = "exact"):
     """Both jaw contacts of grasps (N, 17) expressed in ``mesh``'s frame.
 
+    mode ``exact``: each jaw over the whole width onto a front face; ``graspnetapi``: each jaw
+    to the grasp centre (half the width), exits count (module docstring).
     Returns dict(found (N,) bool, p1, n1, p2, n2 (N, 3)); NaN rows where not found.
     """
+    if mode not in ("exact", "graspnetapi"):
+        raise ValueError(f"grasp_contacts: unknown mode {mode!r}")
     o1, d1, o2, d2, w = jaw_rays(grasps_obj)
     n = grasps_obj.shape[0]
+    reach = 0.5 * w if mode == "graspnetapi" else w
     f, p, nn = first_hits(mesh, np.concatenate([o1, o2]), np.concatenate([d1, d2]),
-                          np.concatenate([w, w]))
+                          np.concatenate([reach, reach]), back_faces=mode == "graspnetapi")
     return dict(found=f[:n] & f[n:], p1=p[:n], n1=nn[:n], p2=p[n:], n2=nn[n:])

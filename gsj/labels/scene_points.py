@@ -1,4 +1,10 @@
-"""The ground-truth scene as points: voxel-sampled model surfaces and the table slab."""
+"""The ground-truth scene as points: voxel-sampled model surfaces and the table slab.
+
+Two model clouds (``gsj.labels.config`` ``mode``): ``exact`` = seeded area samples of the
+surface averaged per voxel (``sample_model_points``), ``graspnetapi`` = the model file's
+vertices averaged per voxel on Open3D's grid (``vertex_model_points``), as graspnetAPI's
+``voxel_sample_points`` does (so its collision test sees only where the mesh has vertices).
+"""
 
 from __future__ import annotations
 
@@ -34,6 +40,27 @@ def sample_model_points(mesh, voxel_size: float = 0.008, *, samples_per_voxel: f
     a, b, c = tri[face, 0], tri[face, 1], tri[face, 2]
     pts = (1 - s)[:, None] * a + (s * (1 - r2))[:, None] * b + (s * r2)[:, None] * c
     return geometry.voxel_downsample(pts, voxel_size)
+
+
+def open3d_voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Open3D's ``PointCloud.voxel_down_sample`` in NumPy: (K, 3) float64 per-voxel centroids.
+
+    Open3D's grid starts at the cloud's min_bound - voxel/2: voxel of p =
+    floor((p - (min_bound - voxel/2)) / voxel), then the mean of each voxel's points. (Rows come
+    in lexicographic voxel order; Open3D's order is its hash map's, so compare as sets.)
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if points.shape[0] == 0:
+        return points
+    lo = points.min(axis=0) - 0.5 * float(voxel_size)
+    _, means = geometry.voxel_downsample(points - lo, float(voxel_size), points)
+    return means
+
+
+def vertex_model_points(mesh, voxel_size: float = 0.008) -> np.ndarray:
+    """graspnetAPI's model cloud (K, 3), model frame: the mesh's vertices (every vertex record
+    of the PLY, as Open3D's read_point_cloud reads them) through ``open3d_voxel_downsample``."""
+    return open3d_voxel_downsample(np.asarray(mesh.vertices), voxel_size)
 
 
 def table_points(size: float = 1.0, thickness: float = 0.05, grid: float = 0.008) -> np.ndarray:

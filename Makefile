@@ -5,12 +5,12 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean-venv
+.PHONY: demo test bench clean-venv graspnetapi-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,beam]'
+	$(BIN)/python -m pip install --quiet -e '.[test,beam,dask]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -21,6 +21,11 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py --write-docs
+
+# graspnetAPI 1.2.11 in its own venv (.venv-graspnetapi), for benchmarks/graspnetapi_agreement.py
+# and tests/test_graspnetapi_agreement.py (skipped without it); downloads from PyPI.
+graspnetapi-venv:
+	bash benchmarks/graspnetapi_venv.sh
 
 clean-venv:
 	rm -rf $(VENV)

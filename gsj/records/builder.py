@@ -26,6 +26,7 @@ import tensorflow_datasets as tfds
 from tensorflow_datasets.core import writer as tfds_writer
 from tensorflow_datasets.proto import tf_example_pb2
 
+from gsj.errors import GsjError
 from gsj.records import pipeline, schema
 
 NAME = "gsj_overconfidence"
@@ -130,10 +131,26 @@ class OverconfidenceBuilder(tfds.core.GeneratorBasedBuilder):
 
 
 def local_runner(options):
-    """The runner for ``--runner=DirectRunner`` (the default): ``FnApiDirectRunner``; None for any other runner."""
+    """The runner instance for ``options``: ``FnApiDirectRunner`` for ``--runner=DirectRunner`` (the
+    default), ``gsj.records.dask_runner.GsjDaskRunner`` for ``--runner=DaskRunner``; None (Beam
+    creates the runner from its name) for any other runner."""
     from apache_beam.options.pipeline_options import StandardOptions
     runner = options.view_as(StandardOptions).runner
-    return FnApiDirectRunner() if runner in (None, "DirectRunner", "SwitchingDirectRunner") else None
+    if runner in (None, "DirectRunner", "SwitchingDirectRunner"):
+        return FnApiDirectRunner()
+    if runner in DASK_RUNNER_NAMES:
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError as e:
+            raise GsjError(f"--runner={runner} needs dask and distributed ({e}); install them with "
+                           "pip install 'gsj[dask]'") from e
+        from gsj.records.dask_runner import GsjDaskRunner
+        return GsjDaskRunner()
+    return None
+
+
+DASK_RUNNER_NAMES = ("DaskRunner", "apache_beam.runners.dask.dask_runner.DaskRunner",
+                     "gsj.records.dask_runner.GsjDaskRunner")
 
 
 def _runner_base():

@@ -235,6 +235,11 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
         # Beam re-raises worker errors (in-process: the same type, message extended with
         # "[while running ...]"; multi-processing: a RuntimeError holding the remote traceback).
         text = str(e)
+        if type(e).__name__ == "KilledWorker":  # distributed.KilledWorker (--runner=DaskRunner)
+            n = sum(pipeline.cache_path(out, cfg["camera"], s, v).is_file() for s, v in views)
+            raise GsjError(f"a Dask worker died while running prep ({text.splitlines()[0] if text else 'KilledWorker'}); "
+                           f"{n} of {len(views)} views are cached in {out / 'cache' / cfg['camera']}: rerun the same "
+                           "command to finish from the cache (the worker's log says why it died)") from e
         if isinstance(e, GsjError) or "GsjError" in text:
             if not isinstance(e, GsjError):
                 text = text.split("GsjError:", 1)[-1].strip().splitlines()[0]

@@ -200,7 +200,8 @@ def grid_grasp_arrays(points: np.ndarray, offsets: np.ndarray, T_frame_obj: np.n
     return g.reshape(-1, 17)
 
 
-def scene_collision_labels(objects: list, scene_points: np.ndarray, gripper) -> list[np.ndarray]:
+def scene_collision_labels(objects: list, scene_points: np.ndarray, gripper, *,
+                           chunk_rows: int = 2048) -> list[np.ndarray]:
     """Collision of every grid grasp of every posed object with the scene.
 
     objects: [(points (Np, 3) model frame, offsets (Np, V, A, D, 3), T_frame_obj (4, 4))] in
@@ -208,12 +209,20 @@ def scene_collision_labels(objects: list, scene_points: np.ndarray, gripper) -> 
     [bool (Np, V, A, D)] per object, True where a finger or the palm holds a scene point:
     exactly ``gsj.labels.collision.points_in_gripper``'s boxes (strict inequalities).
 
-    The grid shares its grasp point across its V x A x D grasps, so each grasp point makes
-    one KD-tree ball query (the gripper's reach) and one (K, 3) x (3, V A) product gives its
-    candidates' heights in every grid rotation's frame; the height slab |z| < h/2 then leaves few pairs,
-    tested against all depths at once.
+    How it scales: the grid shares its grasp point across its V x A x D grasps, so each grasp
+    point makes one KD-tree ball query (the gripper's reach). The candidates of all points are
+    concatenated (owner ids by np.repeat) and cut into chunks of ``chunk_rows``; per chunk one
+    (S, 3) x (3, V A) product gives the heights z in every grid rotation's frame and one
+    (S, 3) x (3, V) product the approach coordinate x (a view's angles share its approach
+    axis). The height slab |z| < h/2 and the x range leave about a tenth of the pairs; their
+    closing coordinate y comes from a third product, and only pairs inside a finger's band
+    (|y| between the narrowest and widest half-opening of the grasp's depths, + finger width)
+    or the palm's slab are tested against every depth and scattered by flat index. The
+    products are skinny (inner size 3): on one BLAS thread with reused output buffers they
+    run several times faster than threaded (threads only contend), with the same bits.
     """
     from scipy.spatial import cKDTree
+    from threadpoolctl import threadpool_limits
 
     scene_points = np.asarray(scene_points, dtype=np.float64).reshape(-1, 3)
     tree = cKDTree(scene_points) if len(scene_points) else None
@@ -221,36 +230,53 @@ def scene_collision_labels(objects: list, scene_points: np.ndarray, gripper) -> 
     out = []
     for points, offsets, T in objects:
         n_pts, n_v, n_a, n_d = offsets.shape[:4]
-        coll = np.zeros((n_pts, n_v * n_a, n_d), bool)
+        n_g = n_v * n_a
+        coll = np.zeros((n_pts, n_g, n_d), bool)
         if tree is None or n_pts == 0:
             out.append(coll.reshape(n_pts, n_v, n_a, n_d))
             continue
         T = np.asarray(T, dtype=np.float64)
         R = np.einsum("ij,gjk->gik", T[:3, :3], grid_rotations(n_v, n_a).astype(np.float64).reshape(-1, 3, 3))
-        X, Y, Z = R[:, :, 0], R[:, :, 1], R[:, :, 2]                    # (G, 3) grasp axes
+        # viewpoint_params_to_matrix: a view's angles rotate about its approach, which they share
+        Xv = np.ascontiguousarray(R[::n_a, :, 0].T)                     # (3, V)
+        Y, Z = np.ascontiguousarray(R[:, :, 1].T), np.ascontiguousarray(R[:, :, 2].T)  # (3, G)
         t = np.asarray(points, np.float64) @ T[:3, :3].T + T[:3, 3]
         depth = offsets[0, 0, 0, :, 1].astype(np.float64)               # the grid's depths (D,)
-        half = 0.5 * offsets[..., 2].astype(np.float64).reshape(n_pts, -1, n_d)
+        half = 0.5 * offsets[..., 2].astype(np.float64).reshape(n_pts, n_g, n_d)
         dmax = float(depth.max())
-        ymax = float(half.max()) + fw
+        band_lo, band_hi = half.min(-1), half.max(-1) + fw              # (Np, G) a finger's |y| band
         reach = np.sqrt(max(float(depth.max()), db + fw) ** 2 + (0.5 * gripper.max_width + fw) ** 2 + h2 ** 2)
         cands = tree.query_ball_point(t, reach + 1e-9, return_sorted=False)
-        for i, cand in enumerate(cands):
-            if not cand:
-                continue
-            q = scene_points[np.asarray(cand, np.int64)] - t[i]
-            # dense (K, G) coordinates (BLAS), then the box holding every depth's gripper
-            x, y, z = q @ X.T, np.abs(q @ Y.T), np.abs(q @ Z.T)
-            k, g = np.nonzero((z < h2) & (x > -(db + fw)) & (x < dmax) & (y < ymax))
-            if k.size == 0:
-                continue
-            x = x[k, g][:, None]
-            ay = y[k, g][:, None]
-            hw = half[i, g]                                             # (M, D)
-            finger = (x > -db) & (x < depth[None, :]) & (ay > hw) & (ay < hw + fw)
-            palm = (x > -(db + fw)) & (x < -db) & (ay < hw + fw)
-            hit = finger | palm
-            m, j = np.nonzero(hit)
-            coll[i].reshape(-1)[g[m] * n_d + j] = True
+        counts = np.fromiter((len(c) for c in cands), np.int64, n_pts)
+        flat = np.fromiter((k for c in cands for k in c), np.int64, int(counts.sum()))
+        owner_all = np.repeat(np.arange(n_pts), counts)
+        rows = max(1, min(int(chunk_rows), len(flat)))
+        zbuf, ybuf = np.empty((rows, n_g)), np.empty((rows, n_g))
+        slab, tmp = np.empty((rows, n_g), bool), np.empty((rows, n_g), bool)
+        flat_coll = coll.reshape(-1)
+        with threadpool_limits(limits=1, user_api="blas"):
+            for r0 in range(0, len(flat), rows):
+                owner = owner_all[r0:r0 + rows]
+                q = scene_points[flat[r0:r0 + rows]] - t[owner]         # (S, 3)
+                s = len(q)
+                z = np.matmul(q, Z, out=zbuf[:s])
+                np.less(z, h2, out=slab[:s])                            # |z| < h/2 without an abs copy
+                np.greater(z, -h2, out=tmp[:s])
+                slab[:s] &= tmp[:s]
+                xv = q @ Xv                                             # (S, V)
+                slab[:s].reshape(s, n_v, n_a)[...] &= ((xv > -(db + fw)) & (xv < dmax))[:, :, None]
+                k, g = np.nonzero(slab[:s])
+                if k.size == 0:
+                    continue
+                x = xv[k, g // n_a]
+                ay = np.abs(np.matmul(q, Y, out=ybuf[:s])[k, g])
+                i = owner[k]
+                sel = (ay < band_hi[i, g]) & ((x < -db) | ((x < dmax) & (ay > band_lo[i, g])))
+                i, g, xk, yk = i[sel], g[sel], x[sel][:, None], ay[sel][:, None]
+                hw = half[i, g]                                         # (M, D)
+                finger = (xk > -db) & (xk < depth[None, :]) & (yk > hw) & (yk < hw + fw)
+                palm = (xk > -(db + fw)) & (xk < -db) & (yk < hw + fw)
+                m, j = np.nonzero(finger | palm)
+                flat_coll[(i[m] * n_g + g[m]) * n_d + j] = True
         out.append(coll.reshape(n_pts, n_v, n_a, n_d))
     return out

@@ -161,7 +161,9 @@ def voxel_downsample(points: np.ndarray, voxel_m: float, *extra: np.ndarray):
     order.
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    arrays = [points] + [np.asarray(a, dtype=np.float64).reshape(points.shape[0], -1) for a in extra]
+    # (M, k) rows of each extra; an empty cloud keeps k (reshape(0, -1) cannot infer it).
+    arrays = [points] + [np.asarray(a, dtype=np.float64).reshape(
+        points.shape[0], -1 if points.shape[0] else (np.shape(a)[-1] if np.ndim(a) > 1 else 1)) for a in extra]
     if points.shape[0] == 0 or not voxel_m > 0:
         return tuple(arrays) if extra else points
     keys = np.floor(points / voxel_m).astype(np.int64)

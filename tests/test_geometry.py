@@ -100,3 +100,13 @@ def test_random_rotations_are_the_quaternion_formula():
         np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
         np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
     np.testing.assert_allclose(g.random_rotations(np.random.default_rng(7), 4), expect, atol=1e-12)
+
+
+def test_voxel_downsample_empty_cloud_with_normals():
+    # An empty cloud with its (0, 3) normals (the antipodal estimator's extrusion of a view whose
+    # surface gives no extruded points) returns two empty (0, 3) arrays instead of raising.
+    from gsj.geometry import voxel_downsample
+    p, n = voxel_downsample(np.zeros((0, 3)), 0.005, np.zeros((0, 3)))
+    assert p.shape == (0, 3) and n.shape == (0, 3)
+    p, w = voxel_downsample(np.zeros((0, 3)), 0.005, np.zeros((0,)))
+    assert p.shape == (0, 3) and w.shape == (0, 1)

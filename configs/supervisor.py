@@ -30,7 +30,10 @@ def get_config(preset=None):
     c = ml_collections.ConfigDict()
     c.seed = 0
     c.parallel = "jit"          # 'jit' (Mesh + NamedSharding) or 'pmap'
-    c.distributed = False       # True: jax.distributed.initialize() (multi-host)
+    # Several processes (hosts): true (auto-detect SLURM / TPU / Open MPI) or a dict, e.g.
+    # --config.distributed='{"coordinator_address": "HOST:PORT", "num_processes": 2, "process_id": 0}'
+    # (+ "initialization_timeout": seconds, default 300). None / false: one process.
+    c.distributed = None
     c.batch_size = 4            # global batch (all devices, all hosts)
     c.num_epochs = 32
     c.max_steps = -1            # >0: stop after this many steps (benchmarks, smoke runs)

@@ -22,6 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="records directory (default: data.records_dir of DIR/config.json)")
     parser.add_argument("--out", default=None, help="output .npz (default DIR/predictions/<split>.npz; one split only)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--distributed", default=None, metavar="SETTING",
+                        help="several processes (hosts) predict one split: true (auto-detect a cluster) or a dict, "
+                             "as training's --config.distributed, e.g. '{\"coordinator_address\": \"HOST:PORT\", "
+                             "\"num_processes\": 2, \"process_id\": 0}'; each predicts its share, process 0 "
+                             "writes the file")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,6 +36,11 @@ def run(args: argparse.Namespace) -> int:
 
     from gsj.errors import require
     from gsj.eval import predict
+    from gsj.train import parallel as par
+
+    par.maybe_initialize_distributed(args.distributed, where="--distributed")  # before any JAX work
+    main = par.is_main_process()
+    say = print if main else (lambda *a, **k: None)
 
     if args.split:
         splits = [s.strip() for s in args.split.split(",") if s.strip()]
@@ -39,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         have = predict.available_splits(args.workdir, args.records_dir)
         splits = ["val", "test"] if have is None or "val" in have else ["test"]
         if have is not None and "val" not in have:
-            print("note: the records have no validation split (re-prep with >= 2 training scenes); predicting test only")
+            say("note: the records have no validation split (re-prep with >= 2 training scenes); predicting test only")
     require(args.out is None or len(splits) == 1, f"--out names one file but --split gives {len(splits)} splits; "
             "pass one --split with --out")
     loaded = predict.load_supervisor(args.workdir, args.checkpoint)
@@ -47,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
         preds, info = predict.predict_split(args.workdir, split, step=args.checkpoint, batch_size=args.batch_size,
                                             records_dir=args.records_dir, progress=not args.no_progress, loaded=loaded)
         out = Path(args.out) if args.out else predict.predictions_path(args.workdir, split)
+        if not main:
+            continue  # process 0 writes the whole split
         predict.save_predictions(out, preds)
         p = preds["p_overconfident"]
         eligible = preds["est_score"] > np.float32(0.4)  # float32, as the labels compare

@@ -26,6 +26,7 @@ PER_GRASP = {
 }
 OPTIONAL = {"grasp": np.float32}
 RAW_KEYS = tuple(k for k in PER_GRASP if k != "p_overconfident")
+ORDER_KEY = "_position"   # a row's position in its split (not written to the file)
 
 
 def validate_predictions(preds: dict, source: str = "predictions") -> dict:
@@ -86,14 +87,15 @@ def load_predictions(path) -> dict:
 
 
 def collect_predictions(apply_fn: Callable[[dict], np.ndarray], batches: Iterable[dict], *, camera: str = "",
-                        progress=None) -> dict:
+                        progress=None, keep_order: bool = False) -> dict:
     """Runs apply_fn on every batch and keeps the valid rows.
 
     apply_fn: batch dict -> (B,) p_overconfident (a jitted function of fixed-shape batches);
     batches: supervisor batches (records contract: ``valid`` (B,) bool marks real rows of a
-    padded last batch). Returns the predictions dict (see module docstring).
+    padded last batch). Returns the predictions dict (see module docstring); with ``keep_order``
+    also ``ORDER_KEY``, each row's position in its split (for ``gather_predictions``).
     """
-    parts: dict[str, list] = {k: [] for k in list(PER_GRASP) + ["grasp"]}
+    parts: dict[str, list] = {k: [] for k in list(PER_GRASP) + ["grasp", ORDER_KEY]}
     for batch in batches:
         valid = np.asarray(batch["valid"], bool) if "valid" in batch else None
         p = np.asarray(apply_fn(batch), np.float32).reshape(-1)
@@ -105,6 +107,10 @@ def collect_predictions(apply_fn: Callable[[dict], np.ndarray], batches: Iterabl
             parts[k].append(np.asarray(batch[k])[keep])
         if "grasp" in batch:
             parts["grasp"].append(np.asarray(batch["grasp"], np.float32)[keep])
+        if keep_order:
+            key = "record_index" if "record_index" in batch else "scene"
+            require(key in batch, "supervisor batch has neither 'record_index' nor 'scene'; cannot order predictions")
+            parts[ORDER_KEY].append(np.asarray(batch[key], np.int64)[keep])
         if progress is not None:
             progress.update(int(keep.sum()))
     out = {}
@@ -112,12 +118,60 @@ def collect_predictions(apply_fn: Callable[[dict], np.ndarray], batches: Iterabl
         out[k] = np.concatenate(parts[k]).astype(dtype) if parts[k] else np.zeros((0,), dtype)
     if parts["grasp"] and len(parts["grasp"]) == len(parts["p_overconfident"]):
         out["grasp"] = np.concatenate(parts["grasp"]).astype(np.float32)
+    if keep_order:
+        out[ORDER_KEY] = np.concatenate(parts[ORDER_KEY]) if parts[ORDER_KEY] else np.zeros((0,), np.int64)
     out["camera"] = np.asarray(str(camera))
     return out
 
 
-def prediction_batches(cfg, split: str, *, batch_size: int, records_dir: str | None = None) -> Iterable[dict]:
+def gather_predictions(local: dict) -> dict:
+    """Every process's share of a split's predictions -> the whole split, in the one-process order.
+
+    local: ``collect_predictions(..., keep_order=True)`` of this process's share (the loaders
+    give process p the grasps i with i % n == p). The rows of all processes are gathered
+    (``multihost_utils.process_allgather``: every process gets the whole) and sorted by their
+    position in the split (``record_index``; ``scene`` for the synthetic source, where it is the
+    sample's index), so the result equals the one-process predictions row for row.
+    """
+    import jax
+    from jax.experimental import multihost_utils
+
+    if jax.process_count() == 1:
+        return {k: v for k, v in local.items() if k != ORDER_KEY}
+    n = int(local[ORDER_KEY].shape[0])
+    counts = np.asarray(multihost_utils.process_allgather(np.asarray([n], np.int32))).reshape(-1)
+    m = int(counts.max())
+    keys = [k for k in list(PER_GRASP) + ["grasp", ORDER_KEY] if k in local]
+
+    def padded(v):
+        v = np.asarray(v)
+        v = v.astype(np.uint8) if v.dtype == np.bool_ else v
+        v = v.astype(np.int32) if v.dtype == np.int64 else v  # jax without x64: 32-bit (positions < 2**31)
+        return np.concatenate([v, np.zeros((m - n,) + v.shape[1:], v.dtype)])
+
+    stacked = multihost_utils.process_allgather({k: padded(local[k]) for k in keys}, tiled=False)
+    out = {}
+    order = np.concatenate([np.asarray(stacked[ORDER_KEY])[i, :c] for i, c in enumerate(counts)]).astype(np.int64)
+    perm = np.argsort(order, kind="stable")
+    require(bool(np.all(np.diff(order[perm]) > 0)),
+            "the processes' prediction shares overlap (a grasp predicted twice); every process must run "
+            "the same gsj eval command with its own process_id")
+    for k in keys:
+        if k == ORDER_KEY:
+            continue
+        v = np.concatenate([np.asarray(stacked[k])[i, :c] for i, c in enumerate(counts)])[perm]
+        dtype = PER_GRASP.get(k, OPTIONAL.get(k))
+        out[k] = v.astype(dtype)
+    out["camera"] = local["camera"]
+    return out
+
+
+def prediction_batches(cfg, split: str, *, batch_size: int, records_dir: str | None = None,
+                       process_index: int = 0, process_count: int = 1) -> Iterable[dict]:
     """Fixed-size batches of EVERY grasp of ``split`` (eligible or not), in order; last one padded.
+
+    With ``process_count`` > 1: this process's share, the grasps i with i % process_count ==
+    process_index (the loaders' sharding), in order.
 
     cfg: the training config (``cfg.data.source`` 'records' or 'synthetic'). Records come from
     ``gsj.records.make_supervisor_loader(..., eligible_only=False, drop_remainder=False)``;
@@ -131,7 +185,7 @@ def prediction_batches(cfg, split: str, *, batch_size: int, records_dir: str | N
     if source == "synthetic":
         from gsj.train.data import make_loader
         it = make_loader(cfg, split, batch_size=batch_size, shuffle=False, seed=0, num_epochs=1,
-                         drop_remainder=False)
+                         drop_remainder=False, process_index=process_index, process_count=process_count)
     elif source == "records":
         rdir = records_dir or cfg.data.records_dir
         if not rdir or not Path(rdir).exists():
@@ -144,7 +198,7 @@ def prediction_batches(cfg, split: str, *, batch_size: int, records_dir: str | N
         it = make_supervisor_loader(rdir, split, tau_score=cfg.data.tau_score, tau_mu=cfg.data.tau_mu,
                                     friction=cfg.data.friction, eligible_only=False, batch_size=batch_size,
                                     shuffle=False, seed=0, num_epochs=1, drop_remainder=False,
-                                    process_index=0, process_count=1)
+                                    process_index=process_index, process_count=process_count)
     else:
         raise GsjError(f"config key data.source={source!r}: expected 'records' or 'synthetic'")
     for batch in it:
@@ -213,25 +267,34 @@ def predict_split(workdir, split: str = "test", *, step: int | None = None, batc
 
     loaded: ``load_supervisor(workdir, step)``'s result, to predict several splits with one
     compile. Returns (predictions dict as in the module docstring, info dict(step, batch_size,
-    records_dir, camera, source)). Nothing is written.
+    records_dir, camera, source)). Nothing is written. Under ``jax.distributed`` (several
+    processes) each process predicts its share and all get the whole split, in the one-process
+    order (``gather_predictions``); every process must call it.
     """
+    import jax
+
     workdir = Path(workdir)
     cfg, apply_fn = loaded if loaded is not None else load_supervisor(workdir, step)
     if step is None:
         step = latest_checkpoint_step(workdir)
     bs = int(batch_size or cfg.batch_size)
     camera = records_camera(records_dir or cfg.data.get("records_dir", ""), str(cfg.data.get("camera", "") or ""))
+    share = dict(process_index=jax.process_index(), process_count=jax.process_count())
+    several = share["process_count"] > 1
     bar = None
-    if progress:
+    if progress and share["process_index"] == 0:
         from tqdm import tqdm
         bar = tqdm(desc=f"predict {split}", unit=" grasps", dynamic_ncols=True,
                    total=split_size(cfg, split, records_dir))
     try:
-        preds = collect_predictions(apply_fn, prediction_batches(cfg, split, batch_size=bs, records_dir=records_dir),
-                                    camera=camera, progress=bar)
+        preds = collect_predictions(apply_fn, prediction_batches(cfg, split, batch_size=bs, records_dir=records_dir,
+                                                                 **share),
+                                    camera=camera, progress=bar, keep_order=several)
     finally:
         if bar is not None:
             bar.close()
+    if several:  # each process predicted its share; every process gets the whole split, in order
+        preds = gather_predictions(preds)
     require(preds["p_overconfident"].shape[0] > 0, f"split {split!r} of {cfg.data.source} data has no grasps")
     preds["checkpoint_step"] = np.asarray(-1 if step is None else int(step), np.int64)
     info = dict(step=step, batch_size=bs, records_dir=str(records_dir or cfg.data.get("records_dir", "")),

@@ -37,6 +37,7 @@ from gsj.models import anchors as an
 from gsj.models.zf import INPUT_CHANNELS, ZFDetector, prepare_input
 from gsj.records.rect_records import load_rect_split
 from gsj.train import checkpoints as ck
+from gsj.train import parallel as par
 from gsj.train.metrics import MetricWriter, truncate_metrics
 
 
@@ -115,7 +116,12 @@ class BatchOrder:
 
 def flip_batch(rng: np.random.Generator, rgb, depth_m, boxes):
     """Mirrors a random half of a batch left-right (boxes follow; padding rows stay -1)."""
-    flip = rng.random(len(rgb)) < 0.5
+    return flip_rows(rng.random(len(rgb)) < 0.5, rgb, depth_m, boxes)
+
+
+def flip_rows(flip, rgb, depth_m, boxes):
+    """Mirrors the rows where ``flip`` (B,) bool holds left-right (boxes follow; padding rows stay -1)."""
+    flip = np.asarray(flip, bool)
     w = rgb.shape[2]
     rgb, depth_m, boxes = rgb.copy(), depth_m.copy(), boxes.copy()
     rgb[flip] = rgb[flip][:, :, ::-1]
@@ -227,8 +233,13 @@ def init_state(cfg, model, image_size: int, key=None):
     return {"params": params, "opt": tx.init(params), "step": jnp.zeros((), jnp.int32)}
 
 
-def make_train_step(cfg, model, image_size: int):
-    """jit (state, rgb (B,S,S,3) uint8, depth_m (B,S,S), boxes (B,G,4), num_boxes (B,)) -> (state, metrics)."""
+def make_train_step(cfg, model, image_size: int, mesh=None):
+    """jit (state, rgb (B,S,S,3) uint8, depth_m (B,S,S), boxes (B,G,4), num_boxes (B,)) -> (state, metrics).
+
+    mesh: a ``parallel.make_mesh`` Mesh to shard the batch over (data parallel; the state
+    replicated), e.g. every device of every process; None: one device. The loss is the mean
+    over the global batch either way.
+    """
     tx, lr_fn = make_optimizer(cfg)
     anchors = jnp.asarray(all_anchors(cfg, image_size))
     t = cfg.targets
@@ -252,7 +263,10 @@ def make_train_step(cfg, model, image_size: int):
         params = optax.apply_updates(state["params"], updates)
         metrics["lr"] = lr_fn(state["step"])
         return {"params": params, "opt": opt, "step": state["step"] + 1}, metrics
-    return jax.jit(step, donate_argnums=(0,))
+    if mesh is None:
+        return jax.jit(step, donate_argnums=(0,))
+    rep, rows = par.replicated_sharding(mesh), par.batch_sharding(mesh)
+    return jax.jit(step, in_shardings=(rep, rows, rows, rows, rows), out_shardings=(rep, rep), donate_argnums=(0,))
 
 
 # -------------------- Inference: forward pass, NMS, accuracy, a trained detector -------------
@@ -409,6 +423,13 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
     check_settings(cfg, DETECTOR_RULES, "the detector config")  # before anything is written
     in_channels(cfg)
     make_optimizer(cfg)          # bad input fails before anything is written
+    # Several processes: each feeds its block of every global batch; process 0 writes the files.
+    par.maybe_initialize_distributed(cfg.get("distributed"), global_batch=int(cfg.batch_size))
+    par.check_process_batch(int(cfg.batch_size), jax.process_count())
+    mesh = par.make_mesh() if jax.device_count() > 1 else None
+    if mesh is not None:
+        par.check_batch_size(int(cfg.batch_size), mesh.devices.size)
+    is_main = jax.process_index() == 0
     train = train_data if train_data is not None else load_detector_split(cfg, cfg.data.train_split)
     evald = eval_data if eval_data is not None else (
         load_detector_split(cfg, cfg.data.eval_split) if cfg.data.records_dir else None)
@@ -416,16 +437,22 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
     require(train["rgb"].shape[1] == train["rgb"].shape[2], "detector crops must be square")
     require(size >= 32, f"image size {size}: the ZF stride-16 map needs >= 32 px")
     workdir.mkdir(parents=True, exist_ok=True)
+    if not is_main:
+        log = lambda s: None  # noqa: E731  (process 0 reports)
     cfg_json = configlib.config_to_json(cfg)
     if (workdir / "config.json").exists():
         old = (workdir / "config.json").read_text()
         if old != cfg_json:
             log(f"detector-train: note: {workdir}/config.json differs from this run's config; overwriting")
-    atomic.write_text(workdir / "config.json", cfg_json)
-    atomic.write_json(workdir / "detector.json", {"image_size": size, "num_anchors": int(all_anchors(cfg, size).shape[0]),
-                                                  "train_images": int(len(train["rgb"]))})
+    if is_main:
+        atomic.write_text(workdir / "config.json", cfg_json)
+        atomic.write_json(workdir / "detector.json", {"image_size": size,
+                                                      "num_anchors": int(all_anchors(cfg, size).shape[0]),
+                                                      "train_images": int(len(train["rgb"]))})
     model = make_model(cfg)
     state = init_state(cfg, model, size)
+    if mesh is not None:
+        state = par.replicate_state(state, mesh)  # restore (below) places the checkpoint there too
     manager = ck.make_manager(workdir, max_to_keep=int(cfg.keep_checkpoints),
                               save_interval_steps=max(int(cfg.checkpoint_every_steps), 1))
     order = BatchOrder(len(train["rgb"]), int(cfg.batch_size), int(cfg.seed))
@@ -436,23 +463,29 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
         start = int(state["step"])
         if data_state:
             order.epoch, order.index = int(data_state["epoch"]), int(data_state["index"])
-        truncate_metrics(workdir, start)
+        if is_main:
+            truncate_metrics(workdir, start)
         log(f"detector-train: resuming from step {start}")
-    step_fn = make_train_step(cfg, model, size)
+    step_fn = make_train_step(cfg, model, size, mesh)
     flip_rng = np.random.default_rng([int(cfg.seed), start])
     num_steps = int(cfg.num_steps)
-    writer = MetricWriter(workdir)
+    writer = MetricWriter(workdir, enabled=is_main)
     t0 = time.time()
     last = {}
     try:
         from tqdm import tqdm
         bar = tqdm(range(start, num_steps), desc="detector-train", unit="step", disable=not cfg.progress)
         for s in bar:
-            rows = order.next()
+            rows = order.next()   # the global batch (every process draws the same order and flips)
+            flip = flip_rng.random(len(rows)) < 0.5 if cfg.data.random_flip else None
+            rows, flip = par.process_block(rows), None if flip is None else par.process_block(flip)
             rgb, depth, boxes = train["rgb"][rows], train["depth_m"][rows], train["boxes"][rows]
-            if cfg.data.random_flip:
-                rgb, depth, boxes = flip_batch(flip_rng, rgb, depth, boxes)
-            state, metrics = step_fn(state, rgb, depth, boxes, train["num_boxes"][rows])
+            if flip is not None:
+                rgb, depth, boxes = flip_rows(flip, rgb, depth, boxes)
+            batch = (rgb, depth, boxes, train["num_boxes"][rows])
+            if mesh is not None:
+                batch = tuple(par.shard_batch({"x": x}, mesh)["x"] for x in batch)
+            state, metrics = step_fn(state, *batch)
             done = s + 1
             if done % int(cfg.log_every_steps) == 0 or done == num_steps:
                 last = {k: float(v) for k, v in jax.device_get(metrics).items()}
@@ -467,14 +500,15 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
             ck.save(manager, int(state["step"]), state, order.state(), force=True)
         ck.wait(manager)
         summary = dict(step=int(state["step"]), seconds=time.time() - t0, **{k: last.get(k) for k in ("loss", "cls_loss", "box_loss")})
-        if evald is not None:
-            detector = Detector(cfg, state["params"], size)
+        params = jax.device_get(state["params"]) if mesh is not None else state["params"]
+        if evald is not None and is_main:   # the closing test figures: one process, its first device
+            detector = Detector(cfg, params, size)
             ev = evaluate_split(detector, evald, float(cfg.eval.iou_threshold))
             summary["test_top1"] = float(ev["top_n"][0])
             summary["test_top3"] = float(ev["top_n"][min(2, len(ev["top_n"]) - 1)])
             summary["top_boxes"] = ev["detections"]["boxes"]
             writer.write(int(state["step"]), {"test_top1": summary["test_top1"], "test_top3": summary["test_top3"]})
-        summary["params"] = state["params"]
+        summary["params"] = params
         return summary
     finally:
         writer.close()

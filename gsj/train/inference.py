@@ -33,8 +33,9 @@ def load_params(workdir, step: int | None = None):
     cfg = load_config(workdir)
     model = sup.from_config(cfg.model)
     tx, schedule = loop.make_optimizer(cfg.optim, 1)
-    # The saved structure as ShapeDtypeStructs on the default device (nothing is compiled).
-    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    # The saved structure as ShapeDtypeStructs on this process's first device (nothing is compiled;
+    # jax.devices()[0] belongs to process 0 alone when several processes run).
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     shapes = jax.eval_shape(lambda: loop.init_state(model, tx, schedule, int(cfg.seed), cfg.data.num_points, cfg.data.crop_size))
     target = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), shapes)
     manager = ck.make_manager(workdir)

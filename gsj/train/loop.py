@@ -111,8 +111,9 @@ def make_train_step(model, tx, *, log_every: int, axis_name: str | None = None) 
         # Each example's row in the global batch keys its dropout mask (sup.example_dropout), so
         # the pmap step (B/n rows per device) drops what the jit step drops on the whole batch.
         n = batch["label"].shape[0]
-        first = jax.lax.axis_index(axis_name) * n if axis_name is not None else 0
-        batch = dict(batch, row=first + jnp.arange(n, dtype=jnp.int32))
+        if "row" not in batch:  # the host's rows (loop._prepare) hold under several processes too
+            first = jax.lax.axis_index(axis_name) * n if axis_name is not None else 0
+            batch = dict(batch, row=first + jnp.arange(n, dtype=jnp.int32))
 
         def loss_fn(params):
             log_probs = model.apply({"params": params}, batch, train=True, rngs={"dropout": rng})
@@ -240,7 +241,9 @@ def check_workdir_config(workdir: Path, cfg) -> None:
         return out
 
     a, b = flat(old), flat(new)
-    diff = [k for k in sorted(set(a) | set(b)) if k not in RESUMABLE_KEYS and a.get(k) != b.get(k)]
+    # A dict-valued key (distributed={coordinator_address, ...}) flattens to distributed.*: resumable too.
+    resumable = lambda k: any(k == r or k.startswith(r + ".") for r in RESUMABLE_KEYS)  # noqa: E731
+    diff = [k for k in sorted(set(a) | set(b)) if not resumable(k) and a.get(k) != b.get(k)]
     if diff:
         shown = "; ".join(f"{k}: {a.get(k)!r} there, {b.get(k)!r} now" for k in diff[:6])
         raise GsjError(f"workdir {workdir} holds a run of a different config ({shown}); "
@@ -287,8 +290,33 @@ def class_weights_for(cfg, train_labels: np.ndarray) -> np.ndarray:
 
 
 def _prepare(cfg, batch, per_process_batch: int) -> dict:
-    return tdata.device_batch(tdata.pad_batch(batch, per_process_batch), cfg.data.num_points, cfg.data.crop_size,
-                              cfg.data.get("crop_fit", "center"))
+    """A loader batch -> the step's host batch, with ``row``: each example's row in the one-process
+    global batch (``par.process_rows``), which keys its dropout mask under any process count."""
+    out = tdata.device_batch(tdata.pad_batch(batch, per_process_batch), cfg.data.num_points, cfg.data.crop_size,
+                             cfg.data.get("crop_fit", "center"))
+    out["row"] = par.process_rows(per_process_batch)
+    return out
+
+
+_PROCESS_KEYS = ("process_index", "process_count")
+
+
+def global_data_state(state):
+    """A loader state without this process's index / count: what every process's loader shares.
+
+    Each process's loader yields its share of the same global batches (grain's position is the
+    number of batches taken), so one stored state resumes any process count's run.
+    """
+    if isinstance(state, dict):
+        return {k: v for k, v in state.items() if k not in _PROCESS_KEYS}
+    return state
+
+
+def local_data_state(state):
+    """``global_data_state``'s result for this process's loader."""
+    if isinstance(state, dict) and "grain" in state:
+        return dict(state, process_index=jax.process_index(), process_count=jax.process_count())
+    return state
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -332,15 +360,19 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     from gsj.configlib import SUPERVISOR_RULES, check_settings
     check_settings(cfg, SUPERVISOR_RULES, "the supervisor config")  # before anything is written
     # --- processes, devices, compilation cache
-    par.maybe_initialize_distributed(cfg.distributed)
+    par.maybe_initialize_distributed(cfg.distributed, global_batch=int(cfg.batch_size))
     if cfg.get("compilation_cache_dir"):
         jax.config.update("jax_compilation_cache_dir", str(Path(cfg.compilation_cache_dir).absolute()))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     par_ = Parallel(cfg.parallel)
+    par.check_process_batch(int(cfg.batch_size), jax.process_count())
     par.check_batch_size(int(cfg.batch_size), par_.n_devices)
     per_process_batch = int(cfg.batch_size) // jax.process_count()
     is_main = jax.process_index() == 0
-    log(f"devices: {par_.describe()}; global batch {cfg.batch_size}")
+    procs = f"; process {jax.process_index()} of {jax.process_count()}" if jax.process_count() > 1 else ""
+    log(f"devices: {par_.describe()}; global batch {cfg.batch_size}{procs}")
+    if not is_main:
+        log = lambda s: None  # noqa: E731  (process 0 reports; the others train silently)
 
     # --- workdir and config
     check_workdir_config(workdir, cfg)
@@ -402,7 +434,7 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
                                  seed=int(cfg.seed), num_epochs=int(cfg.num_epochs), drop_remainder=True,
                                  process_index=jax.process_index(), process_count=jax.process_count())
     if data_state is not None:
-        train_it.set_state(data_state)
+        train_it.set_state(local_data_state(data_state))
 
     def save(step: int, force: bool = False) -> None:
         host_acc = par_.scalars(state["acc"])
@@ -410,7 +442,7 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
             last = ck.latest_step(manager)
             raise GsjError(f"the loss became NaN/inf before step {step} (the checkpoint at step {last} is kept); "
                            "lower --config.optim.lr or set --config.optim.grad_clip_norm")
-        ck.save(manager, step, par_.host_state(state), train_it.get_state(), force=force)
+        ck.save(manager, step, par_.host_state(state), global_data_state(train_it.get_state()), force=force)
 
     # --- loop
     writer = tmetrics.MetricWriter(workdir, enabled=is_main)

@@ -9,6 +9,11 @@ shards with ``jax.make_array_from_process_local_data``; the state is replicated.
 
 from __future__ import annotations
 
+import ast
+import json
+import os
+import sys
+import threading
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
@@ -18,20 +23,160 @@ from gsj.errors import GsjError
 DATA_AXIS = "data"
 
 
-def maybe_initialize_distributed(cfg_distributed) -> None:
-    """Calls ``jax.distributed.initialize`` when ``cfg_distributed`` is truthy.
+DISTRIBUTED_KEYS = ("coordinator_address", "num_processes", "process_id", "local_device_ids",
+                    "initialization_timeout", "cluster_detection_method")
 
-    cfg_distributed: False/None (single process), True (auto-detect cluster, e.g. SLURM/TPU),
-    or a dict with ``coordinator_address``, ``num_processes``, ``process_id``.
+
+def distributed_settings(value, where: str = "config key distributed") -> dict | None:
+    """The keyword arguments of ``jax.distributed.initialize`` that ``value`` asks for, or None.
+
+    value: False / None / "false" (one process), True / "true" (auto-detect a SLURM / TPU /
+    Open MPI cluster), or a dict (or its Python-literal / JSON text, as a command line passes
+    it) with keys of ``DISTRIBUTED_KEYS``, e.g. ``{"coordinator_address": "10.0.0.1:1234",
+    "num_processes": 2, "process_id": 0}``; ``initialization_timeout`` (seconds, default 300)
+    bounds how long the processes wait for each other. GsjError on anything else.
     """
-    if not cfg_distributed:
+    if value is None or value is False:
+        return None
+    if isinstance(value, str):
+        text = value.strip()
+        low = text.lower()
+        if low in ("", "0", "false", "no", "off", "none"):
+            return None
+        if low in ("1", "true", "yes", "on"):
+            return {}
+        try:
+            value = json.loads(text)
+        except ValueError:
+            value = None
+        try:
+            value = ast.literal_eval(text) if value is None else value
+        except (ValueError, SyntaxError):
+            raise GsjError(f"{where}={text!r}: expected true/false or a dict such as "
+                           "{'coordinator_address': 'HOST:PORT', 'num_processes': 2, 'process_id': 0}") from None
+        return distributed_settings(value, where)
+    if value is True:
+        return {}
+    if hasattr(value, "to_dict"):
+        value = value.to_dict()
+    if not isinstance(value, dict):
+        raise GsjError(f"{where}={value!r}: expected true/false or a dict with keys {', '.join(DISTRIBUTED_KEYS)}")
+    unknown = sorted(set(value) - set(DISTRIBUTED_KEYS))
+    if unknown:
+        raise GsjError(f"{where}: unknown keys {unknown}; known: {', '.join(DISTRIBUTED_KEYS)}")
+    kw = {k: v for k, v in value.items() if v not in (None, "", -1)}
+    for key in ("num_processes", "process_id", "initialization_timeout"):
+        if key in kw and (isinstance(kw[key], bool) or not isinstance(kw[key], int) or kw[key] < 0
+                          or (key != "process_id" and kw[key] == 0)):
+            raise GsjError(f"{where}: {key}={kw[key]!r} must be a {'non-negative' if key == 'process_id' else 'positive'}"
+                           " integer")
+    if "num_processes" in kw and "process_id" in kw and kw["process_id"] >= kw["num_processes"]:
+        raise GsjError(f"{where}: process_id={kw['process_id']} must be < num_processes={kw['num_processes']}")
+    address = kw.get("coordinator_address")
+    if address is not None:
+        host, _, port = str(address).rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise GsjError(f"{where}: coordinator_address={address!r}: expected HOST:PORT (process 0's host and a "
+                           "free port, e.g. 127.0.0.1:12345)")
+    return kw
+
+
+def check_process_batch(global_batch: int, num_processes: int, where: str = "config.batch_size") -> None:
+    """GsjError unless the global batch splits evenly over the processes (each feeds its share)."""
+    if int(num_processes) > 1 and int(global_batch) % int(num_processes):
+        raise GsjError(f"{where}={global_batch} does not split over {num_processes} processes (each process feeds "
+                       f"batch_size / num_processes rows); use a multiple of {num_processes}")
+
+
+def _watchdog(seconds: float, message: str) -> threading.Timer:
+    """A timer that prints ``message`` as one line and exits 2 unless cancelled in time.
+
+    jax.distributed.initialize blocks in C++ and, at its own deadline, kills the process with
+    a fatal log and a stack trace; no Python exception can be caught. This fires first.
+    """
+    def fire():
+        try:  # the CLI's own prefix ("gsj train: error: ..."), when a gsj command runs
+            from gsj.cli import COMMANDS
+            prog = f"gsj {sys.argv[1]}" if len(sys.argv) > 1 and sys.argv[1] in COMMANDS else "gsj"
+        except ImportError:
+            prog = "gsj"
+        sys.stdout.flush()
+        sys.stderr.write(f"{prog}: error: {message}\n")
+        sys.stderr.flush()
+        os._exit(2)
+    timer = threading.Timer(seconds, fire)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
+def maybe_initialize_distributed(cfg_distributed, *, global_batch: int | None = None,
+                                 where: str = "config key distributed") -> None:
+    """Calls ``jax.distributed.initialize`` when ``cfg_distributed`` asks for it (see ``distributed_settings``).
+
+    Before any JAX computation. On CPU the cross-process collectives are gloo's
+    (``jax_cpu_collectives_implementation``, set unless the user chose one). ``global_batch``:
+    checked against ``num_processes`` before anything starts. A coordinator or peer that does
+    not answer within ``initialization_timeout`` seconds is one line and exit 2 (not a hang,
+    not JAX's fatal stack trace). A second call in the same process does nothing.
+    """
+    kw = distributed_settings(cfg_distributed, where)
+    if kw is None:
         return
-    if isinstance(cfg_distributed, dict) or hasattr(cfg_distributed, "to_dict"):
-        kw = dict(cfg_distributed.to_dict() if hasattr(cfg_distributed, "to_dict") else cfg_distributed)
-        kw = {k: v for k, v in kw.items() if v not in (None, "", -1)}
-        jax.distributed.initialize(**kw)
+    if global_batch is not None and "num_processes" in kw:
+        check_process_batch(global_batch, kw["num_processes"])
+    if jax.distributed.is_initialized():
+        return
+    if not jax.config.jax_cpu_collectives_implementation:
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    timeout = int(kw.pop("initialization_timeout", 300))
+    address = kw.get("coordinator_address", "the auto-detected coordinator")
+    if kw.get("process_id", None) == 0:
+        what = (f"{kw.get('num_processes', '?')} processes did not all connect to the coordinator at {address} "
+                f"(this host, process 0)")
     else:
-        jax.distributed.initialize()
+        what = f"the JAX coordinator at {address} (process 0) did not answer"
+    timer = _watchdog(timeout, f"{what} within {timeout} s ({where}, initialization_timeout); start every process "
+                               "with the same coordinator_address and num_processes, or raise the timeout")
+    try:
+        # JAX's own deadline later than the watchdog's, so the one-line message wins the race.
+        jax.distributed.initialize(initialization_timeout=timeout + 30, **kw)
+        jax.devices()  # the backend's topology exchange is the last step that waits for the peers
+    except (ValueError, TypeError, RuntimeError) as e:
+        raise GsjError(f"{where}: jax.distributed.initialize failed: {e}") from e
+    finally:
+        timer.cancel()
+
+
+def process_rows(per_process_batch: int, process_index: int | None = None, process_count: int | None = None):
+    """(per_process_batch,) int32: the rows this process feeds, as rows of the one-process global batch.
+
+    The loaders give process p the stream elements p, p + n, p + 2n, ... (n processes), so its
+    local row r of a step is row r * n + p of the same step on one process; the step keys its
+    per-example randomness (dropout) by that row, so any process count draws the same masks.
+    """
+    p = jax.process_index() if process_index is None else int(process_index)
+    n = jax.process_count() if process_count is None else int(process_count)
+    return (np.arange(int(per_process_batch), dtype=np.int32) * n + p).astype(np.int32)
+
+
+def process_block(rows, process_index: int | None = None, process_count: int | None = None):
+    """This process's contiguous block of a global batch's ``rows`` (the rows its devices hold).
+
+    ``jax.make_array_from_process_local_data`` lays the processes' local batches out in
+    process order, so feeding block p from process p rebuilds the one-process global batch.
+    """
+    p = jax.process_index() if process_index is None else int(process_index)
+    n = jax.process_count() if process_count is None else int(process_count)
+    rows = np.asarray(rows)
+    check_process_batch(len(rows), n, "batch size")
+    k = len(rows) // n
+    return rows[p * k:(p + 1) * k]
+
+
+def is_main_process() -> bool:
+    """Process 0 writes metrics, config files and merged outputs."""
+    return jax.process_index() == 0
 
 
 def make_mesh(devices=None) -> Mesh:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
 import json
 import os
 import signal
@@ -85,6 +86,10 @@ def dask_cluster(tmp: Path, n_workers: int = 2, worker_env: dict | None = None, 
                  "--no-dashboard", "--memory-limit", "0", "--local-directory", str(tmp / "workers")],
                 env={**base_env, **(worker_env or {})}, cwd=str(tmp), start_new_session=True,
                 stdout=subprocess.DEVNULL, stderr=open(tmp / "workers.log", "wb")))
+            from distributed import Client
+            with Client(address, timeout=60) as client:  # all workers registered and past their imports
+                client.wait_for_workers(n_workers, timeout=120)
+                client.run(importlib.import_module, "apache_beam.runners.dask.transform_evaluator")
         yield address
     finally:
         for p in reversed(procs):
@@ -156,7 +161,7 @@ def test_gsj_dask_runner_runs_every_sink_and_spreads_elements_over_workers(healt
     assert len(a) == 0 and sorted(b) == [str(i) for i in range(6)]  # Beam 2.78: the first sink is dropped
     a, b = run(GsjDaskRunner(), "gsj")
     assert sorted(a) == sorted(b) == [str(i) for i in range(6)]
-    assert len(set(a.values()) | set(b.values())) == 2  # both workers ran elements
+    assert len(set(a.values())) == len(set(b.values())) == 2  # both workers ran elements of each branch
 
 
 def test_prep_on_dask_cluster_equals_direct_runner(world_root, direct_out, healthy_cluster, tmp_path):

@@ -11,6 +11,8 @@ prints a progress bar over scenes and then a line such as
   tiny     a couple of scenes, few grasps (unit tests)
 Other sources (no downloads; point data_root at your copy):
   --config.source=cornell|jacquard|patches --config.data_root=DIR
+  --config.source=graspnet_rect --config.data_root=WORLD  (GraspNet-1Billion's <camera>/rect/%04d.npy:
+      a world labelled by 'gsj world-labels', or a real copy with its rect labels unpacked)
 """
 
 import ml_collections
@@ -19,7 +21,8 @@ import ml_collections
 def get_config(preset=None):
     preset = preset or "quick"
     c = ml_collections.ConfigDict()
-    c.source = "synthetic"        # synthetic (a gsj world / GraspNet layout), cornell, jacquard, patches
+    c.source = "synthetic"        # synthetic (a gsj world / GraspNet layout), cornell, jacquard, patches, graspnet_rect
+    c.graspnet_camera = "kinect"  # graspnet_rect: whose views' rect/%04d.npy (kinect, realsense)
     c.data_root = ""
     c.seed = 0
     c.max_scenes = -1             # -1: every scene (synthetic) / every image (readers)

@@ -31,6 +31,11 @@ def get_config(preset=None):
     c.width_margin_m = 0.005         # jaw clearance each side beyond the farther contact
     c.friction_grid = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
     c.chunk_grasps = 400_000         # grasps per ray batch (memory ~ 300 B per grasp)
+    # GraspNet's planar labels scenes/.../<camera>/rect/%04d.npy, as graspnetAPI's
+    # exam_generate_rectangle_grasp.py makes them: non-colliding grasps with friction in
+    # (0, rect_max_friction] whose approach is within 8.1 deg of the optical axis.
+    c.rect_labels = True
+    c.rect_max_friction = 1.0
     # The GT scene (model points, table) and the gripper of the per-view labeller.
     c.scene = default_config()
     if preset == "quick":

@@ -100,5 +100,7 @@ def test_rect_conversion_top_down():
                     scores=[0.9, 0.8], object_ids=[2, 3])
     rects, keep = grasps_to_rects(g, K)
     assert keep.tolist() == [True, False]
-    # centre (320, 240); open point t - 0.02 x -> u = 320 - 500*0.02/0.5 = 300; height 20 px
-    np.testing.assert_allclose(rects[0], [320, 240, 300, 240, 20, 0.9, 2], atol=1e-3)
+    # graspnetAPI's key points lie depth_base = 0.02 m behind t along the approach, at z = 0.48:
+    # centre (320, 240); open point 0.02 m along -x -> u = 320 - 500*0.02/0.48; height 500*0.02/0.48
+    np.testing.assert_allclose(rects[0], [320, 240, 320 - 500 * 0.02 / 0.48, 240, 500 * 0.02 / 0.48, 0.9, 2],
+                               atol=1e-3)

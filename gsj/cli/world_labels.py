@@ -1,5 +1,6 @@
 """``gsj world-labels --root ROOT --config configs/world_labels.py:quick [--resume]``: dense grasp
-labels (grasp_label/) and scene collision labels (collision_label/) of a generated world."""
+labels (grasp_label/), scene collision labels (collision_label/) and per-view planar rectangle
+labels (scenes/.../<camera>/rect/) of a generated world."""
 
 from __future__ import annotations
 
@@ -25,5 +26,6 @@ def run(args: argparse.Namespace) -> int:
     crate = s["collision_grasps"] / s["scene_seconds"] if s["scene_seconds"] > 0 else float("nan")
     print(f"world labels: {s['objects']} objects ({s['points']:,} grasp points, {s['grasps'] / 1e6:.1f} M grasps, "
           f"{rate:,.0f} grasps/s), {s['scenes']} scenes (collision {crate:,.0f} grasps/s) -> {s['root']} "
-          f"({s['labelled_objects']} objects and {s['labelled_scenes']} scenes labelled now, {s['seconds']:.1f} s)")
+          f"({s['labelled_objects']} objects and {s['labelled_scenes']} scenes labelled now, {s['seconds']:.1f} s); "
+          f"rect labels: {s['rects']:,} rectangles in {s['rect_views']} views ({s['rect_scenes']} scenes now)")
     return 0

@@ -191,22 +191,26 @@ def validate_rect_grasps(r, source: str = "rect grasps") -> np.ndarray:
 
 
 def grasps_to_rects(g: np.ndarray, K: np.ndarray, *, min_cos: float = 0.99,
-                    gripper_height: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
-    """Top-down 6-DOF grasps -> rect grasps, as graspnetAPI's to_rect_grasp_group.
+                    gripper_height: float = 0.02, depth_base: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """Top-down 6-DOF grasps -> rect grasps, as graspnetAPI's ``GraspGroup.to_rect_grasp_group``.
 
     Keeps grasps whose approach axis is within arccos(min_cos) of the camera z axis
-    (R[2, 0] > min_cos). Centre = projected grasp point, open = projected t - (w/2) y,
-    height = pixel distance between t - (w/2) y +- (h/2) z. Returns (rects (M, 7), kept (N,) bool).
+    (R[2, 0] > min_cos). The key points are graspnetAPI's ``get_batch_key_points``: all on the
+    palm plane, ``depth_base`` behind the grasp point along the approach: centre
+    c = t - depth_base x, open point c - (w/2) y, and c - (w/2) y +- (h/2) z, whose pixel distance
+    is the height (graspnetAPI's constants: depth_base = height = 0.02 m). Pixels by K (3, 3).
+    Returns (rects (M, 7) float32, kept (N,) bool).
     """
     R = grasp_rotations(g)
     t = grasp_translations(g)
     keep = R[:, 2, 0] > min_cos
     R, t, gk = R[keep], t[keep], np.asarray(g)[keep]
     w = gk[:, WIDTH].astype(np.float64)
-    open_pt = t - 0.5 * w[:, None] * R[:, :, 1]
+    centre = t - depth_base * R[:, :, 0]
+    open_pt = centre - 0.5 * w[:, None] * R[:, :, 1]
     up = open_pt + 0.5 * gripper_height * R[:, :, 2]
     down = open_pt - 0.5 * gripper_height * R[:, :, 2]
-    uv_c, _ = project(t, K)
+    uv_c, _ = project(centre, K)
     uv_o, _ = project(open_pt, K)
     uv_u, _ = project(up, K)
     uv_d, _ = project(down, K)

@@ -5,7 +5,9 @@ output or a real copy: meshes ``models/%03d/nontextured.ply``, view 0's ``meta/0
 ``camera_poses.npy``, ``cam0_wrt_table.npy``) is rendered from straight above, top-down grasps
 are judged on the meshes and the successful ones become positive rectangles
 (``gsj.rects.synthetic``). Readers (``cornell``, ``jacquard``, ``patches``): each image's positive
-rectangles (``gsj.rects.readers``). Either way every image gives rotated crops with upright
+rectangles (``gsj.rects.readers``); ``graspnet_rect``: each view's GraspNet-1Billion
+``<camera>/rect/%04d.npy`` (written by ``gsj world-labels``, or the released files), positives
+at friction <= ``friction_threshold``, views grouped by scene. Either way every image gives rotated crops with upright
 ground-truth boxes plus mirrored / rotated copies, written as ArrayRecord
 (``gsj.records.rect_records``). Whole scenes / images go to one split, so augmented copies of
 a test crop never train.
@@ -97,11 +99,13 @@ def reader_images(cfg, root: Path, stats: dict):
         it = readers.read_cornell(root)
     elif cfg.source == "jacquard":
         it = readers.read_jacquard(root)
+    elif cfg.source == "graspnet_rect":
+        it = readers.read_graspnet_rects(root, cfg.graspnet_camera, max_scenes=cfg.max_scenes)
     else:
         it = readers.read_patches(root, rect_width_frac=cfg.patch_rect_width_frac,
                                   rect_height_frac=cfg.patch_rect_height_frac, angle_unit=cfg.patch_angle_unit)
     for i, s in enumerate(it):
-        if 0 < cfg.max_scenes <= i:
+        if 0 < cfg.max_scenes <= i and cfg.source != "graspnet_rect":  # graspnet_rect: max_scenes counts scenes
             break
         rgb, depth = s.rgb, s.depth_m
         if rgb is None:   # depth only (Jacquard without RGB): grey image of the depth
@@ -112,16 +116,26 @@ def reader_images(cfg, root: Path, stats: dict):
             rgb = np.repeat(grey[..., None], 3, -1)
         if depth is None:
             depth = np.zeros(rgb.shape[:2], np.float32)
-        stats["grasps"] += len(s.rects)
-        stats["positive_grasps"] += len(s.rects)
-        yield i, rgb, depth, s.rects
+        rects = s.rects
+        stats["grasps"] += len(rects)
+        if cfg.source == "graspnet_rect":
+            # GraspNet's files hold every grasp up to friction 1.0 (score = 1.1 - friction):
+            # positives as the synthetic source, friction <= friction_threshold, near-duplicates
+            # merged (the 4 depths of a grid grasp draw one rectangle)
+            from gsj.rects.synthetic import dedupe_rects
+            rects = rects[np.float32(1.1) - s.scores <= np.float32(cfg.friction_threshold) + 1e-6]
+            stats["positive_grasps"] += len(rects)
+            rects = dedupe_rects(np.unique(rects, axis=0), cfg.dedupe_dist_px, cfg.dedupe_angle_deg)
+        else:
+            stats["positive_grasps"] += len(rects)
+        yield (s.group if s.group is not None else i), rgb, depth, rects
 
 
 def run_rect_prep(cfg, out) -> dict:
     """Writes the records directory ``out`` (atomically); returns the summary (also in rects.json)."""
     from gsj.rects.synthetic import crops_around_rects
-    require(cfg.source in ("synthetic", "cornell", "jacquard", "patches"),
-            f"--config.source={cfg.source!r}: use synthetic, cornell, jacquard or patches")
+    require(cfg.source in ("synthetic", "cornell", "jacquard", "patches", "graspnet_rect"),
+            f"--config.source={cfg.source!r}: use synthetic, cornell, jacquard, patches or graspnet_rect")
     from gsj.configlib import RECT_RULES, check_settings
     check_settings(cfg, RECT_RULES, "the rects config")
     require(bool(cfg.data_root), "--config.data_root is empty: give a gsj world output (or a dataset copy)")
@@ -139,8 +153,12 @@ def run_rect_prep(cfg, out) -> dict:
         crops = crops_around_rects(rng, rgb, depth, rects, size=cfg.crop_size, max_crops=cfg.crops_per_image,
                                    jitter=cfg.crop_jitter, vertical_tolerance_deg=cfg.vertical_tolerance_deg,
                                    min_centre_dist_px=cfg.min_crop_dist_px, augment=tuple(cfg.augment))
-        per_group.append((group, [rr.encode_rect_record(c["rgb"], c["depth_m"], c["boxes"], group, c["aug"])
-                                  for c in crops], [len(c["boxes"]) for c in crops]))
+        recs = [rr.encode_rect_record(c["rgb"], c["depth_m"], c["boxes"], group, c["aug"]) for c in crops]
+        if per_group and per_group[-1][0] == group:   # views of one scene (graspnet_rect) share a split
+            per_group[-1][1].extend(recs)
+            per_group[-1][2].extend(len(c["boxes"]) for c in crops)
+        else:
+            per_group.append((group, recs, [len(c["boxes"]) for c in crops]))
     per_group = [p for p in per_group if p[1]]
     require(len(per_group) >= 2, f"{root}: only {len(per_group)} scene(s)/image(s) gave a positive grasp crop; "
             "need >= 2 for a train/test split (more scenes, more --config.grasps_per_scene)")

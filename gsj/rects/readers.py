@@ -12,6 +12,10 @@ rectangles ``(cx, cy, w, h, theta)`` (see ``gsj.rects.iou``). Format facts:
 - Jacquard: ``*_grasps.txt`` lines ``x;y;theta;w;h`` with theta in degrees, counter-clockwise as
   displayed (our theta = -radians), w the opening, h the jaw; ``*_RGB.png`` (1024x1024) and
   ``*_perfect_depth.tiff`` (float metres).
+- GraspNet-1Billion (a real copy or a labelled ``gsj world``): ``scenes/scene_%04d/<camera>/rect/%04d.npy``
+  (M, 7) rows ``[center_x, center_y, open_x, open_y, height, score, object_id]`` (graspnetAPI's
+  RectGraspGroup; score = 1.1 - friction) beside ``rgb/%04d.png`` and ``depth/%04d.png`` (mm); the
+  rectangle spans centre +- (open - centre) and +- height / 2 across (``gsj.rects.graspnet``).
 - Pinto & Gupta patch release: ``{Train,Validation,Test}/{positive,negative}/Images/<name>`` and
   a ``dataInfo.txt`` (in the class folder or beside the images) with lines ``name,angle``. A
   patch is centred on the grasp point; its rectangle is the centre with the given angle
@@ -40,6 +44,8 @@ class RectSample:
     depth_m: np.ndarray | None = None  # (H, W) float32 metres, 0 = invalid
     negative_rects: np.ndarray | None = None  # (M, 5) float32 labelled failures, if any
     label: int = 1                    # patches: 1 positive, 0 negative
+    scores: np.ndarray | None = None  # (K,) per rectangle, where the format has one (GraspNet)
+    group: int | None = None          # images of one group (a GraspNet scene) share a split
 
 
 def wrap_angle(theta):
@@ -226,3 +232,41 @@ def read_patches(root, *, split: str | None = None, rect_width_frac: float = 0.5
                                        wrap_angle(theta)]], np.float32)
                 yield RectSample(name=f"{sp}/{cls}/{Path(name).stem}", rects=rects, rgb=rgb, label=label)
     require(found, f"--patches {root}: no {{Train,Validation,Test}}/{{positive,negative}} folders found")
+
+
+# ----------------------------------------------------------------------------- GraspNet-1Billion
+
+def read_graspnet_rects(root, camera: str = "kinect", *, max_scenes: int = -1) -> Iterator[RectSample]:
+    """Every view of ``camera`` with a ``rect/%04d.npy`` under ``root/scenes``: its RGB, depth and
+    all its rectangles (with scores and group = scene number)."""
+    from gsj.grasps.array import validate_rect_grasps
+    from gsj.rects.graspnet import rect_grasps_to_rects
+    from gsj.world import graspnet
+
+    root = Path(root)
+    require(root.is_dir(), f"--config.data_root={root}: not a directory")
+    require(camera in graspnet.CAMERAS, f"--config.graspnet_camera={camera!r}: use kinect or realsense")
+    scenes = graspnet.scene_ids(root)
+    if max_scenes > 0:
+        scenes = scenes[:max_scenes]
+    found = False
+    for scene in scenes:
+        rect_dir = graspnet.camera_dir(root, scene, camera) / "rect"
+        views = sorted(int(p.stem) for p in rect_dir.glob("[0-9][0-9][0-9][0-9].npy")) if rect_dir.is_dir() else []
+        for view in views:
+            found = True
+            path = rect_dir / f"{view:04d}.npy"
+            try:
+                rows = np.load(path, allow_pickle=False)
+            except (ValueError, OSError, EOFError) as e:
+                raise GsjError(f"{path}: not a readable .npy rect array ({type(e).__name__}: {e})") from None
+            rows = validate_rect_grasps(rows, source=str(path))
+            rgb = _read_rgb(graspnet.image_path(root, scene, camera, "rgb", view))
+            dpath = graspnet.image_path(root, scene, camera, "depth", view)
+            depth = cv2.imread(str(dpath), cv2.IMREAD_UNCHANGED)
+            require(depth is not None and depth.ndim == 2, f"{dpath}: cannot be read as a uint16 depth PNG")
+            yield RectSample(name=f"scene_{scene:04d}/{camera}/{view:04d}", rects=rect_grasps_to_rects(rows),
+                             rgb=rgb, depth_m=depth.astype(np.float32) / graspnet.FACTOR_DEPTH,
+                             scores=rows[:, 5].copy(), group=int(scene))
+    require(found, f"{root}/scenes: no {camera}/rect/%04d.npy files (label a generated world with "
+                   "'gsj world-labels', or unpack GraspNet-1Billion's rect labels)")

@@ -5,6 +5,9 @@
                                                     scores (Np, 300, 12, 4), all float32
   collision_label/scene_%04d/collision_labels.npz   per scene: arr_i (Np_i, 300, 12, 4) bool
                                                     of the scene's i-th object (object_id_list order)
+  scenes/scene_%04d/<camera>/rect/%04d.npy          per view: GraspNet's planar rectangle labels
+                                                    (M, 7) float32 (gsj.world.rect_labels; config
+                                                    key rect_labels)
 
 Two Beam pipelines (the DirectRunner by default, like ``gsj prep``): one unit per object, then
 one per scene (a scene needs its objects' grasp points and offsets). Each unit writes its file
@@ -227,12 +230,18 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=()) -> dict:
     todo_scn = [s for s in scenes if not (scene_marker(root, s).is_file() and collision_label_path(root, s).is_file())]
     _run_beam(functools.partial(label_object, str(root), cfg), todo_obj, beam_options)
     _run_beam(functools.partial(label_scene, str(root), cfg), todo_scn, beam_options)
+    # third stage: GraspNet's planar rect/%04d.npy of every view (gsj.world.rect_labels)
+    from gsj.world import rect_labels
+
+    todo_rect = [s for s in scenes if not rect_labels.rects_done(root, s)] if cfg.get("rect_labels", True) else []
+    _run_beam(functools.partial(rect_labels.label_scene_rects, str(root), cfg), todo_rect, beam_options)
     obj = [json.loads(object_marker(root, i).read_text()) for i in ids]
     scn = [json.loads(scene_marker(root, s).read_text()) for s in scenes]
     return dict(root=str(root), objects=len(ids), scenes=len(scenes), labelled_objects=len(todo_obj),
                 labelled_scenes=len(todo_scn), points=sum(o["points"] for o in obj),
                 grasps=sum(o["grasps"] for o in obj), object_seconds=sum(o["seconds"] for o in obj),
                 collision_grasps=sum(s["grasps"] for s in scn), scene_seconds=sum(s["seconds"] for s in scn),
+                rect_scenes=len(todo_rect), **rect_labels.rect_summary(root, scenes),
                 seconds=time.perf_counter() - t0)
 
 
@@ -250,6 +259,9 @@ def _check_values(cfg: dict) -> None:
     need(len(cfg["friction_grid"]) >= 1 and all(float(m) > 0 for m in cfg["friction_grid"]), "friction_grid",
          "give positive friction levels")
     need(int(cfg["chunk_grasps"]) >= 1, "chunk_grasps", "must be >= 1")
+    need(isinstance(cfg.get("rect_labels", True), bool), "rect_labels", "must be True or False")
+    need(0 < float(cfg.get("rect_max_friction", 1.0)) <= 10, "rect_max_friction",
+         "must be a friction coefficient in (0, 10] (GraspNet's rect labels: 1.0)")
     from gsj.labels.config import resolve_config
 
     resolve_config(cfg["scene"])

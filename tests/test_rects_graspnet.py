@@ -391,3 +391,23 @@ def test_rect_prep_reads_graspnet_rect_files(fake_world, tmp_path):
     assert sorted(summary["groups"]["train"] + summary["groups"]["test"]) == [0, 1]  # one split per scene
     test = rr.load_rect_split(out, "test")
     assert set(test["group"].tolist()) == set(summary["groups"]["test"])
+
+
+def test_rect_prep_on_a_world_without_rect_files_or_with_a_corrupt_one_says_so(fake_world, tmp_path,
+                                                                               tmp_path_factory):
+    def prep(root, out):
+        return subprocess.run([sys.executable, "-m", "gsj.cli", "rect-prep", "--config",
+                               str(REPO / "configs" / "rects.py") + ":tiny", "--config.source=graspnet_rect",
+                               f"--config.data_root={root}", "--out", str(out)],
+                              capture_output=True, text=True, cwd=str(REPO))
+
+    r = prep(tiny_world(tmp_path_factory), tmp_path / "a")   # the unlabelled tiny world
+    assert r.returncode == 2 and "no kinect/rect/%04d.npy files" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "a").exists()
+    w = tmp_path / "w"
+    shutil.copytree(fake_world, w)
+    bad = graspnet.camera_dir(w, 1, "kinect") / "rect" / "0001.npy"
+    np.save(bad, np.zeros((3, 5), np.float32))
+    r = prep(w, tmp_path / "b")
+    assert r.returncode == 2 and str(bad) in r.stderr and "(N, 7)" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "b").exists()

@@ -94,6 +94,10 @@ def get_config(preset=None):
     c.max_grasp_extent_m = 0.08  # at least one extent below this: a 0.1 m gripper can hold it
     c.use_pybullet = False       # add pybullet_data/random_urdfs (extra `objects`) when importable
     c.pybullet_max_models = 1000
+    # dex-net models for graspnetAPI's evaluation: models/%03d/textured.obj + textured.sdf (SDFGen's
+    # 100^3 grid, exact) and a nontextured.ply dense enough for its vertex cloud (edges <= 4 mm).
+    # About 1-3 s of CPU and 10 MB per model, so off in the quick and tiny presets.
+    c.dexnet_models = True
     # Scenes.
     c.min_objects = 5
     c.max_objects = 8
@@ -112,7 +116,7 @@ def get_config(preset=None):
     c.kinect = _kinect()
 
     if preset == "quick":
-        pass
+        c.dexnet_models = False
     elif preset == "graspnet":
         # GraspNet-1Billion's numbering: scenes 0-99 train, 100-189 test (seen / similar /
         # novel: 100-129 / 130-159 / 160-189), as graspnetAPI's and graspnet-baseline's splits read.
@@ -129,6 +133,7 @@ def get_config(preset=None):
         c.num_models = 6
         c.min_objects = 3
         c.max_objects = 4
+        c.dexnet_models = False
     else:
         raise ValueError(f"unknown preset {preset!r} (known: quick, graspnet, tiny)")
     return c

@@ -24,6 +24,7 @@ import numpy as np
 from gsj import atomic
 from gsj.errors import GsjError, require
 from gsj.records import rect_records as rr
+from gsj.world import graspnet
 
 _CAMERAS = ("kinect", "realsense")
 
@@ -57,7 +58,7 @@ def load_world_scene(root: Path, scene: int):
     T_table_cam0 = npy("cam0_wrt_table.npy") @ npy("camera_poses.npy")[0]
     meshes = []
     for oid in ids:
-        mp = root / "models" / f"{int(oid):03d}" / "nontextured.ply"
+        mp = graspnet.model_path(root, oid)  # a generated world's own mesh (nontextured_simplified.ply)
         require(mp.exists(), f"{mp}: missing mesh of object {int(oid)} (scene {scene})")
         meshes.append(trimesh.load(str(mp), force="mesh", process=False))
     return meshes, T_table_cam0 @ T_cam_obj, ids

@@ -5,7 +5,8 @@ The file lists are the ones the consumers open, read from their public source:
                nontextured.ply, textured.obj, textured.sdf; grasp_label/%03d_labels.npz;
                collision_label/scene_%04d/collision_labels.npz; per scene object_id_list.txt,
                rs_wrt_kn.npy; per camera camK.npy, camera_poses.npy, cam0_wrt_table.npy and 256
-               views of rgb, depth, label, meta, annotations, rect).
+               views of rgb, depth, label, meta, annotations, rect); and every nontextured.ply
+               dense enough for its vertex cloud (``coarse_models``).
   baseline     graspnet-baseline's ``dataset/graspnet_dataset.py``: ``load_grasp_labels``
                (grasp_label for every object 0-87 but 18), ``GraspNetDataset`` (256 views of
                rgb, depth, label, meta per scene and camera, collision_label per scene, images
@@ -60,7 +61,8 @@ def required_files(root, consumer: str, cameras=graspnet.CAMERAS) -> dict[str, l
     if consumer == "gsj":
         ids = sorted({i for s in scenes for i in _scene_object_ids(root, s)})
         for i in ids:
-            add("models/%03d/nontextured.ply", graspnet.model_path(root, i))
+            path = graspnet.model_path(root, i)  # nontextured_simplified.ply in a generated world
+            add(f"models/%03d/{path.name}", path)
         for s in scenes:
             add("object_id_list.txt", graspnet.scene_dir(root, s) / "object_id_list.txt")
             for cam in cameras:
@@ -100,6 +102,31 @@ def required_files(root, consumer: str, cameras=graspnet.CAMERAS) -> dict[str, l
     return need
 
 
+MIN_VERTEX_DENSITY_M = 0.004  # graspnetAPI's vertex cloud needs a vertex every 4 mm of surface
+
+
+def coarse_models(root) -> list[str]:
+    """One line per models/%03d/nontextured.ply with fewer than one vertex per (4 mm)^2 of surface:
+    graspnetAPI takes the PLY's vertices (voxel-downsampled at 8 mm) as the object's collision
+    cloud, so a coarse mesh (a box of 8 vertices) leaves most of the object out of its checks."""
+    import trimesh
+
+    out = []
+    for path in sorted(Path(root).glob("models/[0-9][0-9][0-9]/nontextured.ply")):
+        try:
+            mesh = trimesh.load(path, force="mesh", process=False)
+            area, n = float(mesh.area), len(mesh.vertices)
+        except Exception as e:
+            out.append(f"{path}: not a readable PLY mesh ({type(e).__name__}: {e})")
+            continue
+        per_vertex = area / max(n, 1)
+        if per_vertex > MIN_VERTEX_DENSITY_M ** 2:
+            out.append(f"{path}: too coarse for graspnetAPI's vertex cloud ({n} vertices for "
+                       f"{area * 1e4:.1f} cm^2, one per {per_vertex * 1e6:.0f} mm^2; it needs one per "
+                       f"{MIN_VERTEX_DENSITY_M ** 2 * 1e6:.0f} mm^2): generate with --config.dexnet_models=True")
+    return out
+
+
 def check_consumer(root, consumer: str, cameras=graspnet.CAMERAS) -> dict:
     """What ``consumer`` lacks under root: dict(missing [(kind, count, first path)], problems
     [str], scenes [int], splits [complete split names])."""
@@ -124,6 +151,10 @@ def check_consumer(root, consumer: str, cameras=graspnet.CAMERAS) -> dict:
                                         "1280x720 (generate with configs/world.py:graspnet or "
                                         "--config.resolution=1.0)")
                     break
+    if consumer == "graspnetapi":
+        coarse = coarse_models(root)
+        if coarse:
+            problems.append(f"{len(coarse)} x models/%03d/nontextured.ply too coarse or unreadable (first: {coarse[0]})")
     if consumer in ("graspnetapi", "baseline"):
         bad = [s for s in scenes if s >= 190]
         if bad:

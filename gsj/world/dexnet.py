@@ -255,24 +255,31 @@ def sdf_grid(mesh, dim: int = SDF_DIM, padding: int = SDF_PADDING):
         ext = np.minimum(top, dim - blocks)
         pair_block = np.repeat(np.arange(len(blocks)), len(all_tris))
         pair_tri = np.tile(all_tris, len(blocks))
+        pair_dist = None
         for child in _BLOCKS[1:]:
-            blocks, ext, pair_block, pair_tri, d2 = _refine(blocks, ext, child, pair_block, pair_tri,
-                                                            origin, spacing, tris)
+            blocks, ext, pair_block, pair_tri, pair_dist = _refine(
+                blocks, ext, child, pair_block, pair_tri, pair_dist, origin, spacing, tris)
         # the last level's blocks are grid points with their candidate triangles: keep the closest
-        first, best = _segment_argmin(pair_block, d2, len(blocks))
+        first, best = _segment_argmin(pair_block, pair_dist, len(blocks))
         pts = origin + spacing * blocks.astype(np.float64)
         winner = pair_tri[first]
         q, feature = _closest_feature(pts, tris, winner)
         side = np.sign(np.einsum("ij,ij->i", pts - q, tris.pn[winner, feature]))
-        values[blocks[:, 0], blocks[:, 1], blocks[:, 2]] = side * np.sqrt(best)
+        values[blocks[:, 0], blocks[:, 1], blocks[:, 2]] = side * best
     return values, origin, spacing
 
 
-def _refine(blocks, ext, child, pair_block, pair_tri, origin, spacing, tris):
+def _refine(blocks, ext, child, pair_block, pair_tri, pair_dist, origin, spacing, tris):
     """Children (at most ``child`` cells a side) of ``blocks`` (corner (B,3), extent (B,3) in
-    cells) with the triangles that can be closest to some grid point of each child, as flat
-    (child, triangle) pairs sorted by child; for single points (child 1) all the parent's pairs
-    and their squared distances."""
+    cells) with the triangles that can be closest to some grid point of each child.
+
+    Pairs are flat arrays sorted by block: (block, triangle, distance from the block's centre).
+    A parent's pair is carried to a child only if it passes a free lower bound first (distance
+    from the parent's centre minus the centres' offset, against the child's distance to the
+    parent's closest triangle), then the exact test (distance from the child's centre <= the
+    child's closest + 2 half-diagonals). For single points (child 1) the second test is the
+    minimum itself: the returned pairs hold each point's candidates and their distances.
+    """
     n_axis = -(-ext // child)                                                 # (B,3) children per axis
     n_kids = n_axis.prod(axis=1)
     parent = np.repeat(np.arange(len(blocks)), n_kids)
@@ -281,21 +288,31 @@ def _refine(blocks, ext, child, pair_block, pair_tri, origin, spacing, tris):
     idx = np.stack([local // (ny * nz), (local // nz) % ny, local % nz], axis=1)
     kids = blocks[parent] + child * idx
     kid_ext = np.minimum(child, blocks[parent] + ext[parent] - kids)
+    centre = origin + spacing * (kids + (kid_ext - 1) / 2.0)
+    half_diag = np.linalg.norm(kid_ext - 1, axis=1) * spacing / 2.0
     counts = np.bincount(pair_block, minlength=len(blocks))
     first_pair = np.cumsum(counts) - counts
     per_kid = counts[parent]
     seg_start = np.cumsum(per_kid) - per_kid
     c_block = np.repeat(np.arange(len(kids)), per_kid)
-    c_tri = pair_tri[np.repeat(first_pair[parent] - seg_start, per_kid) + np.arange(int(per_kid.sum()))]
-    centre = origin + spacing * (kids + (kid_ext - 1) / 2.0)
-    d2 = _dist2(centre[c_block], tris, c_tri)
+    src = np.repeat(first_pair[parent] - seg_start, per_kid) + np.arange(int(per_kid.sum()))
+    if pair_dist is not None:
+        best_pair, _ = _segment_argmin(pair_block, pair_dist, len(blocks))
+        upper = np.sqrt(_dist2(centre, tris, pair_tri[best_pair][parent]))   # >= each kid centre's distance
+        parent_centre = origin + spacing * (blocks + (ext - 1) / 2.0)
+        offset = np.linalg.norm(centre - parent_centre[parent], axis=1)
+        bound = (upper + 2.0 * half_diag) * (1.0 + 1e-9) + 1e-12 + offset
+        sel = pair_dist[src] <= bound[c_block]
+        c_block, src = c_block[sel], src[sel]
+    c_tri = pair_tri[src]
+    dist = np.sqrt(_dist2(centre[c_block], tris, c_tri))
     if child == 1:
-        return kids, kid_ext, c_block, c_tri, d2
-    dist = np.sqrt(d2)
-    half_diag = np.linalg.norm(kid_ext - 1, axis=1) * spacing / 2.0
-    dmin = np.minimum.reduceat(dist, seg_start)
+        return kids, kid_ext, c_block, c_tri, dist
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(c_block)) + 1])
+    dmin = np.full(len(kids), np.inf)
+    dmin[c_block[starts]] = np.minimum.reduceat(dist, starts)
     keep = dist <= (dmin + 2.0 * half_diag)[c_block] * (1.0 + 1e-9) + 1e-12
-    return kids, kid_ext, c_block[keep], c_tri[keep], None
+    return kids, kid_ext, c_block[keep], c_tri[keep], dist[keep]
 
 
 def _segment_argmin(seg, values, n):

@@ -21,7 +21,7 @@ import numpy as np
 
 from gsj import atomic, configlib, geometry
 from gsj.errors import GsjError
-from gsj.world import graspnet, objects, render, scenes, sensors
+from gsj.world import dexnet, graspnet, objects, render, scenes, sensors
 
 LAYOUT_VERSION = 1
 WORLD_JSON = "world.json"
@@ -227,6 +227,43 @@ def write_view(root, scene: int, camera: str, view: int, images: dict, object_id
     atomic.write_json(done_marker(root, scene, camera, view), {"files": files})
 
 
+def write_model(root, obj_id: int, mesh, *, dexnet_models: bool, resume: bool = False) -> None:
+    """Writes model ``obj_id``'s files under root/models/%03d/, each atomically, skipping on resume
+    the ones present.
+
+    nontextured_simplified.ply is the generated mesh itself, the one gsj reads
+    (``graspnet.model_path``), so gsj's labels do not depend on dexnet_models. With dexnet_models,
+    nontextured.ply is the same surface with an edge at most every 4 mm (graspnetAPI takes its
+    vertices as the object's point cloud), textured.obj that dense mesh, and textured.sdf
+    SDFGen's 100^3 signed distance grid (dex-net's model, read by graspnetAPI's evaluation);
+    without, nontextured.ply is the generated mesh too (as before).
+    """
+    mdir = Path(root) / "models" / f"{int(obj_id):03d}"
+    simplified, full = mdir / "nontextured_simplified.ply", mdir / "nontextured.ply"
+    obj, sdf = mdir / "textured.obj", mdir / "textured.sdf"
+
+    def todo(path):
+        return not (resume and path.is_file())
+
+    coarse = graspnet.encode_ply(mesh)
+    if todo(simplified):
+        atomic.write_bytes(simplified, coarse)
+    if not dexnet_models:
+        if todo(full):
+            atomic.write_bytes(full, coarse)
+        return
+    # The dex-net files are made from the mesh as stored (float32 vertices), the one gsj reads.
+    mesh = graspnet.decode_ply(coarse)
+    if todo(full) or todo(obj):
+        dense = dexnet.dense_mesh(mesh, dexnet.DENSE_MAX_EDGE_M)
+        if todo(obj):
+            atomic.write_bytes(obj, dexnet.encode_obj(dense))
+        if todo(full):
+            atomic.write_bytes(full, graspnet.encode_ply(dense))
+    if todo(sdf):
+        atomic.write_bytes(sdf, dexnet.encode_sdf(*dexnet.sdf_grid(mesh, dexnet.SDF_DIM, dexnet.SDF_PADDING)))
+
+
 def generate_world(cfg, out, *, resume: bool = False, progress: bool = True) -> dict:
     """Writes the world of ``cfg`` under ``out``; returns a summary dict (counts, seconds)."""
     from tqdm import tqdm
@@ -237,21 +274,17 @@ def generate_world(cfg, out, *, resume: bool = False, progress: bool = True) -> 
     cameras = tuple(cfg.cameras)
     h, w = image_size(cfg)
     _check_out_dir(out, cfg, resume)
+    meshes = objects.make_object_meshes(np.random.default_rng([int(cfg.seed), 0]), cfg)
+    with_dexnet = bool(cfg.get("dexnet_models", False))
+    if with_dexnet:  # refused before anything is written
+        for obj_id, mesh in meshes.items():
+            dexnet.require_watertight(mesh, f"model {obj_id} ({mesh.metadata.get('family', 'mesh')})")
     if resume and out.is_dir():
         remove_stale_temporaries(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic.write_json(out / WORLD_JSON, world_manifest(cfg))
-
-    meshes = objects.make_object_meshes(np.random.default_rng([int(cfg.seed), 0]), cfg)
     for obj_id, mesh in meshes.items():
-        path = graspnet.model_path(out, obj_id)
-        # GraspNet-1Billion also ships a simplified mesh that some tools load; ours are already
-        # simple, so it is the same mesh.
-        simplified = path.with_name("nontextured_simplified.ply")
-        if not (resume and path.is_file() and simplified.is_file()):
-            data = graspnet.encode_ply(mesh)
-            atomic.write_bytes(simplified, data)
-            atomic.write_bytes(path, data)
+        write_model(out, obj_id, mesh, dexnet_models=with_dexnet, resume=resume)
 
     scene_list = list(range(int(cfg.first_scene), int(cfg.first_scene) + int(cfg.num_scenes)))
     num_views = int(cfg.num_views)

@@ -16,7 +16,11 @@ The reader loads a view of a real GraspNet-1Billion copy or of a world written b
   scenes/scene_%04d/<camera>/camK.npy                  (3,3) intrinsics
   scenes/scene_%04d/<camera>/camera_poses.npy          (V,4,4) view v's camera pose in view 0's frame
   scenes/scene_%04d/<camera>/cam0_wrt_table.npy        (4,4) view 0's camera pose in the table frame
-  models/%03d/nontextured.ply                          model meshes, metres
+  models/%03d/nontextured.ply                          model meshes, metres (generated worlds: dense
+                                                       for graspnetAPI when dexnet_models is on)
+  models/%03d/nontextured_simplified.ply               generated worlds: the generated mesh, what gsj reads
+  models/%03d/textured.obj, textured.sdf               generated worlds with dexnet_models: dex-net's model
+                                                       (gsj.world.dexnet), read by graspnetAPI's evaluation
 
 Writers encode in memory and go through ``gsj.atomic`` (temporary name, then rename), and
 are byte-deterministic: PNGs by OpenCV, .npy by NumPy, and .mat by SciPy with its
@@ -70,7 +74,13 @@ def annotation_path(root, scene: int, camera: str, view: int) -> Path:
 
 
 def model_path(root, object_id: int) -> Path:
-    return Path(root) / "models" / f"{int(object_id):03d}" / "nontextured.ply"
+    """The model mesh gsj reads: models/%03d/nontextured.ply of a GraspNet-1Billion copy; in a
+    world gsj generated (world.json present) nontextured_simplified.ply, the generated mesh
+    itself (its nontextured.ply may be the dense copy for graspnetAPI: same surface, more
+    triangles, which would change gsj's area samples and so every label)."""
+    mdir = Path(root) / "models" / f"{int(object_id):03d}"
+    generated = (Path(root) / "world.json").is_file()
+    return mdir / ("nontextured_simplified.ply" if generated else "nontextured.ply")
 
 
 def view_files(root, scene: int, camera: str, view: int, *, with_clean: bool = True) -> list[Path]:
@@ -175,6 +185,13 @@ def encode_annotation(object_ids: np.ndarray, poses_cam_obj: np.ndarray, models_
 def encode_ply(mesh) -> bytes:
     """Binary little-endian PLY of a trimesh (vertices float32 metres, faces)."""
     return mesh.export(file_type="ply", encoding="binary")
+
+
+def decode_ply(data: bytes):
+    """The trimesh.Trimesh of PLY bytes, as ``load_meshes`` reads the file (process=False)."""
+    import trimesh
+
+    return trimesh.load(io.BytesIO(data), file_type="ply", force="mesh", process=False)
 
 
 # ----------------------------------------------------------------------------------- reader
@@ -423,7 +440,7 @@ _MESH_LOCK = threading.Lock()
 
 
 def load_meshes(root, object_ids) -> dict:
-    """{model id: trimesh.Trimesh} from root/models/%03d/nontextured.ply (cached per file)."""
+    """{model id: trimesh.Trimesh} from each ``model_path`` (cached per file)."""
     import trimesh
 
     root = Path(root)
@@ -432,7 +449,7 @@ def load_meshes(root, object_ids) -> dict:
         obj_id = int(obj_id)
         path = model_path(root, obj_id)
         if not path.is_file():
-            raise GsjError(f"{path}: object id {obj_id} has no model (expected models/{obj_id:03d}/nontextured.ply "
+            raise GsjError(f"{path}: object id {obj_id} has no model (expected models/{obj_id:03d}/{path.name} "
                            f"under {root})")
         key = (str(path.resolve()), obj_id, path.stat().st_mtime)
         with _MESH_LOCK:

@@ -10,8 +10,8 @@ Presets:
   graspnet  every 5 mm (GraspNet-1Billion's density is of this order)
   tiny      every 25 mm (unit tests)
 The grid is graspnetAPI's: 300 views (generate_views), 12 angles, depths 0.01-0.04 m; the
-scene points and gripper are the per-view labeller's (gsj.labels.config), so the collision
-labels are its collision test.
+scene points and gripper are the per-view labeller's (gsj.labels.config) in its mode
+``graspnetapi`` (scene.mode), so the collision labels are its collision test in that mode.
 """
 
 import ml_collections
@@ -36,8 +36,12 @@ def get_config(preset=None):
     # (0, rect_max_friction] whose approach is within 8.1 deg of the optical axis.
     c.rect_labels = True
     c.rect_max_friction = 1.0
-    # The GT scene (model points, table) and the gripper of the per-view labeller.
+    # The GT scene (model points, table) and the gripper of the per-view labeller, in mode
+    # graspnetapi: GraspNet-format labels say what graspnetAPI 1.2.11's evaluation would (model
+    # cloud = the PLY's vertices on Open3D's 8 mm grid, jaws closing to the centre, exits count;
+    # exact normals). --config.scene.mode=exact gives gsj prep's exact ground truth instead.
     c.scene = default_config()
+    c.scene.mode = "graspnetapi"
     if preset == "quick":
         pass
     elif preset == "graspnet":

@@ -195,6 +195,29 @@ def test_cylinder_dense_labels_have_the_analytic_min_friction():
 LABELS_CONFIG = "configs/world_labels.py:tiny"
 
 
+def _densify_models(root, max_edge_m=0.004):
+    """The models' PLYs with a vertex every <= 4 mm (gsj.world.dexnet.dense_mesh, the same surface):
+    mode graspnetapi takes the PLY's vertices as the collision and assignment cloud, as graspnetAPI
+    does, so GraspNet-format worlds need dense model files (a no-op where they are dense already)."""
+    import trimesh
+
+    from gsj import atomic
+    from gsj.world import dexnet
+
+    for path in sorted((root / "models").glob("*/nontextured.ply")):
+        mesh = trimesh.load(path, force="mesh", process=False)
+        atomic.write_bytes(path, graspnet.encode_ply(dexnet.dense_mesh(mesh, max_edge_m)))
+
+
+def _labels_scene():
+    """The per-view labeller settings the world's labels were made with (configs/world_labels.py
+    scene: mode graspnetapi), so both sides of a comparison follow the same rules."""
+    from gsj import configlib
+    from world_fixtures import REPO
+
+    return configlib.load_config(str(REPO / "configs" / "world_labels.py") + ":tiny").scene
+
+
 @pytest.fixture(scope="module")
 def labelled_world(tmp_path_factory):
     """1 scene x 2 views of 3 objects (box, cylinder, ellipsoid), labelled on the full 300 x 12 x 4 grid."""
@@ -205,6 +228,7 @@ def labelled_world(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("labelled") / "world"
     generate_world(tiny_config(num_scenes=1, num_models=3, min_objects=3, max_objects=3), root, progress=False)
+    _densify_models(root)
     cfg = configlib.load_config(str(REPO / "configs" / "world_labels.py") + ":tiny")
     summary = label_world(root, cfg)
     return root, summary
@@ -290,11 +314,15 @@ def test_graspnetapi_loadgrasp_grasps_agree_with_gsj_evaluation(labelled_world):
         g = _load_grasp_like_graspnetapi(root, 0, 1, camera)
         assert len(g) > 200
         view = graspnet.load_view(root, 0, camera, 1)
-        res = evaluate_view_grasps(g, view, graspnet.load_meshes(root, view.object_ids))
+        res = evaluate_view_grasps(g, view, graspnet.load_meshes(root, view.object_ids), _labels_scene())
         good = (res["min_friction"] <= 0.4) & ~res["collision"]
-        np.testing.assert_array_equal(res["object_id"], g[:, 16].astype(np.int32))
-        agree += int(good.sum())
-        total += len(g)
+        # the labels' mode (graspnetapi) assigns a grasp to the object owning the nearest point of the
+        # PLY-vertex clouds, graspnetAPI's rule: a grasp point a few mm from a touching neighbour can
+        # go to that neighbour (7% of this view's good grasps, measured); those are not its object's
+        same = res["object_id"] == g[:, 16].astype(np.int32)
+        assert same.mean() >= 0.9, same.mean()
+        agree += int(good[same].sum())
+        total += int(same.sum())
     assert agree / total >= 0.99, agree / total
 
 
@@ -312,7 +340,7 @@ def test_collision_labels_equal_the_per_view_labellers_collision(labelled_world)
         g = dense.grid_grasp_arrays(f["points"], f["offsets"], view.poses[i])
         g[:, 16] = oid
         sel = rng.choice(len(g), 6000, replace=False)
-        res = evaluate_view_grasps(g[sel], view, meshes)
+        res = evaluate_view_grasps(g[sel], view, meshes, _labels_scene())  # the labels' own mode
         stored = coll[f"arr_{i}"].reshape(-1)[sel]
         assert 0.05 < stored.mean() < 0.995
         assert (res["collision"] == stored).mean() >= 0.999

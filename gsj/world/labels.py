@@ -84,7 +84,7 @@ def label_object(root, cfg: dict, object_id: int) -> dict:
     from gsj.labels import dense
 
     t0 = time.perf_counter()
-    _, gripper = _gripper(cfg)
+    scene, gripper = _gripper(cfg)
     mesh = _mesh(root, object_id)
     points = dense.sample_grasp_points(mesh, float(cfg["grasp_point_spacing_m"]),
                                        seed=int(cfg["seed"]) * 1000 + int(object_id))
@@ -92,7 +92,7 @@ def label_object(root, cfg: dict, object_id: int) -> dict:
         mesh, points, depths=tuple(cfg["depths_m"]), num_views=int(cfg["num_views"]),
         num_angles=int(cfg["num_angles"]), max_width=gripper.max_width,
         width_margin_m=float(cfg["width_margin_m"]), friction_grid=tuple(cfg["friction_grid"]),
-        chunk_grasps=int(cfg["chunk_grasps"]))
+        chunk_grasps=int(cfg["chunk_grasps"]), mode=scene.mode)
     atomic.write_bytes(grasp_label_path(root, object_id), encode_npz(
         {"points": points.astype(np.float32), "offsets": lab["offsets"], "scores": lab["scores"]}))
     seconds = time.perf_counter() - t0
@@ -123,7 +123,7 @@ def scene_objects_in_table(root, scene: int):
 def label_scene(root, cfg: dict, scene: int) -> dict:
     """Collision labels of one scene -> collision_label/scene_%04d/collision_labels.npz + marker."""
     from gsj.labels import dense
-    from gsj.labels.evaluate import cached_model_points
+    from gsj.labels.evaluate import model_points
     from gsj.labels.scene_points import table_points
 
     t0 = time.perf_counter()
@@ -132,7 +132,7 @@ def label_scene(root, cfg: dict, scene: int) -> dict:
     meshes = graspnet.load_meshes(root, ids)
     pts = []
     for oid, T in zip(ids.tolist(), T_table_obj):
-        p = cached_model_points(meshes[oid], c.voxel_size, c.samples_per_voxel, c.sample_seed)
+        p = model_points(meshes[oid], c)
         pts.append(p @ T[:3, :3].T + T[:3, 3])
     if c.with_table:
         pts.append(table_points(c.table_size, c.table_thickness, c.table_grid))

@@ -173,3 +173,32 @@ def test_unknown_mode_is_refused_with_the_known_ones():
     with pytest.raises(GsjError, match=r"mode='dexnet'.*\['exact', 'graspnetapi'\]"):
         resolve_config({"mode": "dexnet"})
     assert resolve_config().mode == "exact"   # gsj prep's and evaluate-grasps' default
+
+
+def test_generated_world_cloud_comes_from_nontextured_ply(tmp_path_factory, tmp_path):
+    # in a generated world gsj reads nontextured_simplified.ply (the generated mesh); graspnetAPI
+    # reads nontextured.ply, which may be a denser copy: mode graspnetapi's cloud is that file's
+    # vertices, mode exact's the generated mesh's area samples (unchanged by the copy)
+    import os
+    import shutil
+
+    from gsj import atomic
+    from gsj.world import dexnet, graspnet
+    from world_fixtures import tiny_world
+
+    root = tmp_path / "w"
+    shutil.copytree(tiny_world(tmp_path_factory), root)
+    ply = root / "models" / "000" / "nontextured.ply"
+    coarse = graspnet.load_meshes(root, [0])[0]
+    exact_before = cached_model_points(coarse, 0.008, 4.0, 0, "exact").copy()
+    dense = dexnet.dense_mesh(trimesh.load(ply, force="mesh", process=False), 0.003)
+    atomic.write_bytes(ply, graspnet.encode_ply(dense))
+    st = ply.stat()
+    os.utime(ply, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))   # a distinct mtime for the loader's cache
+    mesh = graspnet.load_meshes(root, [0])[0]
+    assert len(mesh.vertices) == len(coarse.vertices) < len(dense.vertices)
+    stored = dense.vertices.astype(np.float32).astype(np.float64)     # the PLY holds float32
+    np.testing.assert_array_equal(mesh.metadata["graspnetapi_vertices"], stored)
+    np.testing.assert_allclose(_rows_sorted(cached_model_points(mesh, 0.008, 4.0, 0, "graspnetapi")),
+                               _rows_sorted(_brute_force_open3d(stored.tolist(), 0.008)), atol=1e-12)
+    np.testing.assert_array_equal(cached_model_points(mesh, 0.008, 4.0, 0, "exact"), exact_before)

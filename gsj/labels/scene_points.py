@@ -58,9 +58,13 @@ def open3d_voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray
 
 
 def vertex_model_points(mesh, voxel_size: float = 0.008) -> np.ndarray:
-    """graspnetAPI's model cloud (K, 3), model frame: the mesh's vertices (every vertex record
-    of the PLY, as Open3D's read_point_cloud reads them) through ``open3d_voxel_downsample``."""
-    return open3d_voxel_downsample(np.asarray(mesh.vertices), voxel_size)
+    """graspnetAPI's model cloud (K, 3), model frame: the vertices of the model's nontextured.ply
+    (every vertex record, as Open3D's read_point_cloud reads them) through
+    ``open3d_voxel_downsample``. Those are ``mesh.metadata["graspnetapi_vertices"]`` where the
+    loader put them there (a generated world, whose gsj mesh is nontextured_simplified.ply; see
+    ``gsj.world.graspnet.load_meshes``), else the mesh's own vertices."""
+    v = mesh.metadata.get("graspnetapi_vertices") if hasattr(mesh, "metadata") else None
+    return open3d_voxel_downsample(np.asarray(mesh.vertices if v is None else v), voxel_size)
 
 
 def table_points(size: float = 1.0, thickness: float = 0.05, grid: float = 0.008) -> np.ndarray:

@@ -440,7 +440,12 @@ _MESH_LOCK = threading.Lock()
 
 
 def load_meshes(root, object_ids) -> dict:
-    """{model id: trimesh.Trimesh} from each ``model_path`` (cached per file)."""
+    """{model id: trimesh.Trimesh} from each ``model_path`` (cached per file).
+
+    Where that is not models/%03d/nontextured.ply (a generated world), the vertices of that
+    nontextured.ply ride along as ``mesh.metadata["graspnetapi_vertices"]`` (N, 3): graspnetAPI's
+    evaluation takes them as the object's cloud, and so does the labels' mode ``graspnetapi``.
+    """
     import trimesh
 
     root = Path(root)
@@ -451,7 +456,9 @@ def load_meshes(root, object_ids) -> dict:
         if not path.is_file():
             raise GsjError(f"{path}: object id {obj_id} has no model (expected models/{obj_id:03d}/{path.name} "
                            f"under {root})")
-        key = (str(path.resolve()), obj_id, path.stat().st_mtime)
+        ply = path.with_name("nontextured.ply")
+        other = ply if ply != path and ply.is_file() else None
+        key = (str(path.resolve()), obj_id, path.stat().st_mtime, other and other.stat().st_mtime)
         with _MESH_LOCK:
             mesh = _MESH_CACHE.get(key)
         if mesh is None:
@@ -461,6 +468,12 @@ def load_meshes(root, object_ids) -> dict:
                 raise GsjError(f"{path}: model of object {obj_id} is not a readable PLY mesh ({e})") from e
             if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
                 raise GsjError(f"{path}: model of object {obj_id} has no triangles")
+            if other is not None:
+                try:
+                    v = np.asarray(trimesh.load(other, force="mesh", process=False).vertices, np.float64)
+                except Exception as e:
+                    raise GsjError(f"{other}: model of object {obj_id} is not a readable PLY mesh ({e})") from e
+                mesh.metadata["graspnetapi_vertices"] = v
             with _MESH_LOCK:
                 _MESH_CACHE[key] = mesh
         out[obj_id] = mesh

@@ -139,6 +139,8 @@ def main() -> int:
                 raise SystemExit(f"cgn_train_quality: {root}: scene {scene} {cam} view {v} has no depth_clean/ "
                                  "(a generated world has it)")
             meshes = graspnet.load_meshes(root, view.object_ids)
+            print(f"cgn_train_quality: {cam} scene {scene} view {v} ({time.perf_counter() - t_start:.0f} s)",
+                  file=sys.stderr, flush=True)
             for depth in DEPTHS:
                 vw = view if depth == "noisy" else dataclasses.replace(view, depth_m=view.depth_clean_m)
                 for name, est in estimators.items():

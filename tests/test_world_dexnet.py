@@ -218,12 +218,13 @@ def test_sdf_file_round_trips_through_dexnets_reader(tmp_path):
     assert data.shape == (30, 30, 30)
     np.testing.assert_array_equal(o, origin)
     assert res == spacing
-    np.testing.assert_allclose(data, values, rtol=5e-6, atol=1e-12)  # 6 significant digits, as SDFGen
+    np.testing.assert_allclose(data, values, rtol=0, atol=5.0001e-8)  # fixed point, 1e-7 m
     lines = path.read_text().splitlines()
     assert lines[0] == "30 30 30" and len(lines) == 3 + 30 ** 3
-    assert float(lines[3 + 1]) == pytest.approx(values[1, 0, 0], rel=5e-6)
-    assert float(lines[3 + 30]) == pytest.approx(values[0, 1, 0], rel=5e-6)
-    assert float(lines[3 + 900]) == pytest.approx(values[0, 0, 1], rel=5e-6)
+    for line, ijk in ((1, (1, 0, 0)), (30, (0, 1, 0)), (900, (0, 0, 1)), (27000 - 1, (29, 29, 29))):
+        assert abs(float(lines[3 + line]) - values[ijk]) <= 5.0001e-8
+    far = np.abs(values) > 1e-7
+    np.testing.assert_array_equal(np.sign(data[far]), np.sign(values[far]))  # inside stays negative
 
 
 def test_obj_file_round_trips_through_dexnets_reader(tmp_path):
@@ -276,7 +277,7 @@ def test_gsj_world_writes_dexnet_models_deterministically(worlds, tmp_path):
             data, origin, spacing = _sdf_file_read_3d(mdir / "textured.sdf")
             np.testing.assert_array_equal(origin, o)
             assert spacing == s
-            np.testing.assert_allclose(data, values, rtol=5e-6, atol=1e-12)
+            np.testing.assert_allclose(data, values, rtol=0, atol=5.0001e-8)
         else:
             head = (mdir / "textured.sdf").read_text().splitlines()[:3]
             assert head == ["100 100 100", " ".join(map(repr, o.tolist())), repr(s)]

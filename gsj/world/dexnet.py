@@ -23,7 +23,7 @@ triangle mesh, as pure functions returning arrays or bytes:
   pairs. The sign comes from the angle-weighted pseudonormal of the closest feature (face,
   edge or vertex; Baerentzen & Aanaes 2005), exact for a watertight mesh and free of rays.
 - ``encode_sdf`` / ``encode_obj``: the text formats ``SdfFile._read_3d`` and ``ObjFile.read``
-  parse (SDF values with x fastest, then y, then z, one a line).
+  parse (SDF values with x fastest, then y, then z, one a line, fixed-point to 1e-7 m).
 """
 
 from __future__ import annotations
@@ -328,13 +328,31 @@ def _segment_argmin(seg, values, n):
 
 def encode_sdf(values, origin, spacing) -> bytes:
     """SDFGen's text format: 'nx ny nz', 'ox oy oz', 'dx', then the values with x fastest, one a
-    line (the order dex-net's SdfFile._read_3d fills sdf_data[i][j][k])."""
+    line (the order dex-net's SdfFile._read_3d fills sdf_data[i][j][k]).
+
+    Header numbers are Python's shortest exact repr. Values are fixed-point metres to 1e-7 m
+    (' 0.0123457' / '-0.0123457', 11 bytes a line; SdfFile reads them with float()), written by
+    vectorised digit arithmetic: a million lines take milliseconds instead of seconds of
+    per-value string formatting (the fallback when some |value| >= 10 m).
+    """
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 3:
         raise ValueError(f"SDF values must be (nx, ny, nz), got {values.shape}")
+    if not np.isfinite(values).all():
+        raise ValueError("SDF values must be finite")
     head = "{} {} {}\n{} {} {}\n{}\n".format(*values.shape, *(repr(float(o)) for o in origin), repr(float(spacing)))
-    body = "\n".join(map("{:.6g}".format, values.ravel(order="F").tolist()))
-    return (head + body + "\n").encode("ascii")
+    flat = values.ravel(order="F")
+    units = np.rint(np.abs(flat) * 1e7).astype(np.int64)
+    if units.size and units.max() >= 10 ** 8:
+        return (head + "".join(map("{:.9g}\n".format, flat.tolist()))).encode("ascii")
+    text = np.empty((flat.size, 11), dtype=np.uint8)
+    text[:, 0] = np.where(np.signbit(flat) & (units > 0), ord("-"), ord(" "))
+    text[:, 1] = ord("0") + units // 10 ** 7
+    text[:, 2] = ord(".")
+    for k in range(7):
+        text[:, 3 + k] = ord("0") + (units // 10 ** (6 - k)) % 10
+    text[:, 10] = ord("\n")
+    return head.encode("ascii") + text.tobytes()
 
 
 def encode_obj(mesh) -> bytes:

@@ -1,4 +1,4 @@
-"""Contact-GraspNet (the cgn-pytorch 0.4.3 network) in Flax linen, inference mode.
+"""Contact-GraspNet (the cgn-pytorch 0.4.3 network) in Flax linen: inference and training mode.
 
 The network, read from cgn-pytorch's ``contact_graspnet.py`` / ``pointnet2.py`` and its
 ``checkpoints/config.yaml`` (``model`` section), on one point cloud (N, 3) centred by its mean:
@@ -21,6 +21,14 @@ The network, read from cgn-pytorch's ``contact_graspnet.py`` / ``pointnet2.py`` 
    at most 0.04 m); the grasp pose (cgn's 4x4, columns baseline, approach x baseline, approach;
    translation contact - gripper_depth * approach + width / 2 * baseline) uses the clamped
    width; the returned width is relu(clamped).
+
+Training mode (``train=True``, for ``gsj cgn-train``): BatchNorm normalises with the batch
+statistics of this cloud (the SA messages' statistics over the valid ball members only, as
+torch_geometric's edge-wise MLP sees them) and updates the mutable ``batch_stats`` (torch's
+momentum 0.1); the heads' dropout (cgn-pytorch's ``ps``: drop 0.5, 0.7, 0.7, 0 of the
+confidence, z1, z2, width heads) draws from the ``dropout`` rng. The extra output
+``width_raw`` is the width head before the clamp (the regression target of the width loss).
+``train=False`` (the default) is the inference network above, unchanged.
 
 Some BatchNorm channels have a running variance near 0 (down to 6e-45 in the checkpoint), so
 activations can be huge on some inputs: everything runs in float32, compare with relative
@@ -79,24 +87,30 @@ class CgnConfig:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
+BN_MOMENTUM = 0.9  # flax's decay of the running statistics = 1 - torch's momentum 0.1
+HEAD_DROPOUT = (0.5, 0.7, 0.7, 0.0)  # cgn-pytorch config.yaml multi.ps: drop rates of the 4 heads
+
+
 class SharedMLP(nn.Module):
-    """cgn's ``MLP``: per layer Linear -> ReLU -> BatchNorm (running statistics)."""
+    """cgn's ``MLP``: per layer Linear -> ReLU -> BatchNorm (running statistics; batch statistics
+    over the entries where ``mask`` (broadcastable, ..., 1) is True when ``train``)."""
     features: Sequence[int]
 
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x, train: bool = False, mask=None):
         for i, f in enumerate(self.features):
             x = nn.Dense(f, precision=PRECISION, name=f"lin_{i}")(x)
             x = nn.relu(x)
-            x = nn.BatchNorm(use_running_average=True, epsilon=BN_EPS, name=f"bn_{i}")(x)
+            bn = nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPS, name=f"bn_{i}")
+            x = bn(x, mask=mask) if train else bn(x)
         return x
 
 
-def point_conv_max(mlp, x_src, pos_src, pos_centres, idx, valid):
+def point_conv_max(mlp, x_src, pos_src, pos_centres, idx, valid, train: bool = False):
     """PointNetConv(max) as cgn calls it, with its self-loop quirk (see the module docstring).
 
     x_src (N, C) or None, pos_src (N, 3), pos_centres (M, 3), idx/valid (M, K) from the ball
-    query -> (M, F).
+    query -> (M, F). ``train``: BatchNorm statistics over the valid messages only.
     """
     m = pos_centres.shape[0]
     self_idx = jnp.arange(m, dtype=jnp.int32)
@@ -108,7 +122,7 @@ def point_conv_max(mlp, x_src, pos_src, pos_centres, idx, valid):
     msg = pos_src[safe] - pos_centres[:, None, :]
     if x_src is not None:
         msg = jnp.concatenate([x_src[safe], msg], axis=-1)
-    h = mlp(msg)
+    h = mlp(msg, train=True, mask=valid[..., None]) if train else mlp(msg)
     return jnp.max(jnp.where(valid[..., None], h, -jnp.inf), axis=1)
 
 
@@ -134,44 +148,65 @@ class ContactGraspNet(nn.Module):
     """The network on one centred cloud; ``__call__(points, groups)`` -> dict of outputs.
 
     points (N, 3) float32; groups from ``group_points(points, cfg)``. Outputs (M = centers[0]):
-    contacts (M, 3), fps_index (M,) their indices in points, logits (M,), width (M,) relu(clamped), width_clamped (M,), baseline (M, 3),
+    contacts (M, 3), fps_index (M,) their indices in points, logits (M,), width (M,) relu(clamped), width_clamped (M,),
+    width_raw (M,) the head before the clamp, baseline (M, 3),
     approach (M, 3), pose (M, 4, 4) cgn's grasp pose, sa_final (centers[-1], 1024) (unused by cgn).
     """
     cfg: CgnConfig = field(default_factory=CgnConfig)
+    head_dropout: tuple = HEAD_DROPOUT
 
     @nn.compact
-    def __call__(self, points, groups):
+    def __call__(self, points, groups, train: bool = False):
         cfg = self.cfg
         x, pos = None, jnp.asarray(points, jnp.float32)
         skips = []
         for lvl, (g, mlps) in enumerate(zip(groups, cfg.mlps)):
             centres = pos[g["idx"]]
-            feats = [point_conv_max(SharedMLP(tuple(f), name=f"sa_{lvl}_{s}"), x, pos, centres, *g["nbrs"][s])
+            feats = [point_conv_max(SharedMLP(tuple(f), name=f"sa_{lvl}_{s}"), x, pos, centres, *g["nbrs"][s],
+                                    train=train)
                      for s, f in enumerate(mlps)]
             x, pos = jnp.concatenate(feats, axis=-1), centres
             skips.append((x, pos))
-        sa_final = SharedMLP(tuple(cfg.sa_final[1:]), name="sa_final")(x)
+        sa_final = SharedMLP(tuple(cfg.sa_final[1:]), name="sa_final")(x, train=train)
         # Feature propagation: from the last level onto itself, then onto each earlier level.
         targets = skips[::-1]
         for i, ((x_skip, pos_skip), f, k) in enumerate(zip(targets, cfg.fp_mlps, cfg.fp_k)):
             x = ops.knn_interpolate(x, pos, pos_skip, k=int(k))
             x = jnp.concatenate([x, x_skip], axis=-1)
-            x = SharedMLP(tuple(f), name=f"fp_{i}")(x)
+            x = SharedMLP(tuple(f), name=f"fp_{i}")(x, train=train)
             pos = pos_skip
         feat = jnp.concatenate([pos, x], axis=-1)
         outs = []
         for h, d in enumerate(cfg.out_dims):
             y = nn.Dense(cfg.head_hidden, precision=PRECISION, name=f"head_{h}_conv_0")(feat)
-            y = nn.BatchNorm(use_running_average=True, epsilon=BN_EPS, name=f"head_{h}_bn")(y)
-            outs.append(nn.Dense(int(d), precision=PRECISION, name=f"head_{h}_conv_1")(y))  # dropout: identity at inference
+            y = nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPS,
+                             name=f"head_{h}_bn")(y)
+            if train and float(self.head_dropout[h]) > 0:   # identity at inference
+                y = nn.Dropout(float(self.head_dropout[h]), deterministic=False)(y)
+            outs.append(nn.Dense(int(d), precision=PRECISION, name=f"head_{h}_conv_1")(y))
         logits, z1, z2, w = outs
-        z1 = z1 / jnp.linalg.norm(z1, axis=-1, keepdims=True)
-        z2 = z2 - jnp.sum(z1 * z2, axis=-1, keepdims=True) * z1
-        z2 = z2 / jnp.linalg.norm(z2, axis=-1, keepdims=True)
+        w_raw = w[:, 0]
+        if train:   # a head output of exactly 0 (dropout can drop a whole hidden layer) must not give NaN
+            z1 = _unit_or(z1, jnp.array([1.0, 0.0, 0.0], jnp.float32))
+            z2 = z2 - jnp.sum(z1 * z2, axis=-1, keepdims=True) * z1
+            z2 = _unit_or(z2, _unit_or(jnp.cross(z1, jnp.array([0.267, 0.535, 0.802], jnp.float32)),
+                                       jnp.array([0.0, 0.0, 1.0], jnp.float32)))
+        else:
+            z1 = z1 / jnp.linalg.norm(z1, axis=-1, keepdims=True)
+            z2 = z2 - jnp.sum(z1 * z2, axis=-1, keepdims=True) * z1
+            z2 = z2 / jnp.linalg.norm(z2, axis=-1, keepdims=True)
         w = jnp.clip(w[:, 0], -cfg.gripper_width, cfg.gripper_width / 2)
         pose = build_6d_grasps(pos, z1, z2, w, cfg.gripper_depth)
         return dict(contacts=pos, fps_index=groups[0]["idx"], logits=logits[:, 0], width=jax.nn.relu(w), width_clamped=w,
+                    width_raw=w_raw,
                     baseline=pose[:, :3, 0], approach=pose[:, :3, 2], pose=pose, sa_final=sa_final)
+
+
+def _unit_or(v, fallback):
+    """v / |v| (last axis), ``fallback`` where |v| is below 1e-12; finite gradients everywhere."""
+    sq = jnp.sum(v * v, axis=-1, keepdims=True)
+    ok = sq > 1e-24
+    return jnp.where(ok, v / jnp.sqrt(jnp.where(ok, sq, 1.0)), fallback)
 
 
 def build_6d_grasps(contacts, z1, z2, w, gripper_depth):

@@ -1,0 +1,483 @@
+"""The Contact-GraspNet trainer, read top to bottom: config -> network, data, state, pure step, loop.
+
+It reuses the supervisor's machinery (``gsj.train.loop``: ``Parallel`` for jit over a Mesh or
+pmap, Adam with the lr schedule as state, ``check_workdir_config``; ``gsj.train.checkpoints``;
+``gsj.train.metrics``) around its own pure step:
+
+- **Data.** A training example is one view of a world: ``targets.view_example`` (the observed
+  cloud of ``data.num_points`` points in the camera frame with per-point contact labels and the
+  view's good grasps), centred by its mean as the estimator centres its input. Examples are a
+  pure function of the step: global row ``r = step * batch + i`` takes view
+  ``perm_epoch[r % n]`` (``perm_epoch`` = the seed's permutation of epoch ``r // n``) with the
+  rng ``(seed, 1, r)``, so a resumed run draws exactly what the killed one would have drawn
+  (the checkpoint's data state is the step). The next batch is built in a thread while the
+  device computes.
+- **Step.** Pure ``(state, batch) -> (state, metrics)`` with ``state = {params, batch_stats,
+  opt_state, step, rng, lr, first_bad}``. Per cloud (vmapped): FPS + ball query, the network
+  in training mode (BatchNorm statistics of that cloud, dropout keyed by the example's global
+  row: jit and pmap draw the same masks), the losses of ``contact_graspnet.losses`` at the FPS
+  centres; the batch loss is the mean over the global batch (pmap: ``pmean`` of gradients,
+  losses and the clouds' updated BatchNorm statistics). ``first_bad`` records the first step
+  whose loss was not finite.
+- **Loop.** Orbax checkpoints every ``checkpoint_every_steps`` (state + step), resumed on a
+  rerun; the inference weights (``weights/`` + ``cgn.json``, the layout of ``gsj cgn-import``)
+  are exported with each checkpoint, so the workdir loads in the estimator; a non-finite loss
+  stops the run with one line and the last good checkpoint kept; metrics to metrics.jsonl and
+  TensorBoard; a progress bar.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gsj import configlib
+from gsj.atomic import write_text
+from gsj.errors import GsjError
+from gsj.estimators.contact_graspnet import convert
+from gsj.estimators.contact_graspnet import losses as cl
+from gsj.estimators.contact_graspnet.model import CgnConfig, ContactGraspNet, group_points
+from gsj.train import checkpoints as ck
+from gsj.train import loop
+from gsj.train import metrics as tmetrics
+from gsj.train import parallel as par
+
+INITS = ("imported", "scratch")
+DEPTHS = ("noisy", "clean")
+# The fields of CgnConfig that decide the parameters' shapes (a checkpoint must agree on them).
+SHAPE_FIELDS = ("mlps", "sa_final", "fp_mlps", "head_hidden", "out_dims")
+PER_POINT = ("points", "contact", "baseline", "approach", "width")
+TRAIN_RULES = {
+    "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
+    "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "data.num_points": "int>0", "data.max_grasps": "int>0",
+    "data.radius": ">0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
+    "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.head_dropout": "[0,1)", "loss.confidence": ">=0",
+    "loss.adds": ">=0", "loss.width": ">=0", "loss.baseline": ">=0", "loss.approach": ">=0", "loss.topk": "int>0",
+    "optim.lr": ">0", "optim.decay_epochs": ">=0", "optim.decay_factor": "(0,1]", "optim.b1": "[0,1)",
+    "optim.b2": "[0,1)", "optim.eps": ">0", "optim.grad_clip_norm": ">=0",
+}
+INFERENCE = "inference"   # cgn.json key: how the estimator must feed a trained network
+
+
+# ----------------------------------------------------------------------------- config -> network
+
+def _tuples(x):
+    return tuple(_tuples(v) for v in x) if isinstance(x, (list, tuple)) else x
+
+
+def model_config(cfg) -> CgnConfig:
+    """The network of ``cfg.model`` (out_dims and the rest of CgnConfig at their defaults)."""
+    m = cfg.model
+    kw = {f: _tuples(m[f]) for f in ("radii", "centers", "mlps", "sa_final", "fp_k", "fp_mlps")}
+    return CgnConfig(**kw, head_hidden=int(m.head_hidden), max_neighbours=int(m.max_neighbours),
+                     gripper_depth=float(m.gripper_depth), gripper_width=float(m.gripper_width))
+
+
+def make_model(cfg) -> ContactGraspNet:
+    return ContactGraspNet(model_config(cfg), head_dropout=tuple(float(p) for p in cfg.model.head_dropout))
+
+
+def check_same_size(have: CgnConfig, want: CgnConfig, where: str, what_to_do: str) -> None:
+    """One-line GsjError when two networks differ in a parameter shape."""
+    diff = [f for f in SHAPE_FIELDS if _tuples(getattr(have, f)) != _tuples(getattr(want, f))]
+    if diff:
+        f = diff[0]
+        raise GsjError(f"{where} holds a Contact-GraspNet of another size ({f} {list(getattr(have, f))} there, "
+                       f"{list(getattr(want, f))} in config key model.{f}); {what_to_do}")
+
+
+def check_config(cfg) -> None:
+    """Bad settings -> GsjError before anything is written."""
+    configlib.check_settings(cfg, TRAIN_RULES, "the cgn-train config")
+    if cfg.init not in INITS:
+        raise GsjError(f"--config.init={cfg.init!r}: choose one of {', '.join(INITS)}")
+    if cfg.data.depth not in DEPTHS:
+        raise GsjError(f"--config.data.depth={cfg.data.depth!r}: choose one of {', '.join(DEPTHS)}")
+    if cfg.loss.adds_gt not in cl.ADDS_GT:
+        raise GsjError(f"--config.loss.adds_gt={cfg.loss.adds_gt!r}: choose one of {', '.join(cl.ADDS_GT)}")
+    c = model_config(cfg)
+    if len(c.centers) != 3 or not int(c.centers[0]) >= int(c.centers[1]) >= int(c.centers[2]):
+        raise GsjError(f"--config.model.centers={list(c.centers)}: three decreasing centre counts")
+    if int(cfg.data.num_points) < int(c.centers[0]):
+        raise GsjError(f"--config.data.num_points={cfg.data.num_points}: fewer than the {c.centers[0]} centres "
+                       "of config key model.centers")
+    if len(cfg.model.head_dropout) != 4:
+        raise GsjError("--config.model.head_dropout: four drop rates (confidence, z1, z2, width heads)")
+
+
+# ----------------------------------------------------------------------------- data
+
+def centre_example(ex: dict, rng: np.random.Generator) -> dict:
+    """An example centred by its cloud's mean (the estimator's preprocessing), points in a
+    fresh random order (the first-64-by-index ball rule then keeps an unbiased subset)."""
+    ex = {k: np.asarray(v) for k, v in ex.items()}
+    n = ex["points"].shape[0]
+    order = rng.permutation(n)
+    out = dict(ex)
+    for k in PER_POINT:
+        out[k] = ex[k][order]
+    centre = ex["points"].astype(np.float64).mean(axis=0)
+    out["points"] = (ex["points"][order] - centre).astype(np.float32)
+    if "gt_poses" in ex:
+        poses = ex["gt_poses"].astype(np.float32).copy()
+        poses[:, :3, 3] -= centre.astype(np.float32)
+        out["gt_poses"] = poses
+    return {k: out[k] for k in PER_POINT + ("gt_poses", "gt_valid") if k in out}
+
+
+class ArraySource:
+    """Examples held in memory (a list of dicts with the keys of ``targets.view_example``)."""
+
+    def __init__(self, examples: list, names=None):
+        self.examples = list(examples)
+        self.names = list(names) if names is not None else [f"example {i}" for i in range(len(self.examples))]
+
+    def __len__(self):
+        return len(self.examples)
+
+    def example(self, i: int, rng: np.random.Generator) -> dict:
+        return centre_example(self.examples[i], rng)
+
+
+class WorldViews:
+    """The views of a world (GraspNet layout with dense labels): ``targets.view_example`` each."""
+
+    def __init__(self, cfg, keys: list):
+        self.cfg, self.keys = cfg, list(keys)
+        self.names = [f"scene {s} {c} view {v}" for s, c, v in self.keys]
+
+    def __len__(self):
+        return len(self.keys)
+
+    def example(self, i: int, rng: np.random.Generator) -> dict:
+        from gsj.estimators.contact_graspnet import targets
+        s, c, v = self.keys[i]
+        ex = targets.view_example(self.cfg.data.data_root, s, c, v, self.cfg.data, rng)
+        return centre_example(ex, rng)
+
+
+def world_sources(cfg, log=print) -> tuple[WorldViews, WorldViews | None]:
+    """(train views, validation views or None) of ``cfg.data``; a scene whose labels are missing
+    is skipped with a one-line warning (``targets.gt_grasps`` names the object and the file)."""
+    from gsj.estimators.contact_graspnet import targets
+    from gsj.world import graspnet as gf
+
+    d = cfg.data
+    if not d.data_root:
+        raise GsjError("--config.data.data_root is empty: give a world with dense labels "
+                       "(gsj world, then gsj world-labels) or a GraspNet-1Billion copy")
+    root = Path(d.data_root)
+    all_scenes = gf.scene_ids(root)
+    val = [int(s) for s in d.val_scenes]
+    train = [int(s) for s in d.train_scenes] or [s for s in all_scenes if s not in val]
+    missing = sorted(set(train + val) - set(all_scenes))
+    if missing:
+        raise GsjError(f"{root}: no scene(s) {missing} (config keys data.train_scenes / data.val_scenes; "
+                       f"the world has {all_scenes[:10]}{'...' if len(all_scenes) > 10 else ''})")
+    if set(train) & set(val):
+        raise GsjError(f"config keys data.train_scenes and data.val_scenes share scenes {sorted(set(train) & set(val))}")
+
+    def keys_of(scenes):
+        keys = []
+        for s in scenes:
+            for c in d.cameras:
+                views = [v for v in gf.view_ids(root, s, c) if not d.views or v in d.views]
+                if not views:
+                    continue
+                try:
+                    targets.gt_grasps(root, s, c, views[0], mu=float(d.mu), gripper_depth=float(d.gripper_depth),
+                                      max_grasps=2)   # reads every object's labels; casts one grasp
+                except GsjError as e:
+                    log(f"cgn-train: warning: skipping scene {s} ({c}): {e}")
+                    continue
+                keys.extend((s, c, v) for v in views)
+        return keys
+
+    tk = keys_of(train)
+    if not tk:
+        raise GsjError(f"{root}: no training views with labels (scenes {train}, cameras {list(d.cameras)}); "
+                       "run gsj world-labels on it first")
+    vk = keys_of(val) if val else []
+    return WorldViews(cfg, tk), (WorldViews(cfg, vk) if vk else None)
+
+
+def step_rows(step: int, batch_size: int, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(example index (B,), global row (B,)) of 0-based step ``step``: rows step*B .. step*B+B-1,
+    each epoch of n rows in the permutation of (seed, epoch)."""
+    rows = step * batch_size + np.arange(batch_size)
+    idx = np.empty(batch_size, np.int64)
+    for e in np.unique(rows // n):
+        sel = rows // n == e
+        idx[sel] = np.random.default_rng([seed, int(e)]).permutation(n)[rows[sel] % n]
+    return idx, rows
+
+
+def step_batch(source, step: int, batch_size: int, seed: int, rows_of_process=slice(None)) -> dict:
+    """The host batch of 0-based ``step`` (this process's rows): stacked examples."""
+    idx, rows = step_rows(step, batch_size, len(source), seed)
+    exs = [source.example(int(i), np.random.default_rng([seed, 1, int(r)]))
+           for i, r in zip(idx[rows_of_process], rows[rows_of_process])]
+    return {k: np.stack([e[k] for e in exs]) for k in exs[0]}
+
+
+# ----------------------------------------------------------------------------- state
+
+def init_variables(cfg, model: ContactGraspNet, log=print) -> tuple[dict, dict]:
+    """(params, batch_stats): the imported weights (``init='imported'``) or flax's init from ``seed``."""
+    if cfg.init == "imported":
+        icfg, variables, meta = convert.load_weights(cfg.cache_dir or None)
+        where = f"{cfg.cache_dir or convert.default_cache_dir()} (config key cache_dir)"
+        check_same_size(icfg, model.cfg, where, "train from scratch with --config.init=scratch, or use the "
+                        "network's layer widths (configs/cgn_train.py's presets keep the imported ones)")
+        log(f"init: imported weights from {where} ({meta.get('source', 'gsj cgn-import')}, "
+            f"sha256 {str(meta.get('sha256', ''))[:12]})")
+        return variables["params"], variables["batch_stats"]
+    n = int(model.cfg.centers[0])
+    pts = jax.random.uniform(jax.random.PRNGKey(int(cfg.seed)), (n, 3), jnp.float32, -0.2, 0.2)
+
+    @jax.jit
+    def init(key, pts):
+        return model.init(key, pts, group_points(pts, model.cfg))
+    v = init(jax.random.PRNGKey(int(cfg.seed)), pts)
+    log(f"init: from scratch (seed {cfg.seed})")
+    return v["params"], v["batch_stats"]
+
+
+def init_state(cfg, model, tx, schedule, log=print) -> dict:
+    params, batch_stats = init_variables(cfg, model, log)
+    lr = schedule.state()
+    if lr["boundaries"].size == 0:   # no decay: one unreachable boundary (orbax stores no empty arrays)
+        lr["boundaries"] = jnp.asarray([np.iinfo(np.int32).max], jnp.int32)
+    return {"params": params, "batch_stats": batch_stats, "opt_state": jax.jit(tx.init)(params),
+            "step": jnp.zeros((), jnp.int32), "rng": jax.random.PRNGKey(int(cfg.seed) + 1),
+            "lr": lr, "first_bad": jnp.full((), -1, jnp.int32)}
+
+
+def loss_settings(cfg) -> dict:
+    lo = cfg.loss
+    return dict(weights={k: float(lo[k]) for k in cl.DEFAULT_WEIGHTS}, topk=int(lo.topk), adds_gt=str(lo.adds_gt),
+                gripper_depth=float(cfg.model.gripper_depth))
+
+
+# ----------------------------------------------------------------------------- pure steps
+
+def make_example_loss(model: ContactGraspNet, loss_kw: dict, *, train: bool) -> Callable:
+    """(params, batch_stats, example, key) -> (loss, (terms, updated batch_stats)) on one cloud."""
+    def one(params, batch_stats, ex, key):
+        groups = group_points(ex["points"], model.cfg, 0)
+        variables = {"params": params, "batch_stats": batch_stats}
+        if train:
+            out, upd = model.apply(variables, ex["points"], groups, train=True, mutable=["batch_stats"],
+                                   rngs={"dropout": key})
+            new_stats = upd["batch_stats"]
+        else:
+            out, new_stats = model.apply(variables, ex["points"], groups), batch_stats
+        loss, terms = cl.cgn_losses(out, cl.gather_targets(ex, out["fps_index"]), **loss_kw)
+        return loss, (terms, new_stats)
+    return one
+
+
+def make_train_step(model: ContactGraspNet, tx, loss_kw: dict, *, axis_name: str | None = None) -> Callable:
+    """The pure step ``(state, batch) -> (state, metrics)``; batch: stacked examples (B, ...)."""
+    one = make_example_loss(model, loss_kw, train=True)
+
+    def step(state, batch):
+        rng = jax.random.fold_in(state["rng"], state["step"])
+        n = batch["points"].shape[0]
+        first = jax.lax.axis_index(axis_name) * n if axis_name is not None else 0
+        keys = jax.vmap(lambda r: jax.random.fold_in(rng, r))(first + jnp.arange(n, dtype=jnp.int32))
+
+        def loss_fn(params):
+            loss, (terms, stats) = jax.vmap(one, in_axes=(None, None, 0, 0))(params, state["batch_stats"], batch, keys)
+            return jnp.mean(loss), (terms, stats)
+
+        (loss, (terms, stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        terms = jax.tree_util.tree_map(lambda x: jnp.mean(x, axis=0), terms)
+        stats = jax.tree_util.tree_map(lambda x: jnp.mean(x, axis=0), stats)
+        if axis_name is not None:
+            grads, loss, terms, stats = jax.lax.pmean((grads, loss, terms, stats), axis_name)
+        updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
+        lr = loop.learning_rate(state["lr"], state["step"])
+        params = jax.tree_util.tree_map(lambda p, u: p - lr * u, state["params"], updates)
+        bad = ~jnp.isfinite(loss)
+        first_bad = jnp.where((state["first_bad"] < 0) & bad, state["step"] + 1, state["first_bad"])
+        new = dict(state, params=params, batch_stats=stats, opt_state=opt_state, step=state["step"] + 1,
+                   first_bad=first_bad)
+        return new, dict(terms, loss=loss, lr=lr)
+
+    return step
+
+
+def make_eval_fn(model: ContactGraspNet, loss_kw: dict) -> Callable:
+    """jit (params, batch_stats, example) -> (loss, terms) in inference mode (running statistics)."""
+    one = make_example_loss(model, loss_kw, train=False)
+
+    def fn(params, batch_stats, ex):
+        loss, (terms, _) = one(params, batch_stats, ex, None)
+        return loss, terms
+    return jax.jit(fn)
+
+
+# ----------------------------------------------------------------------------- export
+
+def export_weights(workdir: Path, cfg, mcfg: CgnConfig, params, batch_stats, step: int) -> None:
+    """workdir/weights + workdir/cgn.json: the trained network as ``convert.load_weights`` reads it,
+    with how the estimator must feed it (camera frame, the trained cloud size, the pose clamp)."""
+    meta = {"source": "gsj cgn-train", "step": int(step), "init": str(cfg.init), "model": mcfg.to_dict(),
+            INFERENCE: {"frame": "camera", "num_points": int(cfg.data.num_points),
+                        "gripper_depth_m": float(mcfg.gripper_depth), "gripper_width_m": float(mcfg.gripper_width)}}
+    variables = jax.device_get({"params": params, "batch_stats": batch_stats})
+    convert.save_weights(workdir, variables, meta)
+
+
+# ----------------------------------------------------------------------------- the loop
+
+def format_terms(m: dict) -> str:
+    return (f"loss {m['loss']:.4f} (confidence {m['confidence']:.4f}, adds {m['adds']:.4f}, width {m['width']:.6f}"
+            f"; {m['positives']:.1f} positive centres, adds on them {m['adds_positives']:.4f} m)")
+
+
+def make_sources(cfg, log=print):
+    """(train source, validation source or None) for ``cfg`` (the world's views)."""
+    return world_sources(cfg, log)
+
+
+def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> dict:
+    """Trains (or resumes) Contact-GraspNet in ``workdir``; returns a summary dict.
+
+    sources: (train, val or None) example sources instead of ``cfg.data``'s world (tests).
+    Errors (GsjError, before anything is written where possible): bad settings, a workdir of
+    another config, imported weights of another network size, a non-finite loss.
+    """
+    workdir = Path(workdir)
+    check_config(cfg)
+    # --- devices
+    par_ = loop.Parallel(cfg.parallel)
+    par.check_batch_size(int(cfg.batch_size), par_.n_devices)
+    n_proc, pid = jax.process_count(), jax.process_index()
+    per_process = int(cfg.batch_size) // n_proc
+    rows_here = slice(pid * per_process, (pid + 1) * per_process)
+    is_main = pid == 0
+    log(f"devices: {par_.describe()}; global batch {cfg.batch_size}")
+
+    # --- workdir, config, data
+    loop.check_workdir_config(workdir, cfg)
+    train_src, val_src = sources if sources is not None else make_sources(cfg, log)
+    if len(train_src) == 0:
+        raise GsjError("no training examples")
+    log(f"data: {len(train_src)} training views" + (f", {len(val_src)} validation views" if val_src else ""))
+    if is_main:
+        workdir.mkdir(parents=True, exist_ok=True)
+        write_text(workdir / "config.json", configlib.config_to_json(cfg))
+
+    # --- model, optimiser, state
+    model = make_model(cfg)
+    steps_per_epoch = max(1, len(train_src) // int(cfg.batch_size))
+    tx, schedule = loop.make_optimizer(cfg.optim, steps_per_epoch)
+    state = init_state(cfg, model, tx, schedule, log)
+    n_params = sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(state["params"]))
+    total = int(cfg.max_steps)
+    log(f"model: Contact-GraspNet, {n_params:,} parameters, {cfg.data.num_points} points, centres "
+        f"{list(model.cfg.centers)}; {total} steps of {cfg.batch_size} clouds")
+
+    # --- checkpoint: resume if there is one
+    manager = ck.make_manager(workdir, max_to_keep=int(cfg.keep_checkpoints))
+    start = 0
+    restored = ck.restore(manager, state)
+    if restored is not None:
+        state, _ = restored
+        start = int(state["step"])
+        log(f"resuming from the checkpoint at step {start}")
+    if is_main:
+        tmetrics.truncate_metrics(workdir, start)
+    state = par_.put_state(state)
+
+    # --- steps
+    loss_kw = loss_settings(cfg)
+    axis = par.DATA_AXIS if cfg.parallel == "pmap" else None
+    train_fn = par_.train_step(make_train_step(model, tx, loss_kw, axis_name=axis))
+    eval_fn = make_eval_fn(model, loss_kw) if val_src is not None and int(cfg.eval_every_steps) > 0 else None
+    seed, bsz = int(cfg.seed), int(cfg.batch_size)
+
+    def host_state():
+        return jax.device_get(par_.host_state(state))
+
+    def check_finite(where: str) -> None:
+        bad = int(np.asarray(par_.scalars(state["first_bad"])))
+        if bad >= 0:
+            raise GsjError(f"the loss became NaN/inf at step {bad} (the checkpoint at step {ck.latest_step(manager)} "
+                           f"is kept; {where}); lower --config.optim.lr or set --config.optim.grad_clip_norm")
+
+    def save(step: int) -> None:
+        check_finite(f"not saving step {step}")
+        h = host_state()
+        ck.save(manager, step, h, {"step": int(step)}, force=True)
+        if is_main:
+            export_weights(workdir, cfg, model.cfg, h["params"], h["batch_stats"], step)
+
+    def evaluate() -> dict:
+        h = host_state()
+        sums = None
+        for i in range(len(val_src)):
+            ex = val_src.example(i, np.random.default_rng([seed, 2, i]))
+            loss, terms = eval_fn(h["params"], h["batch_stats"], ex)
+            t = dict(jax.device_get(terms), loss=loss)
+            sums = t if sums is None else {k: sums[k] + t[k] for k in t}
+        return {k: float(v) / len(val_src) for k, v in sums.items()}
+
+    writer = tmetrics.MetricWriter(workdir, enabled=is_main)
+    from tqdm.auto import tqdm
+    bar = tqdm(total=total, initial=start, unit="step", disable=not cfg.progress or not is_main, dynamic_ncols=True)
+    say = log if bar.disable else bar.write
+    pool = ThreadPoolExecutor(max_workers=1)
+    last, t0 = {}, time.perf_counter()
+    t_window, window = time.perf_counter(), 0
+
+    def fetch(step):   # module lookup at call time: tests replace step_batch
+        return pool.submit(lambda: globals()["step_batch"](train_src, step, bsz, seed, rows_here))
+    try:
+        pending = fetch(start) if start < total else None
+        for step in range(start + 1, total + 1):
+            batch = pending.result()
+            pending = fetch(step) if step < total else None
+            state, metrics = train_fn(state, par_.put_batch(batch))
+            window += 1
+            bar.update(1)
+            if step % int(cfg.log_every_steps) == 0 or step == total:
+                m = {k: float(v) for k, v in par_.scalars(metrics).items()}
+                check_finite(f"logging step {step}")
+                sps = window * bsz / max(time.perf_counter() - t_window, 1e-9)
+                writer.write(step, {**{f"train/{k}": v for k, v in m.items()}, "perf/samples_per_s": sps})
+                bar.set_postfix(loss=f"{m['loss']:.4f}", samples_per_s=f"{sps:.2f}")
+                say(f"step {step}: {format_terms(m)}")
+                last, t_window, window = m, time.perf_counter(), 0
+            if eval_fn is not None and (step % int(cfg.eval_every_steps) == 0 or step == total):
+                ev = evaluate()
+                writer.write(step, {f"val/{k}": v for k, v in ev.items()})
+                say(f"step {step}: validation {format_terms(ev)}")
+                last = dict(last, **{f"val_{k}": v for k, v in ev.items()})
+                t_window, window = time.perf_counter(), 0
+            every = int(cfg.checkpoint_every_steps)
+            if step < total and every > 0 and step % every == 0:
+                save(step)
+                say(f"saved checkpoint at step {step}")
+        if start < total:
+            save(total)
+            say(f"saved checkpoint at step {total}")
+        else:
+            say(f"the run had finished (checkpoint at step {start})")
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+        bar.close()
+        writer.close()
+        manager.close()
+    h = host_state()
+    return dict(step=int(h["step"]), seconds=time.perf_counter() - t0, start=start, params=h["params"],
+                batch_stats=h["batch_stats"], **{k: v for k, v in last.items()})
+

@@ -37,6 +37,7 @@ def get_config(preset=None):
     c.name = "contact_graspnet"
     s = c.contact_graspnet = ml_collections.ConfigDict()
     s.cache_dir = ""            # imported weights ('' = $GSJ_CACHE/cgn or ~/.cache/gsj/cgn)
+    s.checkpoint = ""           # a gsj cgn-train workdir: its trained weights instead (see estimator.py)
     s.frame = "table"           # input cloud frame: 'table' (the package README: world frame) or 'camera'
     s.num_points = 20000        # random subset of the observed cloud (cgn's inference), random order
     s.fps_start = 0             # FPS start index (cgn: random; 0 reproducible)

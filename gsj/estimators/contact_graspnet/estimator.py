@@ -22,7 +22,12 @@ Per view:
    ``max_per_view`` best.
 
 Weights come from ``gsj cgn-import`` (``cache_dir``, default ``$GSJ_CACHE/cgn`` or
-``~/.cache/gsj/cgn``); without them the estimator refuses with a message saying so.
+``~/.cache/gsj/cgn``); without them the estimator refuses with a message saying so. With
+``checkpoint`` = a ``gsj cgn-train`` workdir, its trained weights (``weights/`` + ``cgn.json``,
+exported with each checkpoint) are used instead, fed as they were trained: the checkpoint's
+``inference`` section sets ``frame`` ('camera': training clouds are camera-frame views),
+``num_points`` and the pose's ``gripper_depth_m`` / ``gripper_width_m`` clamp; the other
+settings apply as for the imported weights.
 """
 
 from __future__ import annotations
@@ -61,7 +66,12 @@ class ContactGraspNetEstimator:
             raise GsjError("contact_graspnet: num_points must be >= 1, width_margin_m >= 0, depth_m > 0")
         self.s = s
         self.gripper = gripper_from_config(gripper_cfg) if gripper_cfg is not None else None
-        if variables is None:
+        if variables is None and s.get("checkpoint"):
+            model_cfg, variables, meta = load_trained(s.checkpoint)
+            inf = meta["inference"]
+            s.frame, s.num_points = str(inf["frame"]), int(inf["num_points"])
+            s.gripper_depth_m, s.gripper_width_m = float(inf["gripper_depth_m"]), float(inf["gripper_width_m"])
+        elif variables is None:
             model_cfg, variables, _ = convert.load_weights(s.cache_dir or None)
         self.cfg = dataclasses.replace(model_cfg, gripper_depth=float(s.gripper_depth_m),
                                        gripper_width=float(s.gripper_width_m))
@@ -142,6 +152,30 @@ class ContactGraspNetEstimator:
     @staticmethod
     def _fps_rows(out) -> np.ndarray:
         return out["fps_index"]
+
+
+def load_trained(workdir):
+    """(CgnConfig, variables, cgn.json) of a ``gsj cgn-train`` workdir; GsjError (one line) when it
+    is not one or when its weights do not fit the network its cgn.json describes."""
+    import json
+    from pathlib import Path
+
+    from gsj.estimators.contact_graspnet import convert
+
+    workdir = Path(workdir).expanduser()
+    meta_path = workdir / convert.META_FILE
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as e:
+        raise GsjError(f"contact_graspnet.checkpoint={str(workdir)!r}: no readable {convert.META_FILE} "
+                       f"({type(e).__name__}); give a 'gsj cgn-train' workdir (it exports one with each checkpoint)") from None
+    if meta.get("source") != "gsj cgn-train" or "inference" not in meta:
+        raise GsjError(f"{meta_path}: not a 'gsj cgn-train' export (source {meta.get('source')!r}); for imported "
+                       "weights set contact_graspnet.cache_dir instead")
+    try:
+        return convert.load_weights(workdir)
+    except GsjError as e:
+        raise GsjError(f"contact_graspnet.checkpoint={str(workdir)!r}: {e}") from None
 
 
 _NETWORKS: dict = {}

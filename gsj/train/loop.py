@@ -174,6 +174,10 @@ class Parallel:
             self.mesh = par.make_mesh(devices)
             self.n_devices = self.mesh.devices.size
         else:
+            if jax.process_count() > 1:  # pmap over several processes needs the global device list,
+                # global host transfers and checkpoints of its outputs: not built nor tested here
+                raise GsjError(f"config key parallel='pmap' runs in one process; with {jax.process_count()} "
+                               "processes (config key distributed) use parallel='jit' (the default)")
             self.devices = list(jax.local_devices() if devices is None else devices)
             self.n_devices = len(self.devices) * jax.process_count()
 
@@ -290,11 +294,13 @@ def class_weights_for(cfg, train_labels: np.ndarray) -> np.ndarray:
 
 
 def _prepare(cfg, batch, per_process_batch: int) -> dict:
-    """A loader batch -> the step's host batch, with ``row``: each example's row in the one-process
-    global batch (``par.process_rows``), which keys its dropout mask under any process count."""
+    """A loader batch -> the step's host batch; with several processes plus ``row``, each example's row
+    in the one-process global batch (``par.process_rows``), which keys its dropout mask (one
+    process: the step's own arange, the same rows; the batch keeps its one-process structure)."""
     out = tdata.device_batch(tdata.pad_batch(batch, per_process_batch), cfg.data.num_points, cfg.data.crop_size,
                              cfg.data.get("crop_fit", "center"))
-    out["row"] = par.process_rows(per_process_batch)
+    if jax.process_count() > 1:
+        out["row"] = par.process_rows(per_process_batch)
     return out
 
 

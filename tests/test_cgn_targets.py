@@ -50,7 +50,7 @@ def _hand_world(box_world, tmp_path):
     root = tmp_path / "w"
     shutil.copytree(box_world, root)
     shutil.rmtree(root / "grasp_label")
-    (root / "models" / "000" / "nontextured.ply").write_bytes(
+    graspnet.model_path(root, 0).write_bytes(
         graspnet.encode_ply(trimesh.creation.box(extents=EXT)))
     points = np.array([[0.025, 0.0, 0.0], [0.025, 0.01, -0.01]], np.float32)   # both on the +x face
     scores = np.full((2, 1, 2, 4), -1.0, np.float32)
@@ -116,29 +116,36 @@ def test_hand_made_box_labels_give_the_hand_computed_contacts_baseline_approach_
                                gt3["contacts"][1::2], atol=1e-6)
 
 
-def test_view_example_labels_exactly_the_points_within_the_radius_of_its_drawn_rows(box_world):
+def test_view_example_labels_exactly_the_points_within_the_radius_of_its_rows(box_world):
+    from scipy.spatial import cKDTree
+
+    full = targets.gt_grasps(box_world, 0, "realsense", 0)
+    n_rows = len(full["width"])
+    assert 2000 < n_rows < 16000  # the label rows are every good grasp of this box (cgn: up to 16,000)
     cfg = dict(num_points=3000, max_grasps=400, radius=0.005, depth="clean")
     ex = targets.view_example(box_world, 0, "realsense", 0, cfg, np.random.default_rng(3))
     assert ex["points"].shape == (3000, 3) and ex["points"].dtype == np.float32
     assert ex["gt_poses"].shape == (400, 4, 4) and ex["gt_width"].shape == (400,)
-    assert ex["gt_valid"].sum() == 400  # the box has far more good grasps than 200
-    full = targets.gt_grasps(box_world, 0, "realsense", 0)
-    # every drawn row is a row of the view's good grasps, pairs kept together
-    from scipy.spatial import cKDTree
+    assert ex["gt_valid"].all()
+    # the padded rows are 200 of the view's good grasps, pairs kept together
     d, j = cKDTree(full["contacts"]).query(ex["gt_contacts"])
     assert d.max() < 1e-7
     np.testing.assert_allclose(ex["gt_poses"], full["poses"][j], atol=1e-6)
     assert (j[0::2] % 2 == 0).all() and (j[1::2] == j[0::2] + 1).all()
-    # brute force over the drawn rows: contact iff the nearest is nearer than 5 mm
-    d2 = ((ex["points"][:, None, :].astype(float) - ex["gt_contacts"][None].astype(float)) ** 2).sum(-1)
+    # brute force over all rows: contact iff the nearest is nearer than 5 mm, its targets
+    d2 = ((ex["points"][:, None, :].astype(float) - full["contacts"][None].astype(float)) ** 2).sum(-1)
     hit = d2.min(1) < 0.005 ** 2
     np.testing.assert_array_equal(ex["contact"], hit.astype(np.float32))
     assert 10 < hit.sum() < 3000
     near = d2.argmin(1)[hit]
-    np.testing.assert_array_equal(ex["width"][hit], ex["gt_width"][near])
-    np.testing.assert_array_equal(ex["baseline"][hit], ex["gt_baseline"][near])
-    np.testing.assert_array_equal(ex["approach"][hit], ex["gt_approach"][near])
-    assert not ex["width"][~hit].any() and not ex["baseline"][~hit].any()
+    for k in ("width", "baseline", "approach"):
+        np.testing.assert_array_equal(ex[k][hit], full[k][near])
+        assert not ex[k][~hit].any()
+    # label_rows draws the label rows: then they are the padded ones
+    few = targets.view_example(box_world, 0, "realsense", 0, dict(cfg, label_rows=400), np.random.default_rng(3))
+    d2 = ((few["points"][:, None, :].astype(float) - few["gt_contacts"][None].astype(float)) ** 2).sum(-1)
+    np.testing.assert_array_equal(few["contact"], (d2.min(1) < 0.005 ** 2).astype(np.float32))
+    assert few["contact"].sum() < ex["contact"].sum()
     # the observed cloud is the view's clean depth, camera frame
     view = graspnet.load_view(box_world, 0, "realsense", 0)
     cloud = graspnet.observed_points(view, clean=True)
@@ -147,8 +154,8 @@ def test_view_example_labels_exactly_the_points_within_the_radius_of_its_drawn_r
     again = targets.view_example(box_world, 0, "realsense", 0, cfg, np.random.default_rng(3))
     for k in ex:
         np.testing.assert_array_equal(ex[k], again[k])
-    small = targets.view_example(box_world, 0, "realsense", 0, dict(cfg, max_grasps=2 * len(full["width"]) + 6), 0)
-    assert small["gt_valid"].sum() == len(full["width"])
+    small = targets.view_example(box_world, 0, "realsense", 0, dict(cfg, max_grasps=n_rows + 6), 0)
+    assert small["gt_valid"].sum() == n_rows
     np.testing.assert_array_equal(small["gt_poses"][-6:], np.broadcast_to(np.eye(4), (6, 4, 4)))
 
 

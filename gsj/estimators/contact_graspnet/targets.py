@@ -69,7 +69,8 @@ def default_target_config():
 
     c = ml_collections.ConfigDict()
     c.num_points = 20000                 # cgn DATA.raw_num_points (the network's input size)
-    c.max_grasps = 2 * NUM_POS_CONTACTS  # contact rows (2 per grasp): cgn's 8000 grasps
+    c.label_rows = 2 * NUM_POS_CONTACTS  # contact rows the point labels come from: cgn's 8000 grasps
+    c.max_grasps = 2 * NUM_POS_CONTACTS  # padded rows of gt_poses (a subset of the label rows)
     c.radius = LABEL_RADIUS
     c.mu = 0.4                           # good = force closure at friction <= mu (seed 000's cut)
     c.gripper_depth = GRIPPER_DEPTH
@@ -399,21 +400,23 @@ def sample_cloud(points: np.ndarray, num_points: int, rng: np.random.Generator) 
 
 def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     """One training example of fixed shapes (jit-friendly) for a view; cfg keys: see
-    ``default_target_config`` (num_points, max_grasps rows, radius, mu, gripper_depth, depth,
-    z_val); rng: np.random.Generator or seed (draws the cloud subset and the grasps).
+    ``default_target_config`` (num_points, label_rows, max_grasps, radius, mu, gripper_depth,
+    depth, z_val); rng: np.random.Generator or seed (draws the cloud subset and the grasps).
 
     points (num_points, 3) float32 observed cloud, camera frame (not centred); contact, baseline,
-    approach, width per point (``point_targets`` against the drawn rows); gt_poses
-    (max_grasps, 4, 4), gt_width (max_grasps,), gt_valid (max_grasps,) bool: the drawn rows,
-    padded (identity pose, width 0, invalid). Extra: gt_contacts, gt_baseline, gt_approach
-    (max_grasps, 3) padded with zeros, point_object (num_points,) int32 (label - 1, -1 = table
-    or background), T_table_cam (4, 4) float32.
+    approach, width per point (``point_targets`` against ``label_rows`` drawn rows, cgn's 16,000:
+    every good grasp of a scene with fewer); gt_poses (max_grasps, 4, 4), gt_width
+    (max_grasps,), gt_valid (max_grasps,) bool: at most max_grasps of those rows (pairs kept
+    together), padded (identity pose, width 0, invalid). Extra: gt_contacts, gt_baseline,
+    gt_approach (max_grasps, 3) padded with zeros, point_object (num_points,) int32 (label - 1,
+    -1 = table or background), T_table_cam (4, 4) float32.
     """
     from gsj.world import graspnet
 
     d = default_target_config()
     num_points = int(_get(cfg, "num_points", d.num_points))
     max_grasps = int(_get(cfg, "max_grasps", d.max_grasps))
+    label_rows = int(_get(cfg, "label_rows", d.label_rows))
     radius = float(_get(cfg, "radius", d.radius))
     mu = float(_get(cfg, "mu", d.mu))
     gripper_depth = float(_get(cfg, "gripper_depth", d.gripper_depth))
@@ -421,8 +424,9 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     z_val = _get(cfg, "z_val", None)
     if depth not in DEPTH_KINDS:
         raise GsjError(f"depth={depth!r}: choose one of {', '.join(DEPTH_KINDS)}")
-    if num_points < 1 or max_grasps < 0 or not radius > 0:
-        raise GsjError(f"num_points={num_points} (>= 1), max_grasps={max_grasps} (>= 0), radius={radius} (> 0)")
+    if num_points < 1 or max_grasps < 0 or label_rows < 0 or not radius > 0:
+        raise GsjError(f"num_points={num_points} (>= 1), max_grasps={max_grasps} (>= 0), label_rows={label_rows} "
+                       f"(>= 0), radius={radius} (> 0)")
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
     v = graspnet.load_view(root, scene, camera, view)
     pts, obj = graspnet.observed_points(v, per_object=True, clean=(depth == "clean"))
@@ -431,9 +435,13 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
                        f"({camera}) has no valid depth pixel")
     order = sample_cloud(pts, num_points, rng)
     pts, obj = pts[order], obj[order]
-    gt = view_gt_grasps(v, mu=mu, gripper_depth=gripper_depth, max_grasps=max_grasps,
+    gt = view_gt_grasps(v, mu=mu, gripper_depth=gripper_depth, max_grasps=label_rows,
                         seed=int(rng.integers(0, 2 ** 63 - 1)))
     tgt = point_targets(pts, gt, radius, z_val=z_val)
+    if len(gt["width"]) > max_grasps:  # a random subset of the pairs for the padded pose targets
+        pairs = np.sort(rng.choice(len(gt["width"]) // 2, size=max_grasps // 2, replace=False))
+        rows = np.stack([2 * pairs, 2 * pairs + 1], 1).reshape(-1)
+        gt = {k: a[rows] for k, a in gt.items()}
     g = len(gt["width"])
     poses = np.broadcast_to(np.eye(4, dtype=np.float32), (max_grasps, 4, 4)).copy()
     poses[:g] = gt["poses"]

@@ -8,7 +8,8 @@ prints a progress bar over views and then a summary line such as
 (about 20 s on 2 shared CPU cores, ~20 MB). Presets:
   quick     8 scenes x 5 views, resolution 0.5, 30 models, 5-8 objects (tests and the demo)
   graspnet  190 scenes (0-99 train, 100-189 test) x 256 views at 1280x720, 88 models, 5-10
-            objects (as GraspNet-1Billion; graspnet-baseline's loader asserts 1280x720, 256 views)
+            objects (as GraspNet-1Billion; graspnet-baseline's loader asserts 1280x720, 256 views),
+            with dex-net models for graspnetAPI's evaluation (dexnet_models: textured.obj/.sdf)
   tiny      2 scenes x 2 views, resolution 0.25, 6 models (unit tests)
 Override any value, e.g. --config.num_scenes=3 --config.resolution=0.25.
 """

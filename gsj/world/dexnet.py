@@ -238,6 +238,9 @@ def sdf_grid(mesh, dim: int = SDF_DIM, padding: int = SDF_PADDING):
 
     Returns (values (dim, dim, dim) float64 indexed [i, j, k] at origin + spacing * (i, j, k),
     origin (3,) float64, spacing float). ValueError if the mesh is not watertight.
+    The cost grows with the triangle count (the top blocks test every triangle): give the
+    coarsest mesh of the surface, e.g. the generated mesh rather than its ``dense_mesh`` (same
+    surface and bbox, so the same grid and values).
     """
     if not (len(mesh.faces) and mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):
         raise ValueError("sdf_grid needs a watertight, consistently wound mesh of positive volume")

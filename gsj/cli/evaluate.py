@@ -2,6 +2,8 @@
 
 By default both the validation split (where ``gsj sweep`` makes its choices) and the test
 split (reported once) are predicted; a records dir without a validation split gives test only.
+``--distributed=SETTING`` (training's ``--config.distributed`` value) runs the same command in
+several processes: each predicts its share, process 0 writes the whole split in its usual order.
 """
 
 from __future__ import annotations

@@ -162,9 +162,20 @@ def _world_labels(r):
             "")
 
 
+def _world_sdf(r):
+    f, b, q = r["figures"], r["baseline"], r["ratio"]
+    fams = [k.rsplit("_", 1)[1] for k in b]
+    return (f"exact SDFGen-grid SDF ({f['grid']}) {num(f['sdf_cpu_s_per_model_median'])} s CPU / "
+            f"{num(f['sdf_s_per_model_median'])} s wall a model (median of {f['models']} quick-world models)",
+            "`trimesh.proximity.signed_distance` on the grid: " + ", ".join(
+                f"{k} {num(b[f'trimesh_s_per_model_{k}'])} s" for k in fams),
+            " / ".join(f"{num(q[f'trimesh_over_gsj_{k}'])}x" for k in fams),
+            "")
+
+
 ROWS = {"render": _render, "labels": _labels, "estimate": _estimate, "records": _records,
         "train": _train, "sweep": _sweep, "detector": _detector, "cgn_quality": _cgn_quality,
-        "filter": _filter, "world_labels": _world_labels}
+        "filter": _filter, "world_labels": _world_labels, "world_sdf": _world_sdf}
 
 
 def _generic(r):

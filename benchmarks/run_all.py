@@ -59,6 +59,7 @@ QUICK_ARGS = {
     "estimate": ["--views", "3"],
     "filter": ["--skip-paper"],
     "world_labels": ["--spacing", "0.05", "--sample", "600"],
+    "world_sdf": ["--models", "2", "--baseline-points", "200"],
 }
 
 

@@ -260,3 +260,14 @@ def test_missing_labels_of_an_object_or_a_scene_name_the_object_and_the_file(box
     (root / "collision_label" / "scene_0000" / "collision_labels.npz").unlink()
     with pytest.raises(GsjError, match=r"collision_labels\.npz: collision labels of scene 0 are missing"):
         targets.gt_grasps(root, 0, "kinect", 0)
+    from gsj.world.labels import encode_npz  # a collision array of another grid: named, not broadcast
+
+    (root / "collision_label" / "scene_0000" / "collision_labels.npz").write_bytes(
+        encode_npz({"arr_0": np.zeros((1, 300, 12, 4), bool)}))
+    with pytest.raises(GsjError, match=r"collision_labels\.npz: arr_0 \(object 0 of scene 0\) "
+                                       r"has shape \(1, 300, 12, 4\)"):
+        targets.gt_grasps(root, 0, "kinect", 0)
+    (root / "collision_label" / "scene_0000" / "collision_labels.npz").write_bytes(encode_npz({}))
+    with pytest.raises(GsjError, match=r"collision_labels\.npz: collision labels of scene 0 \(1 objects in its views\) "
+                                       r"has no arr_0"):
+        targets.gt_grasps(root, 0, "kinect", 0)

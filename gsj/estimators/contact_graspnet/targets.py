@@ -38,10 +38,16 @@ jaw 1 (from ``-y``) is row 2k, jaw 2 row 2k+1. The gripper's maximum opening and
 from ``grasp_label/labels.json`` (what ``gsj world-labels`` used), else (a GraspNet-1Billion
 copy, dex-net's labels) gsj's default gripper (0.1 m, GraspNet's) and ``graspnetapi``.
 
+A scene with fewer good grasps than the draw uses each once (cgn tops up with repeats, which
+changes no nearest-row label).
+
 Cost: a scene's good cells (a few bytes each) are found once per process and kept (LRU,
-``CACHE_SCENES`` scenes, revalidated by file mtimes); per view only the sampled grasps are
-ray-cast (``max_grasps // 2`` grasps, 2 rays each) and the points' nearest contacts come from
-one KD-tree query: no Python loop over grasps or points.
+``CACHE_SCENES`` scenes, revalidated by file mtimes); per view only the drawn grasps are
+ray-cast (``label_rows // 2`` in ``view_example``, 2 rays each) and the points' nearest contacts
+come from one KD-tree query: no Python loop over grasps or points. ``benchmarks/cgn_targets.py``
+(quick world, cgn's sizes): 0.3 s per view with the scene cached, 3.6% of one forward pass of
+the paper-size network on the same cloud, so training computes targets in its input pipeline
+(a fresh cloud subset and grasp draw per example) rather than reading them from records.
 """
 
 from __future__ import annotations

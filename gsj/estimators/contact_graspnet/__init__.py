@@ -5,4 +5,5 @@
 - ``ops``: farthest point sampling, capped ball query, kNN interpolation (JAX).
 - ``model``: the network in Flax linen (inference), with cgn's quirks reproduced.
 - ``estimator``: the ``contact_graspnet`` estimator behind ``gsj.estimators.make_estimator``.
+- ``targets``: training targets (cgn's contact rows and 5 mm label rule) from GraspNet-format labels.
 """

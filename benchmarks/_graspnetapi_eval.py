@@ -22,7 +22,8 @@ and ``eval_utils.eval_grasp`` do, with graspnetAPI's own functions, minus NMS an
 Writes per view ``<out>/<k>_{object,collision,collision_or_empty,empty,score,contacts,no_contact}.npy``
 (contacts: (N, 4, 3) p1, n1, p2, n2 from one close_fingers, NaN without contact; no_contact: why
 none, see ``_no_contact_reason``) and
-``<out>/result.json`` with the timings (seconds): model loading, collision_detection, scoring.
+``<out>/result.json`` with the timings (seconds, wall and process CPU): model loading,
+collision_detection, scoring.
 """
 
 from __future__ import annotations
@@ -103,7 +104,7 @@ def main(job_path: str) -> int:
         grasps = np.load(v["grasps"]).astype(np.float32)
         n = len(grasps)
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model_trans = [transform_points(models[o], p) for o, p in zip(obj_list, pose_list)]
         seg = np.concatenate([np.full(len(m), i, np.int32) for i, m in enumerate(model_trans)])
         scene = np.concatenate(model_trans, axis=0)
@@ -113,7 +114,7 @@ def main(job_path: str) -> int:
         coll_list, empty_list, dex_list = collision_detection(
             grasp_list, model_trans, [dexmodels[o] for o in obj_list], pose_list, scene, outlier=0.05,
             empty_thresh=10, return_dexgrasps=True)
-        t_collision = time.perf_counter() - t0
+        t_collision, c_collision = time.perf_counter() - t0, time.process_time() - c0
         raw_list, _ = collision_detection(grasp_list, model_trans, [dexmodels[o] for o in obj_list],
                                           pose_list, scene, outlier=0.05, empty_thresh=0)
 
@@ -124,7 +125,7 @@ def main(job_path: str) -> int:
         score = np.full(n, -1.0)
         contacts = np.full((n, 4, 3), np.nan)
         reason = np.zeros(n, np.int64)
-        t_score = 0.0
+        t_score = c_score = 0.0
         for i, o in enumerate(obj_list):
             rows = np.flatnonzero(inst == i)
             if len(rows) == 0:
@@ -136,9 +137,10 @@ def main(job_path: str) -> int:
             for r, g in zip(rows, dex_list[i]):
                 if g is None:
                     continue
-                t1 = time.perf_counter()
+                t1, c1 = time.perf_counter(), time.process_time()
                 score[r] = get_grasp_score(g, dexmodels[o], fc_list, fcq)
                 t_score += time.perf_counter() - t1
+                c_score += time.process_time() - c1
                 found, cs = g.close_fingers(dexmodels[o], check_approach=False)  # diagnosis only
                 if found and cs[0].normal is not None and cs[1].normal is not None:
                     contacts[r] = [cs[0].point, cs[0].normal, cs[1].point, cs[1].normal]
@@ -147,7 +149,8 @@ def main(job_path: str) -> int:
         for name, arr in (("object", obj), ("collision", collision), ("collision_or_empty", coll_or_empty),
                           ("empty", empty), ("score", score), ("contacts", contacts), ("no_contact", reason)):
             np.save(os.path.join(out, f"{k}_{name}.npy"), arr, allow_pickle=False)
-        results.append(dict(n=int(n), t_models=t_models, t_collision=t_collision, t_score=t_score))
+        results.append(dict(n=int(n), t_models=t_models, t_collision=t_collision, t_score=t_score,
+                            cpu_collision=c_collision, cpu_score=c_score))
         print(f"graspnetAPI: view {k}: {n} grasps, models {t_models:.2f} s, collision {t_collision:.3f} s, "
               f"scores {t_score:.2f} s", flush=True)
     with open(os.path.join(out, "result.json.tmp"), "w") as f:

@@ -34,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -71,8 +72,10 @@ def make_world(root: str, *, num_objects: int = 5, seed: int = 0, max_edge_m: fl
     ids = sorted({int(i) for i in (graspnet.scene_dir(root, 0) / "object_id_list.txt").read_text().split()})
     t0 = time.perf_counter()
     for oid in ids:
-        path = graspnet.model_path(root, oid)
-        mesh = trimesh.load(path, force="mesh", process=False)
+        # the generated mesh (gsj reads it: nontextured_simplified.ply in a generated world); the
+        # dense copy goes to nontextured.ply, graspnetAPI's file (and mode graspnetapi's cloud)
+        mesh = trimesh.load(graspnet.model_path(root, oid), force="mesh", process=False)
+        path = Path(root) / "models" / f"{oid:03d}" / "nontextured.ply"
         dense = dexnet.dense_mesh(mesh, max_edge_m)
         values, origin, spacing = dexnet.sdf_grid(mesh)
         atomic.write_bytes(path, graspnet.encode_ply(dense))
@@ -127,10 +130,8 @@ def run_graspnetapi(py: str, root: str, views, grasp_files, work: str) -> dict:
 
 
 def run_gsj(root: str, views, grasps, mode: str) -> dict:
-    """gsj's labeller in ``mode`` on every view, cold: meshes read afresh from the PLYs (no cached
-    model points, no BVH), timed as (mesh loading, evaluation)."""
-    import trimesh
-
+    """gsj's labeller in ``mode`` on every view, cold: meshes read afresh by graspnet.load_meshes
+    (its cache emptied: no cached model points, no BVH), timed as (mesh loading, evaluation)."""
     from gsj.labels.config import default_config
     from gsj.labels.evaluate import evaluate_view_grasps
     from gsj.world import graspnet
@@ -140,15 +141,19 @@ def run_gsj(root: str, views, grasps, mode: str) -> dict:
     loaded = [graspnet.load_view(root, s, c, v) for s, c, v in views]
     ids = sorted({int(i) for v in loaded for i in v.object_ids})
     t0 = time.perf_counter()
-    meshes = {i: trimesh.load(graspnet.model_path(root, i), force="mesh", process=False) for i in ids}
+    with graspnet._MESH_LOCK:
+        graspnet._MESH_CACHE.clear()
+    meshes = graspnet.load_meshes(root, ids)
     t_load = time.perf_counter() - t0
     out = []
     t_eval = 0.0
+    c_eval = 0.0
     for view, g in zip(loaded, grasps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out.append(evaluate_view_grasps(g, view, meshes, cfg, return_contacts=True))
         t_eval += time.perf_counter() - t0
-    return dict(results=out, t_load=t_load, t_eval=t_eval, views=loaded)
+        c_eval += time.process_time() - c0
+    return dict(results=out, t_load=t_load, t_eval=t_eval, cpu_eval=c_eval, views=loaded)
 
 
 def cohen_kappa(a: np.ndarray, b: np.ndarray) -> float:
@@ -295,8 +300,10 @@ def main(argv=None) -> int:
                                 "no_contact"))
     t_gapi_eval = sum(t["t_collision"] + t["t_score"] for t in ref["timing"])
     t_gapi_models = sum(t["t_models"] for t in ref["timing"])
+    c_gapi_eval = sum(t["cpu_collision"] + t["cpu_score"] for t in ref["timing"])
     figures, ratio = {"grasps": n, "views": len(views), "objects": len(wi["objects"]),
                       "graspnetapi_ms_per_grasp": 1e3 * t_gapi_eval / n,
+                      "graspnetapi_cpu_ms_per_grasp": 1e3 * c_gapi_eval / n,
                       "graspnetapi_model_load_s": t_gapi_models}, {}
     for mode, r in gsj.items():
         resc = _cat(r["results"], ("object_id", "collision", "empty", "min_friction", "min_friction_ladder",
@@ -306,7 +313,9 @@ def main(argv=None) -> int:
         figures[mode] = agree
         figures[mode]["gsj_ms_per_grasp_cold"] = 1e3 * r["t_eval"] / n
         figures[mode]["gsj_mesh_load_s"] = r["t_load"]
+        figures[mode]["gsj_cpu_ms_per_grasp_cold"] = 1e3 * r["cpu_eval"] / n
         ratio[f"graspnetapi_over_gsj_{mode}"] = t_gapi_eval / r["t_eval"]
+        ratio[f"graspnetapi_over_gsj_{mode}_cpu"] = c_gapi_eval / r["cpu_eval"]
         ratio[f"graspnetapi_over_gsj_{mode}_with_model_loading"] = (t_gapi_eval + t_gapi_models) / (r["t_eval"] + r["t_load"])
         print(f"mode {mode:11s}: object {agree['object']:.1%}, collision {agree['collision']:.1%} "
               f"(graspnetAPI {agree['collision_graspnetapi']:.1%}, gsj {agree['collision_gsj']:.1%}), "
@@ -316,10 +325,12 @@ def main(argv=None) -> int:
               f"{agree['kappa_good04']:.3f} (good: graspnetAPI {agree['good04_graspnetapi']:.1%}, gsj "
               f"{agree['good04_gsj']:.1%}; both of either {agree['good04_jaccard']:.1%}); "
               f"gsj {figures[mode]['gsj_ms_per_grasp_cold']:.3f} ms/grasp cold, graspnetAPI "
-              f"{ratio[f'graspnetapi_over_gsj_{mode}']:.0f}x slower", flush=True)
+              f"{ratio[f'graspnetapi_over_gsj_{mode}']:.0f}x slower (CPU time "
+              f"{ratio[f'graspnetapi_over_gsj_{mode}_cpu']:.0f}x)", flush=True)
         print(f"    good@0.4 disagreements by cause: {agree['good04_disagreements']}; contacts where both "
               f"found them: {agree['contact_geometry']}", flush=True)
-    print(f"graspnetAPI {figures['graspnetapi_ms_per_grasp']:.2f} ms/grasp (collision_detection + "
+    print(f"graspnetAPI {figures['graspnetapi_ms_per_grasp']:.2f} ms/grasp, {figures['graspnetapi_cpu_ms_per_grasp']:.2f} "
+          f"CPU-ms/grasp (collision_detection + "
           f"get_grasp_score), model loading {t_gapi_models:.1f} s; {n} grasps on {len(views)} views", flush=True)
     rec = emit("graspnetapi_agreement", figures,
                {"graspnetapi_ms_per_grasp": figures["graspnetapi_ms_per_grasp"]}, ratio)

@@ -7,6 +7,7 @@ that venv.
 """
 
 import json
+import os
 import subprocess
 import sys
 
@@ -23,7 +24,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("graspnetapi_agreement")
 @pytest.fixture(scope="module")
 def measured(tmp_path_factory):
     if agreement.venv_python() is None:
-        pytest.skip(f"graspnetAPI venv not built ({agreement.DEFAULT_VENV}); run: {agreement.SETUP}")
+        where = os.environ.get("GSJ_GRASPNETAPI_VENV", agreement.DEFAULT_VENV)
+        pytest.skip(f"graspnetAPI venv not built ({where}); run: {agreement.SETUP}")
     out = tmp_path_factory.mktemp("agreement") / "agreement.json"
     r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "graspnetapi_agreement.py"), "--views", "1",
                         "--objects", "3", "--grasps-per-view", "200", "--json", str(out)],

@@ -20,6 +20,8 @@ from gsj.labels.evaluate import cached_model_points, evaluate_view_grasps
 from gsj.labels.force_closure import grasp_contacts, min_friction_from_contacts
 from gsj.labels.scene_points import open3d_voxel_downsample, vertex_model_points
 
+pytestmark = pytest.mark.xdist_group("tiny_world")   # two tests read the shared tiny world
+
 # closing axis +y, approach +x: the jaws sit at c -+ (w/2) y on the fingertip line c = t + depth x
 GRASP_FRAME = np.eye(3)
 
@@ -202,3 +204,35 @@ def test_generated_world_cloud_comes_from_nontextured_ply(tmp_path_factory, tmp_
     np.testing.assert_allclose(_rows_sorted(cached_model_points(mesh, 0.008, 4.0, 0, "graspnetapi")),
                                _rows_sorted(_brute_force_open3d(stored.tolist(), 0.008)), atol=1e-12)
     np.testing.assert_array_equal(cached_model_points(mesh, 0.008, 4.0, 0, "exact"), exact_before)
+
+
+def test_evaluate_grasps_cli_selects_the_mode(tmp_path_factory, tmp_path, capsys):
+    from gsj.cli import main
+    from gsj.grasps import save_grasps
+    from gsj.world import graspnet
+    from world_fixtures import tiny_world
+
+    root = tiny_world(tmp_path_factory)
+    view = graspnet.load_view(root, 0, "kinect", 0)
+    meshes = graspnet.load_meshes(root, view.object_ids)
+    rng = np.random.default_rng(0)
+    t = np.concatenate([np.asarray(m.vertices) @ T[:3, :3].T + T[:3, 3] for m, T in
+                        zip([meshes[int(i)] for i in view.object_ids], view.poses)])
+    t = t[rng.choice(len(t), 40, replace=False)] + rng.normal(0, 0.005, (40, 3))
+    g = make_grasps(np.repeat(np.eye(3)[None], 40, 0), t, 0.06)
+    gpath, out = tmp_path / "g.npy", tmp_path / "gt.npz"
+    save_grasps(gpath, g)
+    args = ["evaluate-grasps", "--data-root", str(root), "--scene", "0", "--view", "0", "--camera", "kinect",
+            "--grasps", str(gpath), "--out", str(out)]
+    assert main(args + ["--config.mode=graspnetapi"]) == 0
+    lib = evaluate_view_grasps(g, view, meshes, {"mode": "graspnetapi"})
+    with np.load(out, allow_pickle=False) as z:
+        for k, v in lib.items():
+            np.testing.assert_array_equal(z[k], v, err_msg=k)
+    exact = evaluate_view_grasps(g, view, meshes)
+    assert not all(np.array_equal(lib[k], exact[k]) for k in ("collision", "empty", "num_inner_points"))
+    out.unlink()
+    capsys.readouterr()
+    assert main(args + ["--config.mode=dexnet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "mode='dexnet'" in err[0] and "graspnetapi" in err[0] and not out.exists()

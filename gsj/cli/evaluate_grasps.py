@@ -9,7 +9,9 @@ collision, empty, num_inner_points, min_friction (continuous; inf = no contact),
 min_friction_ladder (graspnetAPI score; -1 = fails/collides/empty), contact_found and the
 contacts p1, n1, p2, n2 (camera frame), plus the grasps and scene/view/camera. Settings are
 ``gsj.labels.config.default_config()`` (or the ``labels`` part of --config), e.g.
-``--config.voxel_size=0.005``.
+``--config.voxel_size=0.005``; ``--config.mode=graspnetapi`` follows graspnetAPI 1.2.11's
+evaluation rules (PLY-vertex cloud, jaws closing to the centre, exits as contacts) instead of
+the default ``exact``.
 """
 
 from __future__ import annotations

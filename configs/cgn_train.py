@@ -45,6 +45,7 @@ def get_config(preset=None):
     c.eval_every_steps = 0         # > 0: the loss on the validation views every that many steps
     c.progress = True
     c.parallel = "jit"             # 'jit' (Mesh + NamedSharding) or 'pmap'
+    c.num_devices = 0              # 0 = every device; n = the first n local devices (one process)
 
     m = c.model = ml_collections.ConfigDict()
     m.radii = _RADII

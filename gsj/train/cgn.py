@@ -28,6 +28,7 @@ pmap, Adam with the lr schedule as state, ``check_workdir_config``; ``gsj.train.
 
 from __future__ import annotations
 
+import json
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -55,7 +56,7 @@ SHAPE_FIELDS = ("mlps", "sa_final", "fp_mlps", "head_hidden", "out_dims")
 PER_POINT = ("points", "contact", "baseline", "approach", "width")
 TRAIN_RULES = {
     "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
-    "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "data.num_points": "int>0", "data.max_grasps": "int>0",
+    "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "num_devices": "int>=0", "data.num_points": "int>0", "data.max_grasps": "int>0",
     "data.radius": ">0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
     "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.head_dropout": "[0,1)", "loss.confidence": ">=0",
     "loss.adds": ">=0", "loss.width": ">=0", "loss.baseline": ">=0", "loss.approach": ">=0", "loss.topk": "int>0",
@@ -88,8 +89,9 @@ def check_same_size(have: CgnConfig, want: CgnConfig, where: str, what_to_do: st
     diff = [f for f in SHAPE_FIELDS if _tuples(getattr(have, f)) != _tuples(getattr(want, f))]
     if diff:
         f = diff[0]
-        raise GsjError(f"{where} holds a Contact-GraspNet of another size ({f} {list(getattr(have, f))} there, "
-                       f"{list(getattr(want, f))} in config key model.{f}); {what_to_do}")
+        shown = [json.dumps(_tuples(getattr(c, f)), default=list) for c in (have, want)]
+        raise GsjError(f"{where} holds a Contact-GraspNet of another size ({f} {shown[0]} there, "
+                       f"{shown[1]} in config key model.{f}); {what_to_do}")
 
 
 def check_config(cfg) -> None:
@@ -228,15 +230,25 @@ def step_batch(source, step: int, batch_size: int, seed: int, rows_of_process=sl
 
 # ----------------------------------------------------------------------------- state
 
-def init_variables(cfg, model: ContactGraspNet, log=print) -> tuple[dict, dict]:
-    """(params, batch_stats): the imported weights (``init='imported'``) or flax's init from ``seed``."""
+def load_imported(cfg, log=print):
+    """The weights ``init='imported'`` starts from: (variables, meta), checked to have the size of
+    ``cfg.model`` (GsjError in one line otherwise); None for ``init='scratch'``."""
+    if cfg.init != "imported":
+        return None
+    icfg, variables, meta = convert.load_weights(cfg.cache_dir or None)
+    where = f"{cfg.cache_dir or convert.default_cache_dir()} (config key cache_dir)"
+    check_same_size(icfg, model_config(cfg), where, "train from scratch with --config.init=scratch, or use the "
+                    "network's layer widths (configs/cgn_train.py's presets keep the imported ones)")
+    log(f"init: imported weights from {where} ({meta.get('source', 'gsj cgn-import')}"
+        + (f", sha256 {str(meta['sha256'])[:12]}" if meta.get("sha256") else "") + ")")
+    return variables, meta
+
+
+def init_variables(cfg, model: ContactGraspNet, log=print, imported=None) -> tuple[dict, dict]:
+    """(params, batch_stats): the imported weights (``init='imported'``: ``imported`` from
+    ``load_imported``, loaded here if None) or flax's init from ``seed``."""
     if cfg.init == "imported":
-        icfg, variables, meta = convert.load_weights(cfg.cache_dir or None)
-        where = f"{cfg.cache_dir or convert.default_cache_dir()} (config key cache_dir)"
-        check_same_size(icfg, model.cfg, where, "train from scratch with --config.init=scratch, or use the "
-                        "network's layer widths (configs/cgn_train.py's presets keep the imported ones)")
-        log(f"init: imported weights from {where} ({meta.get('source', 'gsj cgn-import')}, "
-            f"sha256 {str(meta.get('sha256', ''))[:12]})")
+        variables, _ = imported if imported is not None else load_imported(cfg, log)
         return variables["params"], variables["batch_stats"]
     n = int(model.cfg.centers[0])
     pts = jax.random.uniform(jax.random.PRNGKey(int(cfg.seed)), (n, 3), jnp.float32, -0.2, 0.2)
@@ -249,8 +261,8 @@ def init_variables(cfg, model: ContactGraspNet, log=print) -> tuple[dict, dict]:
     return v["params"], v["batch_stats"]
 
 
-def init_state(cfg, model, tx, schedule, log=print) -> dict:
-    params, batch_stats = init_variables(cfg, model, log)
+def init_state(cfg, model, tx, schedule, log=print, imported=None) -> dict:
+    params, batch_stats = init_variables(cfg, model, log, imported)
     lr = schedule.state()
     if lr["boundaries"].size == 0:   # no decay: one unreachable boundary (orbax stores no empty arrays)
         lr["boundaries"] = jnp.asarray([np.iinfo(np.int32).max], jnp.int32)
@@ -357,8 +369,10 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     """
     workdir = Path(workdir)
     check_config(cfg)
+    imported = load_imported(cfg, log)   # of another size: refused before anything is read or written
     # --- devices
-    par_ = loop.Parallel(cfg.parallel)
+    n_dev = int(cfg.num_devices)
+    par_ = loop.Parallel(cfg.parallel, jax.local_devices()[:n_dev] if n_dev > 0 else None)
     par.check_batch_size(int(cfg.batch_size), par_.n_devices)
     n_proc, pid = jax.process_count(), jax.process_index()
     per_process = int(cfg.batch_size) // n_proc
@@ -380,7 +394,7 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     model = make_model(cfg)
     steps_per_epoch = max(1, len(train_src) // int(cfg.batch_size))
     tx, schedule = loop.make_optimizer(cfg.optim, steps_per_epoch)
-    state = init_state(cfg, model, tx, schedule, log)
+    state = init_state(cfg, model, tx, schedule, log, imported)
     n_params = sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(state["params"]))
     total = int(cfg.max_steps)
     log(f"model: Contact-GraspNet, {n_params:,} parameters, {cfg.data.num_points} points, centres "

@@ -1,0 +1,339 @@
+"""Contact-GraspNet training: the losses' known values, jit vs pmap, overfitting one scene,
+SIGKILL + resume, a checkpoint of another network size, the estimator on a trained workdir.
+
+The scene is hand-made (tests/_cgn_train_child.py: a box with its known pinch grasps and
+CGN's per-point labels computed in NumPy), so these tests do not depend on the world labeller.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from _cgn_train_child import DEPTH, box_example, box_grasps
+from gsj import configlib
+from gsj.cli import main
+from gsj.errors import GsjError
+from gsj.estimators.contact_graspnet import losses as cl
+from gsj.estimators.contact_graspnet.model import build_6d_grasps
+from gsj.train import cgn, loop
+from gsj.train import checkpoints as ck
+from gsj.train import metrics as tmetrics
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = str(ROOT / "configs" / "cgn_train.py") + ":tiny"
+pytestmark = pytest.mark.xdist_group("cgn_train")   # one compilation cache
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compilation_cache(tmp_path_factory):
+    """A persistent XLA cache for this module and its child process: the tiny step compiles once."""
+    d = tmp_path_factory.mktemp("jax_cache_cgn")
+    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+            "jax_persistent_cache_min_entry_size_bytes")
+    old = {k: getattr(jax.config, k) for k in keys}
+    jax.config.update("jax_compilation_cache_dir", str(d))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    yield d
+    for k, v in old.items():
+        jax.config.update(k, v)
+
+
+def tiny_cfg(**overrides):
+    cfg = configlib.load_config(TINY)
+    base = {"progress": "false", "num_devices": "1"}
+    base.update({k: str(v) for k, v in overrides.items()})
+    return configlib.apply_overrides(cfg, base)
+
+
+def box_source(cfg, seeds=(0,)):
+    return cgn.ArraySource([box_example(int(cfg.data.num_points), int(cfg.data.max_grasps), s) for s in seeds])
+
+
+# ----------------------------------------------------------------------------- losses: known values
+
+R_FINGER = float(np.hypot(0.052687433, 5.9955313e-05))   # a finger control point's distance from the approach axis
+
+
+def one_positive(m=8, theta=0.0, dw=0.0, flip=False, logit=30.0):
+    """m prediction points, point 0 the only positive (a pinch at (0, 0, 0.07) across x, from
+    above); prediction = the label grasp rotated by theta about its approach, its width + dw, or
+    (flip) the same pinch seen from the other jaw. The negatives predict logit -logit."""
+    rng = np.random.default_rng(1)
+    contacts = rng.uniform(-0.1, 0.1, (m, 3)).astype(np.float32)
+    contacts[0] = (-0.02, 0.0, 0.07)
+    b = np.zeros((m, 3), np.float32)
+    a = np.zeros((m, 3), np.float32)
+    w = np.zeros(m, np.float32)
+    b[0], a[0], w[0] = (1, 0, 0), (0, 0, -1), 0.04
+    tgt = dict(contact=(np.arange(m) == 0).astype(np.float32), baseline=b, approach=a, width=w)
+    pb = rng.normal(size=(m, 3)).astype(np.float32)
+    pa = rng.normal(size=(m, 3)).astype(np.float32)
+    pw = np.full(m, 0.03, np.float32)
+    pc = contacts.copy()
+    c, s = np.cos(theta), np.sin(theta)
+    pb[0], pa[0], pw[0] = (1, 0, 0), (0, 0, -1), 0.04 + dw
+    if flip:
+        pc[0], pb[0] = contacts[0] + 0.04 * np.array([1, 0, 0]), (-1, 0, 0)
+    pose = np.array(build_6d_grasps(jnp.asarray(pc), jnp.asarray(pb), jnp.asarray(pa), jnp.asarray(pw), DEPTH))
+    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)   # about the gripper's own approach axis
+    pose[0, :3, :3] = pose[0, :3, :3] @ Rz
+    pred = dict(contacts=pc, pose=pose, width_raw=pw, baseline=pose[:, :3, 0], approach=pose[:, :3, 2],
+                logits=np.where(np.arange(m) == 0, logit, -logit).astype(np.float32))
+    if flip:
+        pred["contacts"] = contacts   # the label grasps are built at the prediction points
+    return pred, tgt
+
+
+def losses_of(pred, tgt, **kw):
+    total, terms = cl.cgn_losses({k: jnp.asarray(v) for k, v in pred.items()},
+                                 {k: jnp.asarray(v) for k, v in tgt.items()}, topk=4, **kw)
+    return float(total), {k: float(v) for k, v in terms.items()}
+
+
+def test_the_ground_truth_prediction_is_the_minimum():
+    total, t = losses_of(*one_positive())
+    assert t["adds_positives"] == 0.0 and t["adds"] < 1e-12 and t["width"] == 0.0 and t["baseline"] < 1e-6 and t["approach"] < 1e-6
+    assert t["confidence"] < 1e-12 and total < 1e-10         # BCE of logits +-30: ~1e-13
+    assert t["positives"] == 1.0
+
+
+@pytest.mark.parametrize("theta", [0.1, 0.5, 1.2])
+def test_adds_of_a_rotation_about_the_approach_is_the_control_points_chord(theta):
+    """Rotating the gripper by theta about its approach (origin fixed) moves each of the 4 finger
+    points by the chord 2 r sin(theta / 2) and the base point not at all: ADD-S = sqrt(4) * chord,
+    weighted by the confidence (1) and averaged over the 8 points; baseline 1 - cos(theta)."""
+    m = 8
+    total, t = losses_of(*one_positive(m, theta=theta))
+    chord = 2 * R_FINGER * np.sin(theta / 2)
+    np.testing.assert_allclose(t["adds"], 2 * chord / m, rtol=1e-5)
+    np.testing.assert_allclose(t["adds_positives"], 2 * chord, rtol=1e-5)
+    np.testing.assert_allclose(t["baseline"], 1 - np.cos(theta), rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(total, t["confidence"] + 10 * t["adds"] + t["width"], rtol=1e-6)
+    assert total > losses_of(*one_positive(m, theta=theta / 2))[0] > losses_of(*one_positive(m))[0]
+
+
+def test_adds_of_a_width_error_and_the_width_loss():
+    """Width + dw shifts the gripper origin by dw / 2 along the baseline: all 5 control points
+    move by dw / 2, ADD-S = sqrt(5) dw / 2; the width term is dw^2."""
+    dw = 0.01
+    _, t = losses_of(*one_positive(8, dw=dw))
+    np.testing.assert_allclose(t["adds_positives"], np.sqrt(5) * dw / 2, rtol=1e-4)
+    np.testing.assert_allclose(t["width"], dw ** 2, rtol=1e-4)
+
+
+def test_adds_is_symmetric_in_the_two_jaws():
+    """The same pinch predicted from the other jaw (contact + w * b, baseline -b) is the same grasp:
+    ADD-S 0 thanks to the symmetric gripper; against the plain control points it is far."""
+    pred, tgt = one_positive(8, flip=True)
+    _, t = losses_of(pred, tgt)
+    assert t["adds_positives"] < 1e-6
+    gt = cl.label_poses(jnp.asarray(pred["contacts"]), jnp.asarray(tgt["baseline"]), jnp.asarray(tgt["approach"]),
+                        jnp.asarray(tgt["width"]), DEPTH)
+    plain = np.sqrt(np.sum((np.asarray(cl.control_points(jnp.asarray(pred["pose"][:1])))
+                            - np.asarray(cl.control_points(gt[:1]))) ** 2))
+    np.testing.assert_allclose(plain, 2 * np.sqrt(4) * R_FINGER, rtol=1e-4)   # the fingers swapped
+
+
+def test_confidence_loss_is_the_mean_of_the_top_k_cross_entropies():
+    rng = np.random.default_rng(3)
+    logits = rng.normal(0, 3, 50).astype(np.float32)
+    labels = (rng.random(50) < 0.3).astype(np.float32)
+    p = 1 / (1 + np.exp(-logits.astype(np.float64)))
+    bce = -(labels * np.log(p) + (1 - labels) * np.log(1 - p))
+    for k in (1, 7, 50, 80):
+        want = np.sort(bce)[::-1][:min(k, 50)].mean()
+        np.testing.assert_allclose(float(cl.confidence_loss(jnp.asarray(logits), jnp.asarray(labels), k)), want,
+                                   rtol=1e-5)
+
+
+def test_view_mode_adds_takes_the_nearest_of_the_views_grasps():
+    """'view' ADD-S against the box's own good grasps: the label grasp of a positive point is 0 away
+    from itself only if it is one of them; here the point IS a grasp contact, so 0; moved 3 mm
+    2 mm along y (the grid is 5 mm), the nearest grasp is 2 mm away (all 5 control points: sqrt(5) * 2 mm)."""
+    contacts, baseline, approach, width, poses = box_grasps()
+    k = 7
+    for shift, want in ((0.0, 0.0), (0.002, np.sqrt(5) * 0.002)):
+        c = contacts[k:k + 1] + np.array([0, shift, 0])
+        pose = np.asarray(build_6d_grasps(jnp.asarray(c, jnp.float32), jnp.asarray(baseline[k:k + 1], jnp.float32),
+                                          jnp.asarray(approach[k:k + 1], jnp.float32),
+                                          jnp.asarray(width[k:k + 1], jnp.float32), DEPTH))
+        d, j = cl.min_adds(jnp.asarray(pose), jnp.asarray(poses, jnp.float32), jnp.ones(len(poses), bool))
+        np.testing.assert_allclose(float(d[0]), want, atol=2e-6)
+        assert int(j[0]) in (k, k + len(poses) // 2)   # that pinch, seen from either jaw
+
+
+# ----------------------------------------------------------------------------- the step
+
+def _fresh(cfg):
+    model = cgn.make_model(cfg)
+    tx, sched = loop.make_optimizer(cfg.optim, 1)
+    return model, tx, cgn.init_state(cfg, model, tx, sched, log=lambda s: None)
+
+
+def test_jit_and_pmap_steps_agree_on_2_devices():
+    """Two clouds, one per device under pmap, with dropout and per-cloud BatchNorm statistics:
+    the same losses over 3 steps and the same state after the first (1e-5)."""
+    assert jax.device_count() >= 2
+    cfg = tiny_cfg()
+    model, tx, state0 = _fresh(cfg)
+    src = box_source(cfg, seeds=(0, 1))
+    batches = [cgn.step_batch(src, s, 2, 0) for s in range(3)]
+    devices = jax.devices()[:2]
+
+    def run(mode):
+        p = loop.Parallel(mode, devices)
+        fn = p.train_step(cgn.make_train_step(model, tx, cgn.loss_settings(cfg),
+                                              axis_name="data" if mode == "pmap" else None))
+        state, out, first = p.put_state(state0), [], None
+        for b in batches:
+            state, m = fn(state, p.put_batch(b))
+            out.append(float(p.scalars(m)["loss"]))
+            first = jax.device_get(p.host_state(state)) if first is None else first
+        return first, out
+
+    # The state after one step (later steps: Adam's g / sqrt(v) turns rounding-level differences of
+    # near-zero gradients into lr-sized ones); the losses of all three steps.
+    (sj, lj), (sp, lp) = run("jit"), run("pmap")
+    np.testing.assert_allclose(lj, lp, rtol=1e-5)
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(sj), jax.tree_util.tree_leaves(sp)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5, err_msg=jax.tree_util.keystr(path))
+    k0 = np.asarray(state0["params"]["head_0_conv_1"]["kernel"])
+    assert np.abs(np.asarray(sj["params"]["head_0_conv_1"]["kernel"]) - k0).max() > 1e-4   # the steps moved it
+    s0 = np.asarray(state0["batch_stats"]["fp_2"]["bn_0"]["mean"])
+    assert np.abs(np.asarray(sj["batch_stats"]["fp_2"]["bn_0"]["mean"]) - s0).max() > 1e-6  # running stats updated
+
+
+# ----------------------------------------------------------------------------- the loop
+
+def _run(cfg, workdir, src, logs=None):
+    return cgn.train(cfg, workdir, sources=(src, None), log=(logs.append if logs is not None else lambda s: None))
+
+
+@pytest.mark.slow
+def test_a_tiny_model_overfits_one_scene(tmp_path):
+    """400 steps on the box scene (no dropout, lr 3e-3; each step sees the points in a new order):
+    on a training cloud, the 10 most confident contacts lie within 5 mm of true contacts."""
+    cfg = tiny_cfg(max_steps=400, log_every_steps=100, checkpoint_every_steps=0, **{"optim.lr": 3e-3,
+                                                                                    "model.head_dropout": (0, 0, 0, 0)})
+    src = box_source(cfg)
+    s = _run(cfg, tmp_path, src)
+    from gsj.estimators.contact_graspnet.estimator import network_fn
+    ex = src.example(0, np.random.default_rng([int(cfg.seed), 1, 0]))   # step 1's cloud (the points' order)
+    out = network_fn(cgn.model_config(cfg))({"params": s["params"], "batch_stats": s["batch_stats"]}, ex["points"], 0)
+    top = np.argsort(-np.asarray(out["logits"]))[:10]
+    centre = src.examples[0]["points"].astype(np.float64).mean(0)
+    c = np.asarray(out["contacts"], np.float64)[top] + centre
+    d = np.sqrt(((c[:, None] - box_grasps()[0][None]) ** 2).sum(-1)).min(1)
+    assert d.max() <= 0.005, d
+
+
+def _run_child_until_stopped(cmd, env, marker, log_path):
+    log = log_path.open("w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 900     # a bound on a hung child, not a timing window
+        while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert marker.exists(), log_path.read_text()[-3000:]
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+        log.close()
+    assert proc.returncode == -signal.SIGKILL
+
+
+def test_sigkill_and_resume_continues_the_same_run(tmp_path, compilation_cache):
+    """The child (tests/_cgn_train_child.py) checkpoints at step 10 and blocks for good fetching the
+    batch of step 14; SIGKILLed there, the resumed run logs and ends exactly as the uninterrupted one."""
+    cfg = tiny_cfg(max_steps=20, log_every_steps=2, checkpoint_every_steps=10)
+    src = box_source(cfg)
+    a = _run(cfg, tmp_path / "a", src)
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(compilation_cache), PYTHONPATH=f"{ROOT}:{ROOT / 'tests'}",
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    marker = tmp_path / "stopped"
+    cmd = [sys.executable, str(ROOT / "tests" / "_cgn_train_child.py"), str(marker), "13", "cgn-train",
+           "--config", TINY, "--config.progress=false", "--config.num_devices=1", "--config.max_steps=20", "--config.log_every_steps=2",
+           "--config.checkpoint_every_steps=10", "--workdir", str(tmp_path / "b")]
+    _run_child_until_stopped(cmd, env, marker, tmp_path / "child.log")
+    assert "saved checkpoint at step 10" in (tmp_path / "child.log").read_text()
+    manager = ck.make_manager(tmp_path / "b")
+    assert manager.all_steps() == [10]
+    manager.close()
+    logs = []
+    b = _run(cfg, tmp_path / "b", src, logs)
+    assert "resuming from the checkpoint at step 10" in logs
+    ma = [{k: v for k, v in r.items() if not k.startswith("perf/")} for r in tmetrics.read_metrics(tmp_path / "a")]
+    mb = [{k: v for k, v in r.items() if not k.startswith("perf/")} for r in tmetrics.read_metrics(tmp_path / "b")]
+    assert [r["step"] for r in ma] == list(range(2, 21, 2)) and ma == mb
+    for x, y in zip(jax.tree_util.tree_leaves((a["params"], a["batch_stats"])),
+                    jax.tree_util.tree_leaves((b["params"], b["batch_stats"]))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # The export is the final state, and the estimator loads it as trained (camera frame, its size).
+    from gsj.estimators.contact_graspnet.estimator import ContactGraspNetEstimator, default_settings
+    s = default_settings()
+    s.checkpoint = str(tmp_path / "b")
+    est = ContactGraspNetEstimator(s)
+    assert (est.s.frame, est.s.num_points, est.cfg.centers) == ("camera", 384, (96, 24, 8))
+    np.testing.assert_array_equal(np.asarray(est.variables["params"]["head_0_conv_1"]["kernel"]),
+                                  np.asarray(b["params"]["head_0_conv_1"]["kernel"]))
+
+
+def test_nan_loss_stops_with_one_line_and_keeps_the_good_checkpoint(tmp_path, monkeypatch):
+    cfg = tiny_cfg(max_steps=20, log_every_steps=2, checkpoint_every_steps=10)
+    src = box_source(cfg)
+    real = cgn.step_batch
+
+    def poisoned(source, step, *a, **kw):
+        b = real(source, step, *a, **kw)
+        if step >= 12:   # 0-based: the 13th step onwards
+            b["width"] = np.full_like(b["width"], np.nan)
+        return b
+    monkeypatch.setattr(cgn, "step_batch", poisoned)
+    with pytest.raises(GsjError, match=r"NaN/inf at step 13 \(the checkpoint at step 10 is kept"):
+        _run(cfg, tmp_path, src)
+    manager = ck.make_manager(tmp_path)
+    assert manager.all_steps() == [10]
+    manager.close()
+
+
+def test_a_checkpoint_of_another_network_size_is_refused_in_one_line(tmp_path, capsys):
+    """Fine-tuning (init='imported') from weights of another size: exit 2 and one line naming the key."""
+    from gsj.estimators.contact_graspnet import convert
+    cfg = tiny_cfg()
+    model, _, state = _fresh(cfg)
+    convert.save_weights(tmp_path / "cache", {"params": state["params"], "batch_stats": state["batch_stats"]},
+                         {"model": model.cfg.to_dict(), "source": "test"})
+    rc = main(["cgn-train", "--config", TINY, "--config.init=imported", f"--config.cache_dir={tmp_path / 'cache'}",
+               "--config.model.head_hidden=24", "--workdir", str(tmp_path / "w")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert "another size (head_hidden 16 there, 24 in config key model.head_hidden)" in err[0]
+    assert not (tmp_path / "w" / "checkpoints").exists()
+    # The same weights at the right size load and start the run.
+    logs = []
+    _run(tiny_cfg(init="imported", cache_dir=str(tmp_path / "cache"), max_steps=1), tmp_path / "ok", box_source(cfg), logs)
+    assert any(line.startswith("init: imported weights from") for line in logs)
+
+
+def test_bad_settings_are_one_line(tmp_path, capsys):
+    for flag, want in (("--config.init=pretrained", "--config.init='pretrained': choose one of imported, scratch"),
+                       ("--config.data.num_points=50", "fewer than the 96 centres"),
+                       ("--config.loss.adds_gt=mesh", "adds_gt='mesh'")):
+        rc = main(["cgn-train", "--config", TINY, flag, "--workdir", str(tmp_path / "w")])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and want in err[0], err
+    rc = main(["cgn-train", "--config", TINY, "--config.num_devices=1", "--workdir", str(tmp_path / "w")])   # no data_root
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "data.data_root is empty" in err[0], err
+    assert not (tmp_path / "w").exists()

@@ -13,11 +13,13 @@ import functools
 import importlib
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +63,8 @@ def _kill_group(proc) -> None:
 
 
 @contextlib.contextmanager
-def dask_cluster(tmp: Path, n_workers: int = 2, worker_env: dict | None = None, scheduler_env: dict | None = None):
+def dask_cluster(tmp: Path, n_workers: int = 2, worker_env: dict | None = None, scheduler_env: dict | None = None,
+                 nanny: bool = True):
     """`dask scheduler` + `dask worker --nworkers N --nthreads 1` on 127.0.0.1; yields the scheduler address."""
     tmp.mkdir(parents=True, exist_ok=True)
     sched_file = tmp / "scheduler.json"
@@ -83,7 +86,8 @@ def dask_cluster(tmp: Path, n_workers: int = 2, worker_env: dict | None = None, 
         if n_workers:
             procs.append(subprocess.Popen(
                 [DASK, "worker", "--scheduler-file", str(sched_file), "--nworkers", str(n_workers), "--nthreads", "1",
-                 "--no-dashboard", "--memory-limit", "0", "--local-directory", str(tmp / "workers")],
+                 "--no-dashboard", "--memory-limit", "0", "--local-directory", str(tmp / "workers"),
+                 "--nanny" if nanny else "--no-nanny"],
                 env={**base_env, **(worker_env or {})}, cwd=str(tmp), start_new_session=True,
                 stdout=subprocess.DEVNULL, stderr=open(tmp / "workers.log", "wb")))
             from distributed import Client
@@ -164,6 +168,41 @@ def test_gsj_dask_runner_runs_every_sink_and_spreads_elements_over_workers(healt
     assert len(set(a.values())) == len(set(b.values())) == 2  # both workers ran elements of each branch
 
 
+def _record_run(directory: str, x: int) -> int:
+    """A Beam Map body: leaves one file per execution (element and a fresh id) in directory."""
+    Path(directory, f"{x}_{uuid.uuid4().hex}").write_text("")
+    return x
+
+
+def _plus_first(x: int, m) -> int:
+    return x + (m[0] if isinstance(m, list) else m)
+
+
+def test_gsj_dask_runner_computes_each_element_once_with_side_inputs(healthy_cluster, tmp_path):
+    """TFDS's writer reads the split's count, largest key and size as side inputs of the same
+    examples. Beam's DaskRunner computes a side input inside its consumer's tasks; on a graph
+    renamed by dask.optimize that recomputed the upstream elements (here 18 runs for 6). With
+    the graph's own keys held, every element runs once."""
+    import apache_beam as beam
+    from apache_beam.options.pipeline_options import PipelineOptions
+
+    from gsj.records.dask_runner import GsjDaskRunner
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    with beam.Pipeline(runner=GsjDaskRunner(), options=PipelineOptions([f"--dask_client_address={healthy_cluster}"])) as p:
+        xs = p | beam.Create(range(6)) | beam.Map(functools.partial(_record_run, str(runs)))
+        n = xs | beam.combiners.Count.Globally()
+        top = xs | beam.combiners.Top.Largest(1)
+        _ = (xs | "plus_n" >> beam.Map(_plus_first, m=beam.pvalue.AsSingleton(n))
+             | "plus_top" >> beam.Map(_plus_first, m=beam.pvalue.AsSingleton(top))
+             | "write" >> beam.Map(lambda y, d=str(out): Path(d, str(y)).write_text("")))
+    assert sorted(f.name.split("_")[0] for f in runs.iterdir()) == [str(i) for i in range(6)]  # once each
+    assert sorted(int(f.name) for f in out.iterdir()) == [i + 6 + 5 for i in range(6)]  # x + count + max
+
+
 def test_prep_on_dask_cluster_equals_direct_runner(world_root, direct_out, healthy_cluster, tmp_path):
     out = tmp_path / "dask"
     r = _gsj(_prep_args(world_root, out) + _dask_args(healthy_cluster), tmp_path)
@@ -177,8 +216,9 @@ def test_prep_on_dask_cluster_equals_direct_runner(world_root, direct_out, healt
 def test_dask_worker_killed_mid_prep_fails_in_one_line_and_rerun_resumes_from_cache(world_root, direct_out,
                                                                                     healthy_cluster, tmp_path):
     out = tmp_path / "dask"
-    # The worker process SIGKILLs itself right after caching its first view; the scheduler gives
-    # up on a task at its first worker death (Dask's default retries it on 3 more workers).
+    # The worker process SIGKILLs itself right after caching its first view (its nanny restarts it,
+    # and the new one may cache one more view before the run ends); the scheduler gives up on a
+    # task at its first worker death (Dask's default retries it on 3 more workers).
     with dask_cluster(tmp_path / "dying", n_workers=1, worker_env={"GSJ_TEST_KILL_AFTER_VIEWS": "1"},
                       scheduler_env={"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"}) as address:
         r = _gsj(_prep_args(world_root, out) + _dask_args(address), tmp_path)
@@ -186,9 +226,10 @@ def test_dask_worker_killed_mid_prep_fails_in_one_line_and_rerun_resumes_from_ca
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("gsj prep: error: a Dask worker died while running prep"), r.stderr[-3000:]
     assert "Traceback" not in r.stderr
-    cached = sorted((out / "cache" / "kinect").glob("*.npz"))
-    assert len(cached) == 1
-    assert f"{len(cached)} of 4 views are cached in {out / 'cache' / 'kinect'}: rerun the same command" in last
+    cached = sorted((out / "cache" / "kinect").glob("*.npz"))  # the cluster is gone: no more writes
+    said = re.search(r"; (\d) of 4 views are cached in (\S+): rerun the same command", last)
+    assert said and said.group(2) == str(out / "cache" / "kinect"), last
+    assert 1 <= int(said.group(1)) <= len(cached) < 4
     assert json.loads((out / "prep.json").read_text())["status"] == "running"
     assert not (out / "prep_report.json").exists() and not list(out.glob("raw_*.npz"))
     assert not (out / "tfds" / "gsj_overconfidence" / "kinect_antipodal" / "1.0.0").exists()

@@ -17,10 +17,12 @@ unless ``--dask_npartitions`` / ``--dask_partition_size`` is given (Beam's defau
 no-op on Dask), and the client is closed when the pipeline ends, whatever happens.
 
 Failures, one line each: a scheduler that does not answer within ``--dask_connection_timeout``
-seconds (Dask's default: 30), a scheduler without workers for as long, a cluster that loses all
-its workers mid-run for as long; a worker that dies while running a task is Dask's
+seconds (Dask's default: 30), a scheduler without workers for as long (both tested); a worker that
+dies while running a task is Dask's
 ``KilledWorker`` (after ``distributed.scheduler.allowed-failures`` retries on other workers),
-which ``gsj.records.prep`` reports with the per-view cache to resume from.
+which ``gsj.records.prep`` reports with the per-view cache to resume from (tested). The wait
+below also gives up when the cluster has had no worker for that long, but a run whose only
+(``--no-nanny``) worker died was seen to wait past 300 s instead: not handled.
 """
 
 from __future__ import annotations
@@ -43,6 +45,18 @@ def sink_bags(bags: dict) -> list:
     return [b for node, b in bags.items() if node not in consumed and b is not None]
 
 
+def side_input_bags(bags: dict) -> list:
+    """The bags of ``bags`` that some transform reads as a side input (each once)."""
+    seen, out = set(), []
+    for node in bags:
+        for si in node.side_inputs:
+            producer = si.pvalue.producer
+            if producer in bags and producer not in seen and bags[producer] is not None:
+                seen.add(producer)
+                out.append(bags[producer])
+    return out
+
+
 def _where(opts: dict) -> str:
     if opts.get("address"):
         return f"--dask_client_address={opts['address']}"
@@ -55,7 +69,6 @@ class GsjDaskRunner(DaskRunner):
     """``DaskRunner`` computing every sink of the pipeline (see the module docstring)."""
 
     def run_pipeline(self, pipeline, options):
-        import dask
         import dask.distributed as ddist
         from apache_beam.runners.dask.overrides import dask_overrides
 
@@ -80,7 +93,10 @@ class GsjDaskRunner(DaskRunner):
             pipeline.replace_all(dask_overrides())
             visitor = self.to_dask_bag_visitor(bag_kwargs, lazy_side_inputs)
             pipeline.visit(visitor)
-            futures = client.compute(list(dask.optimize(*sink_bags(visitor.bags))))
+            # Not dask.optimize'd: a side input is computed inside its consumer's tasks by key
+            # (DaskBagWindowedIterator); with the graph's own keys, held by these futures, it is
+            # found in the cluster's memory instead of being computed again from the views.
+            futures = client.compute(sink_bags(visitor.bags) + side_input_bags(visitor.bags))
         except BaseException:
             client.close()
             raise

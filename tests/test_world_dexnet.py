@@ -305,8 +305,10 @@ def test_dexnet_models_leave_gsjs_own_meshes_and_labels_unchanged(worlds):
     assert {k: v for k, v in a.items() if k.startswith("scenes/")} == \
         {k: v for k, v in b.items() if k.startswith("scenes/")}
     for i in range(2):
-        assert b[f"models/{i:03d}/nontextured_simplified.ply"] == a[f"models/{i:03d}/nontextured.ply"]
-        assert b[f"models/{i:03d}/nontextured.ply"] != a[f"models/{i:03d}/nontextured.ply"]
+        assert b[f"models/{i:03d}/nontextured_simplified.ply"] == a[f"models/{i:03d}/nontextured_simplified.ply"]
+        # the dense PLY (graspnetAPI's vertex cloud) is written with or without dex-net models
+        assert b[f"models/{i:03d}/nontextured.ply"] == a[f"models/{i:03d}/nontextured.ply"]
+        assert a[f"models/{i:03d}/nontextured_simplified.ply"] != a[f"models/{i:03d}/nontextured.ply"]
         assert graspnet.model_path(dex, i).name == "nontextured_simplified.ply"
     view_a, view_b = (graspnet.load_view(r, 0, "kinect", 0) for r in (plain, dex))
     meshes_a, meshes_b = (graspnet.load_meshes(r, view_a.object_ids) for r in (plain, dex))
@@ -349,7 +351,7 @@ def test_a_model_without_a_watertight_mesh_is_refused_before_writing(tmp_path, m
 
 
 @pytest.mark.slow  # two small worlds, three dex-net models of 100^3
-def test_check_for_graspnetapi_names_missing_dexnet_files_and_coarse_plys(worlds):
+def test_check_for_graspnetapi_names_missing_dexnet_files_and_coarse_plys(worlds, tmp_path):
     plain, dex = worlds
 
     def report(root):
@@ -358,9 +360,15 @@ def test_check_for_graspnetapi_names_missing_dexnet_files_and_coarse_plys(worlds
 
     missing, problems = report(plain)
     assert missing["models/%03d/textured.obj"] == 88 and missing["models/%03d/textured.sdf"] == 88
+    assert not [p for p in problems if "coarse" in p]  # the PLYs are dense without dex-net models too
+    # a coarse PLY (e.g. a world written before PLYs were densified) is named
+    old = tmp_path / "old"
+    shutil.copytree(plain, old)
+    (old / "models/000/nontextured.ply").write_bytes((old / "models/000/nontextured_simplified.ply").read_bytes())
+    missing, problems = report(old)
     coarse = [p for p in problems if "too coarse" in p]
-    assert len(coarse) == 1 and coarse[0].startswith("2 x models/%03d/nontextured.ply")
-    assert str(plain / "models" / "000" / "nontextured.ply") in coarse[0]
+    assert len(coarse) == 1 and coarse[0].startswith("1 x models/%03d/nontextured.ply")
+    assert str(old / "models" / "000" / "nontextured.ply") in coarse[0]
     missing, problems = report(dex)
     assert missing["models/%03d/textured.obj"] == 86 and missing["models/%03d/textured.sdf"] == 86
     assert not [p for p in problems if "coarse" in p]

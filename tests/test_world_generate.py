@@ -55,7 +55,13 @@ def test_same_seed_gives_identical_bytes_and_another_seed_does_not(world_root, t
                 "scenes/scene_0000/kinect/cam0_wrt_table.npy", "scenes/scene_0001/realsense/depth_clean/0001.png"}
     assert expected <= set(a)
     assert not [k for k in a if ".tmp" in k]  # no temporary left behind
-    assert a["models/003/nontextured_simplified.ply"] == a["models/003/nontextured.ply"]
+    # gsj reads the generated mesh (nontextured_simplified.ply); nontextured.ply is the same
+    # surface with an edge every <= 4 mm, for graspnetAPI's vertex cloud
+    assert a["models/003/nontextured_simplified.ply"] != a["models/003/nontextured.ply"]
+    coarse, dense = (graspnet.decode_ply((world_root / "models" / "003" / n).read_bytes())
+                     for n in ("nontextured_simplified.ply", "nontextured.ply"))
+    assert dense.edges_unique_length.max() <= 0.004 < coarse.edges_unique_length.max()
+    assert abs(dense.area - coarse.area) < 1e-9 and abs(dense.volume - coarse.volume) < 1e-9
     rc, _ = _world(["--out", str(tmp_path / "seed1"), "--config.seed=1"], capsys)
     c = _hashes(tmp_path / "seed1")
     assert rc == 0 and c["scenes/scene_0000/kinect/depth/0000.png"] != a["scenes/scene_0000/kinect/depth/0000.png"]

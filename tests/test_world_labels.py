@@ -399,3 +399,17 @@ def test_a_model_without_a_watertight_mesh_is_refused_with_its_id(world_root, tm
     r = _label_cli(root)
     assert r.returncode == 2 and "model 2 is not a watertight mesh" in r.stderr and "Traceback" not in r.stderr
     assert not (root / "grasp_label").exists()  # nothing written: a fixed model relabels without --resume
+
+
+def test_mode_graspnetapi_refuses_a_coarse_model_ply_before_writing(world_root, tmp_path):
+    # graspnetAPI's cloud is the PLY's vertices: a coarse nontextured.ply (a world from before
+    # gsj world densified it) would leave the object out of the collision labels
+    root = tmp_path / "w"
+    shutil.copytree(world_root, root)
+    mdir = root / "models" / "001"
+    (mdir / "nontextured.ply").write_bytes((mdir / "nontextured_simplified.ply").read_bytes())
+    r = _label_cli(root)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "models/001/nontextured.ply: too coarse for graspnetAPI's vertex cloud" in r.stderr
+    assert "--config.scene.mode=exact" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (root / "grasp_label").exists()

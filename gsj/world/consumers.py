@@ -123,7 +123,7 @@ def coarse_models(root) -> list[str]:
         if per_vertex > MIN_VERTEX_DENSITY_M ** 2:
             out.append(f"{path}: too coarse for graspnetAPI's vertex cloud ({n} vertices for "
                        f"{area * 1e4:.1f} cm^2, one per {per_vertex * 1e6:.0f} mm^2; it needs one per "
-                       f"{MIN_VERTEX_DENSITY_M ** 2 * 1e6:.0f} mm^2): generate with --config.dexnet_models=True")
+                       f"{MIN_VERTEX_DENSITY_M ** 2 * 1e6:.0f} mm^2): 'gsj world' writes it dense; regenerate the world")
     return out
 
 

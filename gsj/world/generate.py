@@ -232,11 +232,12 @@ def write_model(root, obj_id: int, mesh, *, dexnet_models: bool, resume: bool = 
     the ones present.
 
     nontextured_simplified.ply is the generated mesh itself, the one gsj reads
-    (``graspnet.model_path``), so gsj's labels do not depend on dexnet_models. With dexnet_models,
-    nontextured.ply is the same surface with an edge at most every 4 mm (graspnetAPI takes its
-    vertices as the object's point cloud), textured.obj that dense mesh, and textured.sdf
-    SDFGen's 100^3 signed distance grid (dex-net's model, read by graspnetAPI's evaluation);
-    without, nontextured.ply is the generated mesh too (as before).
+    (``graspnet.model_path``), so gsj's labels do not depend on the other files. nontextured.ply
+    is always the same surface with an edge at most every 4 mm: graspnetAPI (and gsj's
+    ``graspnetapi`` labels mode) take its vertices as the object's point cloud, which a coarse
+    mesh (a box's 8 corners) would leave empty. With dexnet_models, also textured.obj (that
+    dense mesh) and textured.sdf, SDFGen's 100^3 signed distance grid (dex-net's model, read by
+    graspnetAPI's evaluation).
     """
     mdir = Path(root) / "models" / f"{int(obj_id):03d}"
     simplified, full = mdir / "nontextured_simplified.ply", mdir / "nontextured.ply"
@@ -248,19 +249,16 @@ def write_model(root, obj_id: int, mesh, *, dexnet_models: bool, resume: bool = 
     coarse = graspnet.encode_ply(mesh)
     if todo(simplified):
         atomic.write_bytes(simplified, coarse)
-    if not dexnet_models:
-        if todo(full):
-            atomic.write_bytes(full, coarse)
-        return
-    # The dex-net files are made from the mesh as stored (float32 vertices), the one gsj reads.
+    # The dense and dex-net files are made from the mesh as stored (float32 vertices), the one gsj reads.
     mesh = graspnet.decode_ply(coarse)
-    if todo(full) or todo(obj):
+    want_obj = dexnet_models and todo(obj)
+    if todo(full) or want_obj:
         dense = dexnet.dense_mesh(mesh, dexnet.DENSE_MAX_EDGE_M)
-        if todo(obj):
+        if want_obj:
             atomic.write_bytes(obj, dexnet.encode_obj(dense))
         if todo(full):
             atomic.write_bytes(full, graspnet.encode_ply(dense))
-    if todo(sdf):
+    if dexnet_models and todo(sdf):
         atomic.write_bytes(sdf, dexnet.encode_sdf(*dexnet.sdf_grid(mesh, dexnet.SDF_DIM, dexnet.SDF_PADDING)))
 
 

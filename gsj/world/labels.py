@@ -225,6 +225,13 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=()) -> dict:
                   .read_text().split()})
     for oid in ids:  # refuse before anything is written: one line naming the model
         _mesh(root, oid)
+    if cfg["scene"].get("mode") == "graspnetapi":
+        from gsj.world.consumers import coarse_models
+
+        coarse = coarse_models(root)
+        if coarse:
+            raise GsjError(f"{coarse[0]}; labels mode graspnetapi takes these vertices as the object's "
+                           f"cloud ({len(coarse)} such model(s)); or label with --config.scene.mode=exact")
     atomic.write_json(root / "grasp_label" / LABELS_JSON, dict(config=cfg, format="GraspNet-1Billion"))
     todo_obj = [i for i in ids if not (object_marker(root, i).is_file() and grasp_label_path(root, i).is_file())]
     todo_scn = [s for s in scenes if not (scene_marker(root, s).is_file() and collision_label_path(root, s).is_file())]

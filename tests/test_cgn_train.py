@@ -8,10 +8,7 @@ CGN's per-point labels computed in NumPy), so these tests do not depend on the w
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -20,6 +17,7 @@ import numpy as np
 import pytest
 
 from _cgn_train_child import DEPTH, box_example, box_grasps
+from test_train_loop import _run_child_until_stopped  # the supervisor's SIGKILL harness
 from gsj import configlib
 from gsj.cli import main
 from gsj.errors import GsjError
@@ -236,21 +234,6 @@ def test_a_tiny_model_overfits_one_scene(tmp_path):
     c = np.asarray(out["contacts"], np.float64)[top] + centre
     d = np.sqrt(((c[:, None] - box_grasps()[0][None]) ** 2).sum(-1)).min(1)
     assert d.max() <= 0.005, d
-
-
-def _run_child_until_stopped(cmd, env, marker, log_path):
-    log = log_path.open("w")
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 900     # a bound on a hung child, not a timing window
-        while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert marker.exists(), log_path.read_text()[-3000:]
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=60)
-        log.close()
-    assert proc.returncode == -signal.SIGKILL
 
 
 def test_sigkill_and_resume_continues_the_same_run(tmp_path, compilation_cache):

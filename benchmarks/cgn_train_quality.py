@@ -85,13 +85,23 @@ def test_views(root: Path, camera: str, test_scenes, per_scene: int) -> list[tup
 
 
 def cgn_config(checkpoint: str | None):
+    """configs/cgn.py; for a trained checkpoint its contact_graspnet.checkpoint key, or (a gsj
+    without that key) cache_dir = the workdir (weights/ + cgn.json, gsj cgn-import's layout) with
+    the settings of the json's "inference" section (frame, cloud size, pose clamp)."""
     cfg = configlib.load_config(str(REPO / "configs" / "cgn.py"))
-    if checkpoint:
-        if "checkpoint" not in cfg.contact_graspnet:
-            raise GsjError("configs/cgn.py has no contact_graspnet.checkpoint key: this gsj cannot load "
-                           "trained Contact-GraspNet checkpoints yet")
-        cfg = configlib.apply_overrides(cfg, {"contact_graspnet.checkpoint": str(checkpoint)}, source="bench")
-    return cfg
+    if not checkpoint:
+        return cfg
+    if "checkpoint" in cfg.contact_graspnet:
+        return configlib.apply_overrides(cfg, {"contact_graspnet.checkpoint": str(checkpoint)}, source="bench")
+    meta_path = Path(checkpoint) / "cgn.json"
+    if not meta_path.is_file():
+        raise GsjError(f"{meta_path} is missing: --checkpoint wants a gsj cgn-train workdir")
+    inf = json.loads(meta_path.read_text()).get("inference", {})
+    over = {"contact_graspnet.cache_dir": str(checkpoint)}
+    for key in ("frame", "num_points", "gripper_depth_m", "gripper_width_m"):
+        if key in inf:
+            over[f"contact_graspnet.{key}"] = str(inf[key])
+    return configlib.apply_overrides(cfg, over, source=str(meta_path))
 
 
 # ----------------------------------------------------------------------------- main

@@ -2,6 +2,7 @@
 
     gsj demo --out runs/demo                       # what `make demo` runs
     gsj demo --out /tmp/mini --config configs/demo.py:mini   # a miniature run (the tests use it)
+    gsj demo --out runs/demo_cgn --config configs/demo.py:cgn  # the paper's setting: a trained Contact-GraspNet
 
 It runs, in-process, exactly the commands the README documents, one stage after another:
 world -> prep (per camera) -> train (validating on the val scenes) -> eval (val + test) -> sweep
@@ -41,6 +42,14 @@ def get_config(preset=None):
     c.rects_overrides = ()
     c.detector_config = "configs/detector.py:quick"
     c.detector_overrides = ()
+    # The paper's setting (presets cgn, cgn_mini): a learned estimator. '' = no CGN stages; else
+    # world-labels (this config) -> cgn-train (cgn_train, on the train scenes of prep's split
+    # rule) -> prep (a configs/prep_cgn.py preset: the contact_graspnet estimator) on that
+    # checkpoint, and gsj filter with filter_config (configs/cgn.py) on it too.
+    c.world_labels = "configs/world_labels.py:quick"
+    c.cgn_train = ""
+    c.cgn_train_overrides = ()
+    c.filter_config = "configs/estimator.py:fast"
     if preset == "default":
         pass
     elif preset == "one_camera":
@@ -55,6 +64,31 @@ def get_config(preset=None):
         c.train = "configs/supervisor.py:tiny"
         c.rects = "configs/rects.py:tiny"
         c.detector_config = "configs/detector.py:tiny"
+    elif preset == "cgn":
+        # Contact-GraspNet trained here (configs/cgn_train.py:quick, fine-tuned from gsj
+        # cgn-import's weights: run `gsj cgn-import` first) instead of the antipodal estimator, on
+        # the quick world (8 scenes x 5 views: train 0-4, val 5, test 6-7); no detector.
+        c.world_overrides = ()
+        c.prep = "configs/prep_cgn.py:quick"
+        c.cgn_train = "configs/cgn_train.py:quick"
+        c.filter_config = "configs/cgn.py"
+        c.detector = False
+    elif preset == "cgn_mini":
+        # The cgn path at the tiny sizes (a from-scratch tiny network; minutes on 2 cores).
+        c.cameras = ("kinect",)
+        c.world = "configs/world.py:tiny"
+        c.world_overrides = ("--config.num_scenes=3",)
+        c.world_labels = "configs/world_labels.py:tiny"
+        c.cgn_train = "configs/cgn_train.py:tiny"
+        c.cgn_train_overrides = ("--config.max_steps=20",)
+        c.filter_config = "configs/cgn.py"
+        c.prep = "configs/prep_cgn.py:tiny"
+        c.train = "configs/supervisor.py:tiny"
+        # A 20-step tiny network gives a handful of grasps, often of one class: no class weights,
+        # batches of 2.
+        c.train_overrides = ("--config.model.score_input=true", "--config.loss.class_weights=none",
+                             "--config.batch_size=2")
+        c.detector = False
     else:
-        raise ValueError(f"unknown preset {preset!r} (known: default, one_camera, mini)")
+        raise ValueError(f"unknown preset {preset!r} (known: default, one_camera, mini, cgn, cgn_mini)")
     return c

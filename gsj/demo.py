@@ -46,14 +46,26 @@ def resolve_spec(spec: str) -> str:
 
 def layout(out: Path) -> dict[str, Path]:
     return dict(world=out / "world", records=out / "records", supervisor=out / "supervisor",
-                rects=out / "rects", detector=out / "detector", filter=out / "filter")
+                rects=out / "rects", detector=out / "detector", filter=out / "filter", cgn=out / "cgn")
+
+
+def _overridden(spec: str, overrides) -> "configlib.ConfigDict":
+    over = dict(a[len("--config."):].split("=", 1) for a in overrides if a.startswith("--config."))
+    return configlib.apply_overrides(configlib.load_config(resolve_spec(spec)), over, source=spec)
 
 
 def held_out_scene(cfg) -> int:
     """The last scene of the demo's world: a test scene under prep's split rule (the last scenes)."""
-    over = dict(a[len("--config."):].split("=", 1) for a in cfg.world_overrides if a.startswith("--config."))
-    w = configlib.apply_overrides(configlib.load_config(resolve_spec(cfg.world)), over, source=cfg.world)
+    w = _overridden(cfg.world, cfg.world_overrides)
     return int(w.first_scene) + int(w.num_scenes) - 1
+
+
+def world_splits(cfg) -> dict[str, list[int]]:
+    """The demo world's scenes split by prep's rule (gsj.records.prep.split_scenes on its prep config)."""
+    from gsj.records.prep import split_scenes
+    w = _overridden(cfg.world, cfg.world_overrides)
+    scenes = range(int(w.first_scene), int(w.first_scene) + int(w.num_scenes))
+    return split_scenes(dict(_overridden(cfg.prep, cfg.prep_overrides)), scenes)
 
 
 def plan(cfg, out: Path) -> list[Stage]:
@@ -62,11 +74,24 @@ def plan(cfg, out: Path) -> list[Stage]:
     world = d["world"]
     stages = [Stage("world", ["world", "--config", resolve_spec(cfg.world), "--out", str(world),
                               *cfg.world_overrides], world, keep_partial=True, resume_argv=("--resume",))]
+    estimator_args, filter_args = [], []
+    if cfg.get("cgn_train"):  # the paper's setting: Contact-GraspNet trained on the world's train scenes
+        sp, cgn = world_splits(cfg), d["cgn"]
+        stages += [
+            Stage("world-labels", ["world-labels", "--root", str(world), "--config", resolve_spec(cfg.world_labels)],
+                  world / "collision_label", keep_partial=True, resume_argv=("--resume",)),
+            Stage("cgn-train", ["cgn-train", "--config", resolve_spec(cfg.cgn_train), "--workdir", str(cgn),
+                                f"--config.data.data_root={world}", f"--config.data.train_scenes={tuple(sp['train'])}",
+                                f"--config.data.val_scenes={tuple(sp['val'])}", *cfg.cgn_train_overrides],
+                  cgn, keep_partial=True),
+        ]
+        estimator_args = [f"--config.estimator.contact_graspnet.checkpoint={cgn}"]  # prep: configs/prep_cgn.py
+        filter_args = [f"--config.contact_graspnet.checkpoint={cgn}"]
     for cam in cfg.cameras:
         rec, wd = d["records"] / cam, d["supervisor"] / cam
         stages += [
             Stage(f"prep-{cam}", ["prep", "--config", resolve_spec(cfg.prep), f"--config.data_root={world}",
-                                  f"--config.camera={cam}", "--out", str(rec), *cfg.prep_overrides],
+                                  f"--config.camera={cam}", "--out", str(rec), *estimator_args, *cfg.prep_overrides],
                   rec, keep_partial=True),
             Stage(f"train-{cam}", ["train", "--config", resolve_spec(cfg.train), "--workdir", str(wd),
                                    f"--config.data.records_dir={rec}", *cfg.train_overrides],
@@ -79,7 +104,8 @@ def plan(cfg, out: Path) -> list[Stage]:
         cam, fdir = cfg.cameras[0], d["filter"]
         stages.append(Stage(f"filter-{cam}", [
             "filter", "--workdir", str(d["supervisor"] / cam), "--data-root", str(world), "--camera", cam,
-            "--scene", str(held_out_scene(cfg)), "--view", "0", "--config", resolve_spec("configs/estimator.py:fast"),
+            "--scene", str(held_out_scene(cfg)), "--view", "0",
+            "--config", resolve_spec(cfg.get("filter_config", "configs/estimator.py:fast")), *filter_args,
             "--out", str(fdir / "kept.npy"), "--scores", str(fdir / "p.npz"), "--plot", str(fdir / "kept.png")], fdir))
     if cfg.detector:
         rects, det = d["rects"], d["detector"]

@@ -65,8 +65,14 @@ def get_config(preset=None):
     d = c.data = ml_collections.ConfigDict()
     d.data_root = ""               # a world with dense labels (gsj world + gsj world-labels) or GraspNet-1Billion
     d.cameras = ("kinect", "realsense")
-    d.train_scenes = ()            # () = every scene of the world except val_scenes
+    # Scenes: train_scenes () = gsj prep's split rule (gsj.records.prep.split_scenes): the last
+    # test_fraction of the scenes are held out for testing and never trained on, val = val_scenes
+    # or the last val_fraction of the rest; the same defaults as configs/prep.py, so the held-out
+    # test scenes of cgn-train and of gsj prep on one world are the same scenes.
+    d.train_scenes = ()
     d.val_scenes = ()
+    d.test_fraction = 0.25
+    d.val_fraction = 0.15
     d.views = ()                   # () = every view
     d.depth = "noisy"              # observed cloud: 'noisy' (the sensor's depth) or 'clean'
     d.num_points = 20000

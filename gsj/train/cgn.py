@@ -164,6 +164,21 @@ class WorldViews:
         return centre_example(ex, rng)
 
 
+def training_scenes(d, all_scenes) -> tuple[list[int], list[int], list[int]]:
+    """(train, val, held-out test) scene ids of config section ``data``: data.train_scenes and
+    data.val_scenes as given, or with train_scenes () gsj prep's split rule
+    (``gsj.records.prep.split_scenes``: the last test_fraction of the scenes are test scenes,
+    never trained on; val = val_scenes or the last val_fraction of the rest)."""
+    val = [int(s) for s in d.val_scenes]
+    if d.train_scenes:
+        return [int(s) for s in d.train_scenes], val, []
+    from gsj.records.prep import split_scenes
+
+    split = split_scenes(dict(test_scenes=(), test_fraction=float(d.test_fraction), val_scenes=tuple(val),
+                              val_fraction=float(d.val_fraction)), all_scenes)
+    return split["train"], split["val"], split["test"]
+
+
 def world_sources(cfg, log=print) -> tuple[WorldViews, WorldViews | None]:
     """(train views, validation views or None) of ``cfg.data``; a scene whose labels are missing
     is skipped with a one-line warning (``targets.gt_grasps`` names the object and the file)."""
@@ -176,8 +191,9 @@ def world_sources(cfg, log=print) -> tuple[WorldViews, WorldViews | None]:
                        "(gsj world, then gsj world-labels) or a GraspNet-1Billion copy")
     root = Path(d.data_root)
     all_scenes = gf.scene_ids(root)
-    val = [int(s) for s in d.val_scenes]
-    train = [int(s) for s in d.train_scenes] or [s for s in all_scenes if s not in val]
+    train, val, test = training_scenes(d, all_scenes)
+    if test:
+        log(f"cgn-train: scenes by gsj prep's split rule: train {train}, val {val}, held out (test) {test}")
     missing = sorted(set(train + val) - set(all_scenes))
     if missing:
         raise GsjError(f"{root}: no scene(s) {missing} (config keys data.train_scenes / data.val_scenes; "

@@ -8,8 +8,10 @@ Beam's DaskRunner only the last split (``test``) is written, and TFDS then fails
 first split's ``gsj_overconfidence-train.split_info.json`` (No such file or directory).
 ``GsjDaskRunner`` runs the same translation and computes every sink (every bag no other
 transform consumes, as input or side input) in one ``client.compute``: the views a split shares
-between its branches (count, largest key, total size, shard assignment) are computed once, and
-the shards are byte-identical to the DirectRunner's (``tests/test_dask_prep.py``).
+between its branches (count, largest key, total size, shard assignment) are computed once (a
+consumer that reads a side input before its key is in the cluster's memory may compute a view a
+second time: seen on a loaded machine, 8 runs for 6; Beam's graph renamed by ``dask.optimize``
+ran every view once per consumer), and the shards are byte-identical to the DirectRunner's (``tests/test_dask_prep.py``).
 
 Two more settings differ from Beam's: ``beam.Create`` makes one Dask partition per element
 unless ``--dask_npartitions`` / ``--dask_partition_size`` is given (Beam's default packs up to

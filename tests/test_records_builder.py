@@ -243,3 +243,10 @@ def test_rect_records_are_byte_identical_across_processes(tmp_path_factory, tmp_
     a, b = (json.loads((o / "rects.json").read_text()) for o in outs)
     a.pop("seconds"), b.pop("seconds")
     assert a == b
+
+
+def test_a_runner_beam_does_not_know_is_one_clear_error(tmp_path):
+    # Beam's own message is a ValueError traceback from deep inside TFDS's download_and_prepare
+    with pytest.raises(GsjError, match=r"^--runner=NoSuchRunner: Beam cannot create this runner \(.*\); use "
+                                       r"DirectRunner \(the default\), DaskRunner"):
+        run_prep(prep_config(), tmp_path / "out", beam_options=["--runner=NoSuchRunner"], progress=False)

@@ -132,8 +132,8 @@ class OverconfidenceBuilder(tfds.core.GeneratorBasedBuilder):
 
 def local_runner(options):
     """The runner instance for ``options``: ``FnApiDirectRunner`` for ``--runner=DirectRunner`` (the
-    default), ``gsj.records.dask_runner.GsjDaskRunner`` for ``--runner=DaskRunner``; None (Beam
-    creates the runner from its name) for any other runner."""
+    default), ``gsj.records.dask_runner.GsjDaskRunner`` for ``--runner=DaskRunner``, else Beam's
+    runner of that name (a name Beam does not know, or one whose extra is missing: one line)."""
     from apache_beam.options.pipeline_options import StandardOptions
     runner = options.view_as(StandardOptions).runner
     if runner in (None, "DirectRunner", "SwitchingDirectRunner"):
@@ -146,7 +146,13 @@ def local_runner(options):
                            "pip install 'gsj[dask]'") from e
         from gsj.records.dask_runner import GsjDaskRunner
         return GsjDaskRunner()
-    return None
+    from apache_beam.runners.runner import create_runner
+    try:
+        return create_runner(runner)
+    except (ValueError, ImportError) as e:  # Beam: "Unexpected pipeline runner: ..." / a missing extra
+        raise GsjError(f"--runner={runner}: Beam cannot create this runner ({str(e).splitlines()[0]}); use "
+                       "DirectRunner (the default), DaskRunner (pip install 'gsj[dask]') or a runner Beam "
+                       "names, e.g. FlinkRunner, SparkRunner, PortableRunner") from e
 
 
 DASK_RUNNER_NAMES = ("DaskRunner", "apache_beam.runners.dask.dask_runner.DaskRunner",

@@ -21,6 +21,7 @@ import numpy as np
 from gsj import atomic
 from gsj.errors import GsjError, failure_message
 from gsj.records import crops, schema, synthetic
+from gsj.testhooks import kill_after
 
 CAMERAS = ("kinect", "realsense")
 CACHE_VERSION = 1
@@ -131,22 +132,8 @@ def view_results(cfg: dict, out_dir, scene: int, view: int, fingerprint: str) ->
     res["cache_version"] = np.int64(CACHE_VERSION)
     res = {k: np.asarray(res[k]) for k in CACHE_KEYS}
     atomic.save_npz(path, **res)
-    _test_kill_hook()
+    kill_after("GSJ_TEST_KILL_AFTER_VIEWS")  # tests: SIGKILL after the N-th cached view (the Dask worker test)
     return res, ctx, False
-
-
-def _test_kill_hook() -> None:
-    """The Dask worker test sets GSJ_TEST_KILL_AFTER_VIEWS=N in its workers: a worker process
-    SIGKILLs itself right after caching its N-th view (a kill at a known point, not a timing window)."""
-    import os
-    import signal
-
-    n = os.environ.get("GSJ_TEST_KILL_AFTER_VIEWS")
-    if n is None:
-        return
-    _test_kill_hook.count = getattr(_test_kill_hook, "count", 0) + 1
-    if _test_kill_hook.count >= int(n):
-        os.kill(os.getpid(), signal.SIGKILL)
 
 
 def kept(res: dict) -> np.ndarray:

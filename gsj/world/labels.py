@@ -31,6 +31,7 @@ import numpy as np
 from gsj import atomic, configlib
 from gsj.errors import GsjError
 from gsj.world import graspnet
+from gsj.testhooks import kill_after
 
 LABELS_JSON = "labels.json"
 
@@ -169,23 +170,9 @@ def _check_labels_dir(root: Path, cfg: dict, resume: bool) -> None:
                        f"started with (keys differ: {', '.join(diff)}); use the same config or relabel")
 
 
-def _test_kill_hook() -> None:
-    """Tests of --resume set GSJ_TEST_KILL_AFTER_UNITS=N: the process SIGKILLs itself right after
-    its N-th done marker (a kill at a known point, not a timing window)."""
-    import os
-    import signal
-
-    n = os.environ.get("GSJ_TEST_KILL_AFTER_UNITS")
-    if n is None:
-        return
-    _test_kill_hook.count = getattr(_test_kill_hook, "count", 0) + 1
-    if _test_kill_hook.count >= int(n):
-        os.kill(os.getpid(), signal.SIGKILL)
-
-
 def _unit(fn, unit):
     result = fn(unit)
-    _test_kill_hook()
+    kill_after("GSJ_TEST_KILL_AFTER_UNITS")  # tests: SIGKILL after the N-th done marker (the --resume tests)
     return result
 
 

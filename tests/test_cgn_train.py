@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _jax_util import persistent_compilation_cache
 
 from _cgn_train_child import DEPTH, box_example, box_grasps
 from test_train_loop import _run_child_until_stopped  # the supervisor's SIGKILL harness
@@ -35,16 +36,7 @@ pytestmark = pytest.mark.xdist_group("cgn_train")   # one compilation cache
 @pytest.fixture(scope="module", autouse=True)
 def compilation_cache(tmp_path_factory):
     """A persistent XLA cache for this module and its child process: the tiny step compiles once."""
-    d = tmp_path_factory.mktemp("jax_cache_cgn")
-    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
-            "jax_persistent_cache_min_entry_size_bytes")
-    old = {k: getattr(jax.config, k) for k in keys}
-    jax.config.update("jax_compilation_cache_dir", str(d))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    yield d
-    for k, v in old.items():
-        jax.config.update(k, v)
+    yield from persistent_compilation_cache(tmp_path_factory, "jax_cache_cgn")
 
 
 def tiny_cfg(**overrides):

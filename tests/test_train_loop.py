@@ -13,6 +13,7 @@ import chex
 import jax
 import numpy as np
 import pytest
+from _jax_util import persistent_compilation_cache
 
 from gsj import configlib
 from gsj.errors import GsjError
@@ -29,15 +30,7 @@ pytestmark = pytest.mark.xdist_group("train_loop")  # shares one compilation cac
 @pytest.fixture(scope="module", autouse=True)
 def compilation_cache(tmp_path_factory):
     """A persistent XLA cache for this module (and its subprocess): identical steps compile once."""
-    d = tmp_path_factory.mktemp("jax_cache")
-    old = {k: getattr(jax.config, k) for k in ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
-                                                "jax_persistent_cache_min_entry_size_bytes")}
-    jax.config.update("jax_compilation_cache_dir", str(d))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    yield d
-    for k, v in old.items():
-        jax.config.update(k, v)
+    yield from persistent_compilation_cache(tmp_path_factory, "jax_cache")
 
 
 def tiny_cfg(**overrides):

@@ -417,15 +417,7 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
         f"{list(model.cfg.centers)}; {total} steps of {cfg.batch_size} clouds")
 
     # --- checkpoint: resume if there is one
-    manager = ck.make_manager(workdir, max_to_keep=int(cfg.keep_checkpoints))
-    start = 0
-    restored = ck.restore(manager, state)
-    if restored is not None:
-        state, _ = restored
-        start = int(state["step"])
-        log(f"resuming from the checkpoint at step {start}")
-    if is_main:
-        tmetrics.truncate_metrics(workdir, start)
+    manager, state, start, _ = loop.resume_or_start(workdir, cfg, state, is_main, log)
     state = par_.put_state(state)
 
     # --- steps

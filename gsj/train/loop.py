@@ -356,6 +356,22 @@ def format_eval(epoch: int, step: int, train_loss: float, m: dict, split: str = 
 
 # ----------------------------------------------------------------------------- the loop
 
+def resume_or_start(workdir, cfg, state, is_main: bool, log=print):
+    """(checkpoint manager, state, start step, saved data state or None): the latest checkpoint
+    of workdir restored into ``state``'s structure, or the fresh state at step 0; process 0
+    truncates metrics.jsonl to the start step (a resumed run rewrites what it redoes)."""
+    manager = ck.make_manager(workdir, max_to_keep=int(cfg.keep_checkpoints))
+    start_step, data_state = 0, None
+    restored = ck.restore(manager, state)
+    if restored is not None:
+        state, data_state = restored
+        start_step = int(state["step"])
+        log(f"resuming from the checkpoint at step {start_step}")
+    if is_main:
+        tmetrics.truncate_metrics(workdir, start_step)
+    return manager, state, start_step, data_state
+
+
 def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> dict:
     """Trains (or resumes) the supervisor of ``cfg`` in ``workdir``; returns the last eval metrics.
 
@@ -421,15 +437,7 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
         f"{steps_per_epoch} steps/epoch, {total_steps} steps")
 
     # --- checkpoint: resume if there is one
-    manager = ck.make_manager(workdir, max_to_keep=int(cfg.keep_checkpoints))
-    start_step, data_state = 0, None
-    restored = ck.restore(manager, state)
-    if restored is not None:
-        state, data_state = restored
-        start_step = int(state["step"])
-        log(f"resuming from the checkpoint at step {start_step}")
-    if is_main:
-        tmetrics.truncate_metrics(workdir, start_step)
+    manager, state, start_step, data_state = resume_or_start(workdir, cfg, state, is_main, log)
     state = par_.put_state(state)
 
     # --- steps

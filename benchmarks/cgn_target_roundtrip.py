@@ -7,8 +7,10 @@ no collision, in the world's GraspNet-format labels), two checks under gsj's exa
 1. label purity: the labelled grasp itself (its 17-float graspnetAPI row) -- does it collide?
 2. round trip: its CGN representation (contact, baseline, approach, width) rebuilt into a
    graspnetAPI grasp exactly as ``ContactGraspNetEstimator`` does (midpoint = contact + w/2
-   baseline, translation = midpoint + (tip_offset - depth) approach, opening = w + margin), for
-   the estimator's settings (tip_offset 0.0088, depth 0.02) and variants.
+   baseline, translation = midpoint + (tip_offset - depth) approach, opening = w + margin:
+   ``estimator.place_grasps``), for the imported network's placement (tip_offset 0.0088, depth
+   0.02) and for the fingertip line through the contacts at GraspNet's four depths (tip 0;
+   a trained checkpoint's placement, configs/cgn_train.py ``inference``: depth 0.04).
 
 A network that predicted every target perfectly would score what (2) scores.
 
@@ -23,8 +25,14 @@ import json
 import numpy as np
 
 
+# (tip offset, depth): the imported Panda network's placement, then the fingertip line through
+# the contacts at each of GraspNet's four depths (configs/cgn_train.py's inference: tip 0, 0.04).
+PLACEMENTS = ((0.0088, 0.02), (0.0, 0.01), (0.0, 0.02), (0.0, 0.03), (0.0, 0.04))
+
+
 def main(argv=None) -> None:
     from gsj.estimators.contact_graspnet import targets
+    from gsj.estimators.contact_graspnet.estimator import place_grasps
     from gsj.grasps.array import make_grasps
     from gsj.labels import evaluate_view_grasps
     from gsj.world import graspnet
@@ -49,10 +57,10 @@ def main(argv=None) -> None:
         rows = np.random.default_rng(0).choice(len(gt["contacts"]), min(args.n, len(gt["contacts"])), replace=False)
         row = dict(scene=scene, labelled=judge(np.asarray(gt["grasp"])[rows], view, meshes))
         c, b, a, w = (np.asarray(gt[k], np.float64)[rows] for k in ("contacts", "baseline", "approach", "width"))
-        R = np.stack([a, b, np.cross(a, b)], axis=-1)
-        mid = c + 0.5 * w[:, None] * b
-        for tip, depth in ((0.0088, 0.02), (0.0, 0.02), (0.0, 0.01)):
-            g = make_grasps(R, mid + (tip - depth) * a, np.minimum(w + 0.01, 0.1), depths=depth)
+        for tip, depth in PLACEMENTS:
+            R, t, op = place_grasps(c, a, b, w, dict(depth_m=depth, tip_offset_m=tip, width_margin_m=0.01,
+                                                     opening_m=0.0))
+            g = make_grasps(R, t, op, depths=depth)
             row[f"tip {tip} depth {depth}"] = judge(g, view, meshes)
         results.append(row)
         print(f"scene {scene}: " + "; ".join(f"{k}: good {v['good']:.1%} collide {v['collide']:.1%}"

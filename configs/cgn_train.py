@@ -60,6 +60,21 @@ def get_config(preset=None):
     # The pose's width clamp [-gripper_width, gripper_width / 2]: cgn-pytorch's training forward
     # default 0.16, i.e. widths up to the Panda's 0.08 m (inference's 0.08 would cap them at 0.04).
     m.gripper_width = 0.16
+    # The clamp's floor: cgn-pytorch's -gripper_width lets a net learn a negative width with a
+    # flipped baseline (the same pose under the symmetric gripper: ADD-S cannot tell them apart),
+    # and the estimator's opening relu(width) + margin then closes on the object; 0 removes the
+    # ambiguity (what CGN's binned widths, all >= 0, do).
+    m.width_min = 0.0
+    # Metres per unit of the width head (cgn-pytorch: 1, metres from unit-variance features:
+    # the widths start ~0.5 m off and learn slowly); 0.01 = the head predicts centimetres. With
+    # init='imported' the imported width head is rescaled, so the start is the imported network.
+    m.width_scale = 0.01
+    # 'centre': each centre aggregates its own point; 'cgn' = cgn-pytorch's quirk (source point i,
+    # an arbitrary point: the features then depend on the input order, and the network with
+    # running BatchNorm statistics at inference no longer finds what it learned; tiny box
+    # model, 400 steps: with the quirk the 10 most confident contacts lie 6-9 cm off, without
+    # it all within 5 mm, as in training mode).
+    m.self_loop = "centre"
     m.head_dropout = (0.5, 0.7, 0.7, 0.0)   # cgn-pytorch multi.ps (drop rates: confidence, z1, z2, width)
 
     d = c.data = ml_collections.ConfigDict()
@@ -85,10 +100,23 @@ def get_config(preset=None):
     lo.confidence = 1.0
     lo.adds = 10.0
     lo.width = 1.0
-    lo.baseline = 0.0
+    # CGN's dir-cosine term (its configs: weight 0). gsj: 1. Under the symmetric gripper of the
+    # ADD-S loss a baseline pointing away from the other jaw is the same pose once the width is
+    # 0, a minimum the ADD-S gradient cannot leave (half the tiny net's baselines end there).
+    lo.baseline = 1.0
     lo.approach = 0.0
     lo.topk = 512                  # hard-negative mining: mean of the 512 largest confidence losses
     lo.adds_gt = "points"          # 'points' (CGN: the positive points' label grasps) or 'view'
+
+    # How the estimator turns the trained network's contacts into graspnetAPI grasps (written to
+    # cgn.json's "inference"): the fingertip line through the two contacts (tip offset 0: the
+    # labels' contacts lie on it) and GraspNet's deepest grasp depth, 0.04 m. The CGN contact
+    # representation has no depth; rebuilt at 0.04 the label grasps of the training scenes stay
+    # good far more often than at 0.01-0.03 (the hand's palm comes no nearer the object than
+    # the labelled one): benchmarks/cgn_target_roundtrip.py.
+    inf = c.inference = ml_collections.ConfigDict()
+    inf.depth_m = 0.04
+    inf.tip_offset_m = 0.0
 
     o = c.optim = ml_collections.ConfigDict()
     o.lr = 1e-3

@@ -203,7 +203,8 @@ def test_point_conv_self_loop_quirk_known_answer():
     2 and 1; radius 1 (each ball holds only the centre); identity MLP, so a centre's output is
     the max over its set of [x_j, pos_j - pos_centre]. Centre 0 (x = -10) also gets source 0
     (x = 0, feature 1000): [1000, 10, 0, 0]. Centre 1 (x = 5) is source 1 itself, removed from
-    its ball and added back as the loop: [200, 0, 0, 0]. Without the quirk: [300, 0, 0, 0].
+    its ball and added back as the loop: [200, 0, 0, 0]. Without the quirk (self_loop 'centre'):
+    centre 0 = [300, 0, 0, 0].
     """
     from gsj.estimators.contact_graspnet import ops
     from gsj.estimators.contact_graspnet.model import point_conv_max
@@ -213,6 +214,9 @@ def test_point_conv_self_loop_quirk_known_answer():
     np.testing.assert_array_equal(np.asarray(idx)[np.asarray(valid)], [2, 1])  # balls: the centres only
     got = point_conv_max(lambda m: m, x, pos, pos[[2, 1]], idx, valid)
     np.testing.assert_array_equal(np.asarray(got), [[1000, 10, 0, 0], [200, 0, 0, 0]])
+    # self_loop 'centre' (gsj cgn-train): each centre's own point once, the quirk's source k gone
+    own = point_conv_max(lambda m: m, x, pos, pos[[2, 1]], idx, valid, centre_idx=np.array([2, 1]))
+    np.testing.assert_array_equal(np.asarray(own), [[300, 0, 0, 0], [200, 0, 0, 0]])
 
 
 def test_port_self_loop_quirk_on_the_network_weights(small_net):

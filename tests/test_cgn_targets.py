@@ -271,3 +271,41 @@ def test_missing_labels_of_an_object_or_a_scene_name_the_object_and_the_file(box
     with pytest.raises(GsjError, match=r"collision_labels\.npz: collision labels of scene 0 \(1 objects in its views\) "
                                        r"has no arr_0"):
         targets.gt_grasps(root, 0, "kinect", 0)
+
+
+# ------------------------------------------------------------------ the round trip to graspnetAPI grasps
+def test_label_grasps_rebuilt_at_the_trained_placement_stay_good(box_world):
+    """A perfect prediction of the targets, placed as the estimator places a trained network's
+    contacts (configs/cgn_train.py ``inference``), is the labelled grasp's fingertip line: the
+    two contacts' midpoint lies on the label's line t + depth x + s y (the labeller closes the
+    jaws along it), so tip offset 0 puts the rebuilt line there; GraspNet's deepest depth keeps
+    the palm off the object. Under gsj's ground truth most rebuilt grasps of the box stay good
+    (labelled: 94%), far more than at the imported Panda network's placement (tip 8.8 mm, 0.02 m)."""
+    from gsj import configlib
+    from gsj.estimators.contact_graspnet.estimator import place_grasps
+    from gsj.grasps.array import make_grasps
+    from gsj.labels import evaluate_view_grasps
+    from world_fixtures import REPO
+
+    view = graspnet.load_view(box_world, 0, "kinect", 0)
+    meshes = graspnet.load_meshes(box_world, view.object_ids)
+    gt = targets.gt_grasps(box_world, 0, "kinect", 0, mu=0.4)
+    c, a, b, w = (np.asarray(gt[k], np.float64) for k in ("contacts", "approach", "baseline", "width"))
+    g = np.asarray(gt["grasp"], np.float64)
+    R_lab, t_lab, d_lab = g[:, 4:13].reshape(-1, 3, 3), g[:, 13:16], g[:, 3]
+    mid = c + 0.5 * w[:, None] * b
+    off = mid - (t_lab + d_lab[:, None] * R_lab[:, :, 0])          # from the label's fingertip centre
+    along = np.einsum("ij,ij->i", off, R_lab[:, :, 1])[:, None] * R_lab[:, :, 1]
+    np.testing.assert_allclose(off - along, 0, atol=1e-6)           # on the line through it along y
+    inf = configlib.load_config(str(REPO / "configs" / "cgn_train.py")).inference
+
+    def good(tip, depth):
+        s = dict(depth_m=depth, tip_offset_m=tip, width_margin_m=0.01, opening_m=0.0)
+        R, t, op = place_grasps(c, a, b, w, s)
+        np.testing.assert_allclose(t + depth * a, mid + tip * a, atol=1e-9)
+        r = evaluate_view_grasps(make_grasps(R, t, op, depths=depth).astype(np.float32), view, meshes)
+        lad, col = r["min_friction_ladder"], r["collision"]
+        return float(np.mean((lad > 0) & (lad <= 0.4) & ~col))
+
+    trained, panda = good(float(inf.tip_offset_m), float(inf.depth_m)), good(0.0088, 0.02)
+    assert trained >= 0.75 and trained >= panda + 0.2, (trained, panda)

@@ -171,6 +171,25 @@ def _fresh(cfg):
     return model, tx, cgn.init_state(cfg, model, tx, sched, log=lambda s: None)
 
 
+def test_imported_width_head_rescaled_to_centimetres_is_the_same_network():
+    """init='imported' with width_scale 0.01: the imported head (metres, width_scale 1) times 100
+    gives the imported network's outputs; without the rescale the widths shrink 100x."""
+    import dataclasses
+
+    cfg = tiny_cfg()
+    model, _, state = _fresh(cfg)
+    ex = box_source(cfg).example(0, np.random.default_rng(0))
+    metres = cgn.ContactGraspNet(dataclasses.replace(model.cfg, width_scale=1.0))
+    cm = cgn.ContactGraspNet(dataclasses.replace(model.cfg, width_scale=0.01))
+    groups = cgn.group_points(ex["points"], model.cfg, 0)
+    v = {"params": state["params"], "batch_stats": state["batch_stats"]}
+    want = metres.apply(v, ex["points"], groups)
+    got = cm.apply(dict(v, params=cgn.rescale_width_head(v["params"], 1.0, 0.01)), ex["points"], groups)
+    assert float(np.abs(np.asarray(want["width_raw"])).max()) > 0.01
+    for k in ("width_raw", "width", "pose", "logits", "baseline"):
+        np.testing.assert_allclose(np.asarray(got[k]), np.asarray(want[k]), rtol=1e-5, atol=1e-6, err_msg=k)
+
+
 def test_jit_and_pmap_steps_agree_on_2_devices():
     """Two clouds, one per device under pmap, with dropout and per-cloud BatchNorm statistics:
     the same losses over 3 steps and the same state after the first (1e-5)."""
@@ -193,9 +212,11 @@ def test_jit_and_pmap_steps_agree_on_2_devices():
         return first, out
 
     # The state after one step (later steps: Adam's g / sqrt(v) turns rounding-level differences of
-    # near-zero gradients into lr-sized ones); the losses of all three steps.
+    # near-zero gradients into lr-sized ones); the losses of the first two steps at 1e-5, the third
+    # at 1e-3 (measured: 1e-4 apart, a width head in cm has 100x smaller gradients).
     (sj, lj), (sp, lp) = run("jit"), run("pmap")
-    np.testing.assert_allclose(lj, lp, rtol=1e-5)
+    np.testing.assert_allclose(lj[:2], lp[:2], rtol=1e-5)
+    np.testing.assert_allclose(lj[2], lp[2], rtol=1e-3)
     for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(sj), jax.tree_util.tree_leaves(sp)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5, err_msg=jax.tree_util.keystr(path))
     k0 = np.asarray(state0["params"]["head_0_conv_1"]["kernel"])
@@ -213,7 +234,8 @@ def _run(cfg, workdir, src, logs=None):
 @pytest.mark.slow
 def test_a_tiny_model_overfits_one_scene(tmp_path):
     """400 steps on the box scene (no dropout, lr 3e-3; each step sees the points in a new order):
-    on a training cloud, the 10 most confident contacts lie within 5 mm of true contacts."""
+    on a training cloud, the 10 most confident contacts lie within 5 mm of true contacts and
+    predict their baselines and widths."""
     cfg = tiny_cfg(max_steps=400, log_every_steps=100, checkpoint_every_steps=0, **{"optim.lr": 3e-3,
                                                                                     "model.head_dropout": (0, 0, 0, 0)})
     src = box_source(cfg)
@@ -224,8 +246,16 @@ def test_a_tiny_model_overfits_one_scene(tmp_path):
     top = np.argsort(-np.asarray(out["logits"]))[:10]
     centre = src.examples[0]["points"].astype(np.float64).mean(0)
     c = np.asarray(out["contacts"], np.float64)[top] + centre
-    d = np.sqrt(((c[:, None] - box_grasps()[0][None]) ** 2).sum(-1)).min(1)
+    C, B, _, W, _ = box_grasps()
+    d2 = ((c[:, None] - C[None]) ** 2).sum(-1)
+    d, j = np.sqrt(d2.min(1)), d2.argmin(1)
     assert d.max() <= 0.005, d
+    # ... with the nearest true contact's baseline (towards the other jaw) and width: a baseline
+    # flipped with a width <= 0 is the same pose under the symmetric gripper (configs/cgn_train.py:
+    # width_min 0, loss.baseline 1), and a head in metres learns widths slowly (width_scale 0.01).
+    cos = np.sum(np.asarray(out["baseline"], np.float64)[top] * B[j], axis=1)
+    assert cos.min() >= 0.9, cos
+    np.testing.assert_allclose(np.asarray(out["width"], np.float64)[top], W[j], atol=0.01)
 
 
 def test_sigkill_and_resume_continues_the_same_run(tmp_path, compilation_cache):

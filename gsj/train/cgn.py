@@ -50,6 +50,7 @@ from gsj.train import metrics as tmetrics
 from gsj.train import parallel as par
 
 INITS = ("imported", "scratch")
+SELF_LOOPS = ("cgn", "centre")
 DEPTHS = ("noisy", "clean")
 # The fields of CgnConfig that decide the parameters' shapes (a checkpoint must agree on them).
 SHAPE_FIELDS = ("mlps", "sa_final", "fp_mlps", "head_hidden", "out_dims")
@@ -58,7 +59,8 @@ TRAIN_RULES = {
     "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
     "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "num_devices": "int>=0", "data.num_points": "int>0", "data.max_grasps": "int>0",
     "data.radius": ">0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
-    "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.head_dropout": "[0,1)", "loss.confidence": ">=0",
+    "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.width_scale": ">0", "model.head_dropout": "[0,1)",
+    "inference.depth_m": ">0", "inference.tip_offset_m": ">=0", "loss.confidence": ">=0",
     "loss.adds": ">=0", "loss.width": ">=0", "loss.baseline": ">=0", "loss.approach": ">=0", "loss.topk": "int>0",
     "optim.lr": ">0", "optim.decay_epochs": ">=0", "optim.decay_factor": "(0,1]", "optim.b1": "[0,1)",
     "optim.b2": "[0,1)", "optim.eps": ">0", "optim.grad_clip_norm": ">=0",
@@ -77,7 +79,9 @@ def model_config(cfg) -> CgnConfig:
     m = cfg.model
     kw = {f: _tuples(m[f]) for f in ("radii", "centers", "mlps", "sa_final", "fp_k", "fp_mlps")}
     return CgnConfig(**kw, head_hidden=int(m.head_hidden), max_neighbours=int(m.max_neighbours),
-                     gripper_depth=float(m.gripper_depth), gripper_width=float(m.gripper_width))
+                     gripper_depth=float(m.gripper_depth), gripper_width=float(m.gripper_width),
+                     width_min=None if m.get("width_min") is None else float(m.width_min),
+                     width_scale=float(m.get("width_scale", 1.0)), self_loop=str(m.get("self_loop", "cgn")))
 
 
 def make_model(cfg) -> ContactGraspNet:
@@ -109,6 +113,8 @@ def check_config(cfg) -> None:
     if int(cfg.data.num_points) < int(c.centers[0]):
         raise GsjError(f"--config.data.num_points={cfg.data.num_points}: fewer than the {c.centers[0]} centres "
                        "of config key model.centers")
+    if cfg.model.get("self_loop", "cgn") not in SELF_LOOPS:
+        raise GsjError(f"--config.model.self_loop={cfg.model.self_loop!r}: choose one of {', '.join(SELF_LOOPS)}")
     if len(cfg.model.head_dropout) != 4:
         raise GsjError("--config.model.head_dropout: four drop rates (confidence, z1, z2, width heads)")
 
@@ -264,8 +270,9 @@ def init_variables(cfg, model: ContactGraspNet, log=print, imported=None) -> tup
     """(params, batch_stats): the imported weights (``init='imported'``: ``imported`` from
     ``load_imported``, loaded here if None) or flax's init from ``seed``."""
     if cfg.init == "imported":
-        variables, _ = imported if imported is not None else load_imported(cfg, log)
-        return variables["params"], variables["batch_stats"]
+        variables, meta = imported if imported is not None else load_imported(cfg, log)
+        return rescale_width_head(variables["params"], float(meta.get("model", {}).get("width_scale", 1.0)),
+                                  float(model.cfg.width_scale)), variables["batch_stats"]
     n = int(model.cfg.centers[0])
     pts = jax.random.uniform(jax.random.PRNGKey(int(cfg.seed)), (n, 3), jnp.float32, -0.2, 0.2)
 
@@ -275,6 +282,17 @@ def init_variables(cfg, model: ContactGraspNet, log=print, imported=None) -> tup
     v = init(jax.random.PRNGKey(int(cfg.seed)), pts)
     log(f"init: from scratch (seed {cfg.seed})")
     return v["params"], v["batch_stats"]
+
+
+def rescale_width_head(params: dict, have: float, want: float) -> dict:
+    """Imported params whose width head outputs units of ``have`` metres, made to output units of
+    ``want`` (the last layer's kernel and bias times have / want): the same network function."""
+    if have == want:
+        return params
+    f = have / want
+    head = dict(params["head_3_conv_1"])
+    head = {k: v * f for k, v in head.items()}
+    return dict(params, head_3_conv_1=head)
 
 
 def init_state(cfg, model, tx, schedule, log=print, imported=None) -> dict:
@@ -359,7 +377,8 @@ def export_weights(workdir: Path, cfg, mcfg: CgnConfig, params, batch_stats, ste
     with how the estimator must feed it (camera frame, the trained cloud size, the pose clamp)."""
     meta = {"source": "gsj cgn-train", "step": int(step), "init": str(cfg.init), "model": mcfg.to_dict(),
             INFERENCE: {"frame": "camera", "num_points": int(cfg.data.num_points),
-                        "gripper_depth_m": float(mcfg.gripper_depth), "gripper_width_m": float(mcfg.gripper_width)}}
+                        "gripper_depth_m": float(mcfg.gripper_depth), "gripper_width_m": float(mcfg.gripper_width),
+                        "depth_m": float(cfg.inference.depth_m), "tip_offset_m": float(cfg.inference.tip_offset_m)}}
     variables = jax.device_get({"params": params, "batch_stats": batch_stats})
     convert.save_weights(workdir, variables, meta)
 

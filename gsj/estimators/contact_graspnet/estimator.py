@@ -26,8 +26,11 @@ Weights come from ``gsj cgn-import`` (``cache_dir``, default ``$GSJ_CACHE/cgn`` 
 ``checkpoint`` = a ``gsj cgn-train`` workdir, its trained weights (``weights/`` + ``cgn.json``,
 exported with each checkpoint) are used instead, fed as they were trained: the checkpoint's
 ``inference`` section sets ``frame`` ('camera': training clouds are camera-frame views),
-``num_points`` and the pose's ``gripper_depth_m`` / ``gripper_width_m`` clamp; the other
-settings apply as for the imported weights.
+``num_points``, the pose's ``gripper_depth_m`` / ``gripper_width_m`` clamp and the placement
+``depth_m`` / ``tip_offset_m`` the training targets were built for (configs/cgn_train.py's
+``inference``: 0.04 m and 0, the fingertip line through the contacts as in GraspNet's labels;
+the imported Panda network keeps 0.02 / 0.0088); the other settings apply as for the imported
+weights.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ from gsj.errors import GsjError
 from gsj.estimators.base import register_estimator
 
 FRAMES = ("table", "camera")
+# cgn.json "inference" keys that set the graspnetAPI placement of a trained checkpoint
+PLACEMENT_KEYS = ("depth_m", "tip_offset_m")
 
 
 def default_settings():
@@ -71,6 +76,9 @@ class ContactGraspNetEstimator:
             inf = meta["inference"]
             s.frame, s.num_points = str(inf["frame"]), int(inf["num_points"])
             s.gripper_depth_m, s.gripper_width_m = float(inf["gripper_depth_m"]), float(inf["gripper_width_m"])
+            for key in PLACEMENT_KEYS:  # the placement the training targets were built with
+                if key in inf:
+                    s[key] = float(inf[key])
         elif variables is None:
             model_cfg, variables, _ = convert.load_weights(s.cache_dir or None)
         self.cfg = dataclasses.replace(model_cfg, gripper_depth=float(s.gripper_depth_m),
@@ -122,16 +130,9 @@ class ContactGraspNetEstimator:
         a = a / np.linalg.norm(a, axis=1, keepdims=True)
         b = b - np.sum(a * b, axis=1, keepdims=True) * a
         b = b / np.linalg.norm(b, axis=1, keepdims=True)
-        R = np.stack([a, b, np.cross(a, b)], axis=-1)
-        w_c = out["width_clamped"].astype(np.float64)
-        mid = contacts + 0.5 * w_c[:, None] * b
-        depth = float(s.depth_m)
-        t = mid + (float(s.tip_offset_m) - depth) * a
         max_w = self.gripper.max_width if self.gripper is not None else 0.1
-        if float(s.opening_m) > 0:
-            widths = np.full(w_c.shape, min(float(s.opening_m), max_w))
-        else:
-            widths = np.minimum(np.maximum(w_c, 0.0) + float(s.width_margin_m), max_w)
+        depth = float(s.depth_m)
+        R, t, widths = place_grasps(contacts, a, b, out["width_clamped"], s, max_w)
         scores = 1.0 / (1.0 + np.exp(-np.clip(out["logits"].astype(np.float64), -80, 80)))
         obj = ids[order][self._fps_rows(out)]
         keep = ok & (scores >= float(s.min_score))
@@ -152,6 +153,27 @@ class ContactGraspNetEstimator:
     @staticmethod
     def _fps_rows(out) -> np.ndarray:
         return out["fps_index"]
+
+
+def place_grasps(contacts, approach, baseline, width, settings, max_width: float = 0.1):
+    """Contact-GraspNet's contact grasps -> graspnetAPI's frame (step 4 of the module docstring).
+
+    contacts (G, 3), approach and baseline (G, 3) orthonormal pairs, width (G,) the clamped
+    contact-to-contact width; settings: ``depth_m``, ``tip_offset_m``, ``width_margin_m``,
+    ``opening_m`` (a ``contact_graspnet`` section). Returns R (G, 3, 3) = [approach, baseline,
+    approach x baseline], t (G, 3) such that the fingertip line t + depth * approach runs
+    ``tip_offset_m`` beyond the contacts' midpoint, and the openings (G,), float64."""
+    a = np.asarray(approach, np.float64)
+    b = np.asarray(baseline, np.float64)
+    w = np.asarray(width, np.float64)
+    R = np.stack([a, b, np.cross(a, b)], axis=-1)
+    mid = np.asarray(contacts, np.float64) + 0.5 * w[:, None] * b
+    t = mid + (float(settings["tip_offset_m"]) - float(settings["depth_m"])) * a
+    if float(settings["opening_m"]) > 0:
+        widths = np.full(w.shape, min(float(settings["opening_m"]), max_width))
+    else:
+        widths = np.minimum(np.maximum(w, 0.0) + float(settings["width_margin_m"]), max_width)
+    return R, t, widths
 
 
 def load_trained(workdir):

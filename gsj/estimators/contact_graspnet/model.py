@@ -9,7 +9,11 @@ The network, read from cgn-pytorch's ``contact_graspnet.py`` / ``pointnet2.py`` 
    index in the ball (``ops.ball_query``). ``PointNetConv`` adds self loops AFTER removing the
    edges j == i, with ``num_nodes = min(#sources, #centres)``: centre i therefore always
    aggregates from SOURCE POINT i (index i of the input, not the centre itself) and never from
-   a ball member whose index happens to equal i twice. This quirk is copied. MLP layer = Linear,
+   a ball member whose index happens to equal i twice. This quirk is copied (``self_loop='cgn'``;
+   ``'centre'``, gsj cgn-train's default, aggregates the centre's own point once instead: with the
+   quirk the features depend on the points' order, the per-cloud BatchNorm statistics of
+   training vary 10-60% between orderings of one cloud, and the network with running statistics
+   at inference no longer finds what it learned). MLP layer = Linear,
    ReLU, BatchNorm (in that order). The level's output is the scales' features concatenated.
 2. The final set abstraction, an MLP 640-256-512-1024 on the 128 centre features: computed
    (its weights are in the checkpoint) but unused by the rest of the network, as in cgn.
@@ -17,8 +21,8 @@ The network, read from cgn-pytorch's ``contact_graspnet.py`` / ``pointnet2.py`` 
    -> 512, -> 2048 centres, each concatenated with the skip features then an MLP.
 4. Four heads on [xyz, features] (131): Conv1d-BN-Dropout-Conv1d: confidence logit, z1
    (baseline), z2 (approach), width. z1 normalised, z2 orthogonalised to z1 and normalised,
-   width clamped to [-gripper_width, gripper_width / 2] (with the inference default width 0.08:
-   at most 0.04 m); the grasp pose (cgn's 4x4, columns baseline, approach x baseline, approach;
+   width clamped to [width_min, gripper_width / 2] (width_min None = cgn-pytorch's
+   -gripper_width; with the inference default width 0.08: at most 0.04 m); the grasp pose (cgn's 4x4, columns baseline, approach x baseline, approach;
    translation contact - gripper_depth * approach + width / 2 * baseline) uses the clamped
    width; the returned width is relu(clamped).
 
@@ -68,6 +72,18 @@ class CgnConfig:
     max_neighbours: int = 64
     gripper_depth: float = 0.1034
     gripper_width: float = 0.08
+    # The pose's width clamp floor: None = cgn-pytorch's -gripper_width. A negative width with a
+    # flipped baseline gives the same pose (the symmetric gripper of the ADD-S loss), so a net
+    # trained with that floor may learn either sign; gsj cgn-train trains with 0.
+    width_min: float | None = None
+    # Metres per unit of the width head's output (cgn-pytorch: 1, a regression in metres from
+    # unit-variance features; its outputs start ~0.5 m off and Adam's steps jitter them by cm).
+    # gsj cgn-train predicts in cm (0.01); the imported head is rescaled to keep its function.
+    width_scale: float = 1.0
+    # Each centre's self loop: 'cgn' = cgn-pytorch's quirk (centre i also aggregates SOURCE point
+    # i, an arbitrary point of the cloud: features depend on the input order); 'centre' = its own
+    # point, once (what PointNetConv's self loops mean when the centres are source points).
+    self_loop: str = "cgn"
 
     @staticmethod
     def from_yaml_dict(d: dict, **overrides) -> "CgnConfig":
@@ -106,14 +122,16 @@ class SharedMLP(nn.Module):
         return x
 
 
-def point_conv_max(mlp, x_src, pos_src, pos_centres, idx, valid, train: bool = False):
+def point_conv_max(mlp, x_src, pos_src, pos_centres, idx, valid, train: bool = False, centre_idx=None):
     """PointNetConv(max) as cgn calls it, with its self-loop quirk (see the module docstring).
 
     x_src (N, C) or None, pos_src (N, 3), pos_centres (M, 3), idx/valid (M, K) from the ball
     query -> (M, F). ``train``: BatchNorm statistics over the valid messages only.
+    ``centre_idx`` (M,): the centres' own indices in the sources; given, centre i's self loop is
+    its own point (CgnConfig.self_loop 'centre') instead of source point i (the quirk).
     """
     m = pos_centres.shape[0]
-    self_idx = jnp.arange(m, dtype=jnp.int32)
+    self_idx = jnp.arange(m, dtype=jnp.int32) if centre_idx is None else jnp.asarray(centre_idx, jnp.int32)
     # remove_self_loops (j == i), then add_self_loops: every centre i gets source point i.
     valid = valid & (idx != self_idx[:, None])
     idx = jnp.concatenate([idx, self_idx[:, None]], axis=1)
@@ -162,8 +180,9 @@ class ContactGraspNet(nn.Module):
         skips = []
         for lvl, (g, mlps) in enumerate(zip(groups, cfg.mlps)):
             centres = pos[g["idx"]]
+            own = g["idx"] if cfg.self_loop == "centre" else None
             feats = [point_conv_max(SharedMLP(tuple(f), name=f"sa_{lvl}_{s}"), x, pos, centres, *g["nbrs"][s],
-                                    train=train)
+                                    train=train, centre_idx=own)
                      for s, f in enumerate(mlps)]
             x, pos = jnp.concatenate(feats, axis=-1), centres
             skips.append((x, pos))
@@ -185,6 +204,7 @@ class ContactGraspNet(nn.Module):
                 y = nn.Dropout(float(self.head_dropout[h]), deterministic=False)(y)
             outs.append(nn.Dense(int(d), precision=PRECISION, name=f"head_{h}_conv_1")(y))
         logits, z1, z2, w = outs
+        w = w * cfg.width_scale
         w_raw = w[:, 0]
         if train:   # a head output of exactly 0 (dropout can drop a whole hidden layer) must not give NaN
             z1 = _unit_or(z1, jnp.array([1.0, 0.0, 0.0], jnp.float32))
@@ -195,7 +215,8 @@ class ContactGraspNet(nn.Module):
             z1 = z1 / jnp.linalg.norm(z1, axis=-1, keepdims=True)
             z2 = z2 - jnp.sum(z1 * z2, axis=-1, keepdims=True) * z1
             z2 = z2 / jnp.linalg.norm(z2, axis=-1, keepdims=True)
-        w = jnp.clip(w[:, 0], -cfg.gripper_width, cfg.gripper_width / 2)
+        lo = -cfg.gripper_width if cfg.width_min is None else cfg.width_min
+        w = jnp.clip(w[:, 0], lo, cfg.gripper_width / 2)
         pose = build_6d_grasps(pos, z1, z2, w, cfg.gripper_depth)
         return dict(contacts=pos, fps_index=groups[0]["idx"], logits=logits[:, 0], width=jax.nn.relu(w), width_clamped=w,
                     width_raw=w_raw,

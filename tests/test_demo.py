@@ -69,7 +69,9 @@ def test_report_tables_match_the_sweep(mini_demo):
     assert report == text
     stages = _table_rows(report, "| stage | seconds |")
     assert [r[0] for r in stages[:-1]] == [s.name for s in plan(cfg, out)]
-    assert float(stages[-1][1]) == pytest.approx(sum(float(r[1]) for r in stages[:-1]), abs=0.2)
+    # each row and the total are rounded to 0.1 s: they differ by at most 0.05 per row + 0.05
+    n = len(stages) - 1
+    assert float(stages[-1][1]) == pytest.approx(sum(float(r[1]) for r in stages[:-1]), abs=0.05 * (n + 1) + 1e-9)
     rows = _table_rows(report, "| operating point | tau_p |")
     cam = cfg.cameras[0]
     sj = json.loads((out / "supervisor" / cam / "sweep" / "sweep.json").read_text())

@@ -65,12 +65,15 @@ def get_config(preset=None):
         c.rects = "configs/rects.py:tiny"
         c.detector_config = "configs/detector.py:tiny"
     elif preset == "cgn":
-        # Contact-GraspNet trained here (configs/cgn_train.py:quick, fine-tuned from gsj
-        # cgn-import's weights: run `gsj cgn-import` first) instead of the antipodal estimator, on
-        # the quick world (8 scenes x 5 views: train 0-4, val 5, test 6-7); no detector.
+        # Contact-GraspNet trained here (configs/cgn_train.py:quick from scratch: better than
+        # fine-tuning the imported weights at this budget, README; nothing to import) instead of
+        # the antipodal estimator, on the quick world (8 scenes x 5 views: train 0-4, val 5, test
+        # 6-7) with the tiny labels (25 mm grasp points, as measured in the README); no detector.
         c.world_overrides = ()
+        c.world_labels = "configs/world_labels.py:tiny"
         c.prep = "configs/prep_cgn.py:quick"
         c.cgn_train = "configs/cgn_train.py:quick"
+        c.cgn_train_overrides = ("--config.init=scratch",)
         c.filter_config = "configs/cgn.py"
         c.detector = False
     elif preset == "cgn_mini":

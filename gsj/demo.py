@@ -226,13 +226,17 @@ def headline_row(label: str, s: dict, tau: str) -> str:
             f"{_num(s['f1'])} | {_num(s['accuracy'])} |")
 
 
-def supervisor_section(cam: str, sj: dict, train_seed: int | None) -> list[str]:
-    """REPORT.md lines of one camera: the paper's rule, the validation-chosen point, AP, calibration."""
+def supervisor_section(cam: str, sj: dict, train_seed: int | None, seeds_measured: bool = True) -> list[str]:
+    """REPORT.md lines of one camera: the paper's rule, the validation-chosen point, AP, calibration.
+    seeds_measured: whether benchmarks/seeds.py's mean +- std covers this run's setting (the
+    antipodal records; not the trained Contact-GraspNet's)."""
     summ = supervisor_summary(sj)
     paper = paper_row(cam)
     seed = "unknown" if train_seed is None else str(train_seed)
-    lines = [f"Test scenes, reported once; these figures come from one training run (seed {seed}). Mean +- std "
-             "over 3 training seeds (this config, 8 epochs) is in benchmarks/RESULTS.md (`benchmarks/seeds.py`).", ""]
+    spread = ("Mean +- std over 3 training seeds (this config, 8 epochs) is in benchmarks/RESULTS.md "
+              "(`benchmarks/seeds.py`)." if seeds_measured else
+              "No spread over seeds was measured for this setting (a trained Contact-GraspNet's records).")
+    lines = [f"Test scenes, reported once; these figures come from one training run (seed {seed}). {spread}", ""]
     lines += HEADLINE_HEADER
     pname = f"paper, {cam} (argmax)"
     if "paper point" in summ:
@@ -324,7 +328,7 @@ def write_report(out: Path, cfg) -> str:
         sweep_dir = d["supervisor"] / cam / "sweep"
         sj = _read_json(sweep_dir / "sweep.json", f"sweep-{cam}")
         lines += [f"## Supervisor, {cam} (held-out test scenes)", ""]
-        lines += supervisor_section(cam, sj, _train_seed(d["supervisor"] / cam))
+        lines += supervisor_section(cam, sj, _train_seed(d["supervisor"] / cam), seeds_measured=not cfg.cgn_train)
         summary_md = sweep_dir / "SUMMARY.md"
         if summary_md.is_file():
             lines += [summary_md.read_text().replace("\n# ", "\n### ").replace("# ", "### ", 1), ""]

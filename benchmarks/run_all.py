@@ -36,10 +36,10 @@ import readme_table  # noqa: E402
 # per seed and camera (an experiment reported on its own, not a timing); readme_table.py: the tables;
 # graspnetapi_agreement.py: needs graspnetAPI's own venv (make graspnetapi-venv), reported on its own;
 # scale.py: the full-size cost projection of README "At scale" (minutes of Dask runs), reported on its own;
-# cgn_train_quality.py, cgn_target_roundtrip.py: quality experiments on a labelled world and trained
-# checkpoints (--data-root), reported on their own in RESULTS.md.
+# cgn_train_quality.py, cgn_target_roundtrip.py, cgn_pred_errors.py: quality experiments on a labelled
+# world and trained checkpoints (--data-root), reported on their own in RESULTS.md.
 NOT_BENCHMARKS = ("run_all.py", "gpu_bench.py", "readme_table.py", "seeds.py", "graspnetapi_agreement.py",
-                  "scale.py", "cgn_train_quality.py", "cgn_target_roundtrip.py")
+                  "scale.py", "cgn_train_quality.py", "cgn_target_roundtrip.py", "cgn_pred_errors.py")
 
 # make bench sizes (each benchmark's defaults otherwise), chosen so one run of everything fits in
 # ~30 minutes on 2 CPU cores shared with other jobs (load average 15-25): train's paper preset

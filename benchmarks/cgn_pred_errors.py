@@ -1,0 +1,96 @@
+"""Where a trained Contact-GraspNet goes wrong: its most confident contacts against the view's good grasps.
+
+For the ``--top`` most confident FPS centres of a checkpoint on a view (the estimator's own cloud
+preparation), against the view's good label grasps (``targets.gt_grasps``: force closure at
+mu <= 0.4 without collision, contact rows in the camera frame):
+
+  contact    distance of each predicted contact to the nearest good contact (median, mm) and how
+             many lie within ``--radius`` (default 10 mm) of one;
+  approach / baseline
+             for those within the radius, the best cosine to the approach / baseline of a good
+             grasp whose contact lies within the radius (median);
+  width      |predicted clamped width - that grasp's contact distance| for the grasp best matching
+             in approach + baseline (median, mm).
+
+A network that ranks its contacts right but orients them wrongly shows small distances and low
+cosines; one that puts its confidence on the wrong places shows large distances.
+
+    .venv/bin/python benchmarks/cgn_pred_errors.py --data-root W --checkpoint RUN [--scenes 0 6] [--camera kinect]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def main(argv=None) -> int:
+    from scipy.spatial import cKDTree
+
+    from gsj.errors import GsjError
+    from gsj.estimators.contact_graspnet import targets
+    from gsj.estimators.contact_graspnet.estimator import ContactGraspNetEstimator, default_settings
+    from gsj.world import graspnet
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data-root", required=True)
+    ap.add_argument("--checkpoint", required=True, help="a gsj cgn-train workdir")
+    ap.add_argument("--scenes", type=int, nargs="+", default=[0, 6])
+    ap.add_argument("--camera", default="kinect", choices=graspnet.CAMERAS)
+    ap.add_argument("--view", type=int, default=0)
+    ap.add_argument("--top", type=int, default=50)
+    ap.add_argument("--radius", type=float, default=0.01)
+    args = ap.parse_args(argv)
+
+    s = default_settings()
+    s.checkpoint = args.checkpoint
+    try:
+        est = ContactGraspNetEstimator(s)
+    except GsjError as e:
+        print(f"cgn_pred_errors: {e}", file=sys.stderr)
+        return 2
+    rows = []
+    for scene in args.scenes:
+        view = graspnet.load_view(args.data_root, scene, args.camera, args.view)
+        pts, _ = graspnet.observed_points(view, per_object=True)
+        order = np.random.default_rng(0).permutation(len(pts))[: est.s.num_points]
+        p = pts[order].astype(np.float64)
+        centre = p.mean(axis=0)
+        out = est.predict((p - centre).astype(np.float32))
+        top = np.argsort(-out["logits"], kind="stable")[: args.top]
+        c = out["contacts"][top].astype(np.float64) + centre
+        a, b, w = out["approach"][top], out["baseline"][top], out["width_clamped"][top]
+        gt = targets.gt_grasps(args.data_root, scene, args.camera, args.view, mu=0.4)
+        tree = cKDTree(gt["contacts"])
+        dist, _ = tree.query(c)
+        best_a, best_b, werr = [], [], []
+        for i, nb in enumerate(tree.query_ball_point(c, args.radius)):   # the top-k centres, not the grasps
+            if not nb:
+                continue
+            nb = np.asarray(nb)
+            ca, cb = gt["approach"][nb] @ a[i], gt["baseline"][nb] @ b[i]
+            j = int(np.argmax(ca + cb))
+            best_a.append(ca.max())
+            best_b.append(cb.max())
+            werr.append(abs(float(gt["width"][nb][j]) - float(w[i])))
+        med = (lambda x: round(float(np.median(x)), 4) if len(x) else None)
+        row = dict(scene=scene, top=len(top), contact_median_mm=round(1000 * float(np.median(dist)), 1),
+                   within_radius=len(best_a), approach_cos_median=med(best_a), baseline_cos_median=med(best_b),
+                   width_err_median_mm=None if not werr else round(1000 * float(np.median(werr)), 1))
+        rows.append(row)
+        print(f"scene {scene}: top-{len(top)} contacts {row['contact_median_mm']} mm from a good contact (median), "
+              f"{row['within_radius']} within {1000 * args.radius:.0f} mm; there: approach cos {row['approach_cos_median']}, "
+              f"baseline cos {row['baseline_cos_median']}, width error {row['width_err_median_mm']} mm", flush=True)
+    print(json.dumps(dict(benchmark="cgn_pred_errors", checkpoint=args.checkpoint, data_root=args.data_root,
+                          camera=args.camera, view=args.view, rows=rows)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -90,6 +90,11 @@ def test_report_tables_match_the_sweep(mini_demo):
     assert val_row[1] == f"{chosen['tau_p']:g} (chosen on val)" and int(val_row[4].replace(",", "")) == cp["n_remaining"]
     assert float(val_row[5].rstrip("%")) == pytest.approx(100 * cp["remaining_confident_rate"], abs=0.006)
     assert "one training run (seed 0)" in report and "over 3 training seeds" in report
+    # a run on a trained Contact-GraspNet's records does not cite the antipodal seed study
+    from gsj.demo import supervisor_section
+    cgn_lines = "\n".join(supervisor_section(cam, sj, 0, seeds_measured=False))
+    assert "one training run (seed 0)" in cgn_lines and "over 3 training seeds" not in cgn_lines
+    assert "No spread over seeds was measured" in cgn_lines
     # GraspNet AP before / after, as the sweep computed it
     ap_rows = _table_rows(report, "| ranking | grasps | AP |")
     assert [r[0] for r in ap_rows[:2]] == ["estimator", "re-ranked"] and len(ap_rows) == len(sj["ap"]["rankings"])

@@ -65,8 +65,9 @@ def get_config(preset=None):
         c.rects = "configs/rects.py:tiny"
         c.detector_config = "configs/detector.py:tiny"
     elif preset == "cgn":
-        # Contact-GraspNet trained here (configs/cgn_train.py:quick from scratch: better than
-        # fine-tuning the imported weights at this budget, README; nothing to import) instead of
+        # Contact-GraspNet trained here (configs/cgn_train.py:quick from scratch: on the validation
+        # scene 5, top-50 good 0.4-2.4% against fine-tuning the imported weights' 0-1.0%, README;
+        # nothing to import) instead of
         # the antipodal estimator, on the quick world (8 scenes x 5 views: train 0-4, val 5, test
         # 6-7) with the tiny labels (25 mm grasp points, as measured in the README); no detector.
         c.world_overrides = ()

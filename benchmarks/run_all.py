@@ -39,7 +39,8 @@ import readme_table  # noqa: E402
 # cgn_train_quality.py, cgn_target_roundtrip.py, cgn_pred_errors.py: quality experiments on a labelled
 # world and trained checkpoints (--data-root), reported on their own in RESULTS.md.
 NOT_BENCHMARKS = ("run_all.py", "gpu_bench.py", "readme_table.py", "seeds.py", "graspnetapi_agreement.py",
-                  "scale.py", "cgn_train_quality.py", "cgn_target_roundtrip.py", "cgn_pred_errors.py")
+                  "scale.py", "cgn_train_quality.py", "cgn_target_roundtrip.py", "cgn_pred_errors.py",
+                  "cgn_batchnorm.py")
 
 # make bench sizes (each benchmark's defaults otherwise), chosen so one run of everything fits in
 # ~30 minutes on 2 CPU cores shared with other jobs (load average 15-25): train's paper preset

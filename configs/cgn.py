@@ -41,6 +41,10 @@ def get_config(preset=None):
     s.frame = "table"           # input cloud frame: 'table' (the package README: world frame) or 'camera'
     s.num_points = 20000        # random subset of the observed cloud (cgn's inference), random order
     s.fps_start = 0             # FPS start index (cgn: random; 0 reproducible)
+    # BatchNorm: 'running' averages (cgn's inference) or each 'cloud''s own statistics (how gsj
+    # cgn-train normalises in training; a trained checkpoint's cgn.json sets it)
+    s.batch_norm = "running"
+    s.crop_margin_m = 0.0       # > 0: only the points within this of a segmented object (a checkpoint trained so sets it)
     s.gripper_depth_m = 0.1034  # cgn inference default: hand base -> contact along the approach
     s.gripper_width_m = 0.08    # cgn inference default: widths clamped to [-0.08, 0.04]
     # graspnetAPI layout: fingertip line through the predicted contacts' midpoint.

@@ -90,6 +90,13 @@ def get_config(preset=None):
     d.val_fraction = 0.15
     d.views = ()                   # () = every view
     d.depth = "noisy"              # observed cloud: 'noisy' (the sensor's depth) or 'clean'
+    # The observed cloud cropped to the points within this of a segmented object (the view's
+    # label image), as CGN's inference crops local regions around segments; 0 = the whole view
+    # (CGN's training). The quick world's views are mostly table: uncropped, 43 of the quick
+    # network's 512 centres lie on objects (kinect view 0 of scene 0), and the estimator keeps
+    # only those, so its top 50 were every object centre it had. 0.05 m keeps the table within
+    # half the gripper's opening of each object. Written to cgn.json: the estimator crops alike.
+    d.crop_margin = 0.05
     d.num_points = 20000
     d.max_grasps = 16000           # contact rows drawn per view (2 per good grasp; CGN: 8000 grasps), padded
     d.radius = 0.005               # a point is a positive contact within this of a good contact (CGN)
@@ -117,6 +124,13 @@ def get_config(preset=None):
     inf = c.inference = ml_collections.ConfigDict()
     inf.depth_m = 0.04
     inf.tip_offset_m = 0.0
+    # BatchNorm at inference: 'cloud' = each cloud's own statistics, as training normalises every
+    # cloud (per cloud, vmapped; dropout off); 'running' = the running averages (cgn's inference).
+    # Per-cloud statistics vary far more between views (how much of the cloud is table) than the
+    # running averages follow: quick net from scratch, 200 steps, the confidence's ROC AUC against
+    # the centres' contact labels on 6 views 0.26-0.84 with running averages, 0.975-0.998 with the
+    # cloud's own (chosen on the validation scene: benchmarks/cgn_batchnorm.py).
+    inf.batch_norm = "cloud"
 
     o = c.optim = ml_collections.ConfigDict()
     o.lr = 1e-3

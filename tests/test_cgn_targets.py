@@ -246,6 +246,39 @@ def test_point_targets_follow_the_radius_rule_of_a_brute_force_distance_matrix(s
         np.testing.assert_array_equal(out[k], padded[j])
 
 
+@settings(max_examples=25)
+@given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(0, 300), frac=st.floats(0.0, 1.0),
+       margin=st.sampled_from([0.0, 0.002, 0.01, 0.05]))
+def test_crop_near_objects_keeps_object_points_and_the_points_within_the_margin_of_one(seed, n, frac, margin):
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(0, 0.1, (n, 3))
+    ids = np.where(rng.uniform(size=n) < frac, rng.integers(0, 3, n), -1)
+    got = targets.crop_near_objects(points, ids, margin)
+    on = ids >= 0
+    if margin <= 0 or not on.any():
+        want = np.arange(n)
+    else:
+        d = np.sqrt(((points[:, None] - points[on][None]) ** 2).sum(-1)).min(1)
+        want = np.flatnonzero(on | (d <= margin))
+    np.testing.assert_array_equal(got, want)
+
+
+def test_view_example_with_a_crop_sees_only_the_clutter(box_world):
+    """data.crop_margin: every training point lies on the box or within the margin of a box point
+    of the whole view; without it the table far from the box is in the cloud."""
+    from scipy.spatial import cKDTree
+
+    view = graspnet.load_view(box_world, 0, "kinect", 0)
+    pts, ids = graspnet.observed_points(view, per_object=True)
+    tree = cKDTree(pts[ids >= 0])
+    cfg = dict(num_points=256, max_grasps=64)
+    crop = targets.view_example(box_world, 0, "kinect", 0, dict(cfg, crop_margin=0.02), rng=0)
+    full = targets.view_example(box_world, 0, "kinect", 0, cfg, rng=0)
+    assert tree.query(crop["points"])[0].max() <= 0.02 + 1e-6
+    assert tree.query(full["points"])[0].max() > 0.05
+    assert (crop["point_object"] >= 0).mean() > (full["point_object"] >= 0).mean()
+
+
 # ------------------------------------------------------------------------------ bad input
 def test_missing_labels_of_an_object_or_a_scene_name_the_object_and_the_file(box_world, tmp_path):
     root = tmp_path / "w"

@@ -190,6 +190,35 @@ def test_imported_width_head_rescaled_to_centimetres_is_the_same_network():
         np.testing.assert_allclose(np.asarray(got[k]), np.asarray(want[k]), rtol=1e-5, atol=1e-6, err_msg=k)
 
 
+def test_cloud_batch_norm_is_the_running_network_with_the_cloud_s_own_statistics():
+    """contact_graspnet.batch_norm='cloud' (a trained checkpoint's inference) normalises with the
+    cloud's own statistics: it ignores the stored running averages, and equals the 'running'
+    network once those averages are replaced by the cloud's statistics, read back from the
+    training-mode update (new = m * old + (1 - m) * cloud, from old = 0)."""
+    from gsj.estimators.contact_graspnet.estimator import network_fn
+    from gsj.estimators.contact_graspnet.model import BN_MOMENTUM
+
+    cfg = tiny_cfg()
+    model, _, state = _fresh(cfg)
+    mcfg = cgn.model_config(cfg)
+    pts = box_source(cfg).example(0, np.random.default_rng(0))["points"]
+    v = {"params": state["params"], "batch_stats": state["batch_stats"]}
+    cloud, running = network_fn(mcfg, "cloud"), network_fn(mcfg, "running")
+    zero = jax.tree_util.tree_map(jnp.zeros_like, v["batch_stats"])
+    no_drop = model.clone(head_dropout=(0.0,) * 4)
+    _, upd = no_drop.apply(dict(v, batch_stats=zero), pts, cgn.group_points(pts, mcfg, 0), train=True,
+                           mutable=["batch_stats"])
+    own = jax.tree_util.tree_map(lambda x: x / (1.0 - BN_MOMENTUM), upd["batch_stats"])
+    garbage = jax.tree_util.tree_map(lambda x: x * 3.0 + 1.0, v["batch_stats"])
+    want = running(dict(v, batch_stats=own), pts, 0)
+    for stats in (v["batch_stats"], garbage):
+        got = cloud(dict(v, batch_stats=stats), pts, 0)
+        for k in ("logits", "width_raw", "baseline", "approach"):
+            np.testing.assert_allclose(np.asarray(got[k]), np.asarray(want[k]), rtol=0, atol=5e-3, err_msg=k)
+    # the initial running averages (mean 0, var 1) are not the cloud's: the running network differs
+    assert np.abs(np.asarray(running(v, pts, 0)["logits"]) - np.asarray(want["logits"])).max() > 0.1
+
+
 def test_jit_and_pmap_steps_agree_on_2_devices():
     """Two clouds, one per device under pmap, with dropout and per-cloud BatchNorm statistics:
     the same losses over 3 steps and the same state after the first (1e-5)."""
@@ -290,6 +319,8 @@ def test_sigkill_and_resume_continues_the_same_run(tmp_path, compilation_cache):
     s.checkpoint = str(tmp_path / "b")
     est = ContactGraspNetEstimator(s)
     assert (est.s.frame, est.s.num_points, est.cfg.centers) == ("camera", 384, (96, 24, 8))
+    # ... with the cloud's own BatchNorm statistics and the training clouds' crop (configs/cgn_train.py)
+    assert (est.s.batch_norm, est.s.crop_margin_m) == ("cloud", float(cfg.data.crop_margin)) == ("cloud", 0.05)
     np.testing.assert_array_equal(np.asarray(est.variables["params"]["head_0_conv_1"]["kernel"]),
                                   np.asarray(b["params"]["head_0_conv_1"]["kernel"]))
 
@@ -334,7 +365,9 @@ def test_a_checkpoint_of_another_network_size_is_refused_in_one_line(tmp_path, c
 def test_bad_settings_are_one_line(tmp_path, capsys):
     for flag, want in (("--config.init=pretrained", "--config.init='pretrained': choose one of imported, scratch"),
                        ("--config.data.num_points=50", "fewer than the 96 centres"),
-                       ("--config.loss.adds_gt=mesh", "adds_gt='mesh'")):
+                       ("--config.loss.adds_gt=mesh", "adds_gt='mesh'"),
+                       ("--config.inference.batch_norm=batch", "--config.inference.batch_norm='batch': choose one of running, cloud"),
+                       ("--config.data.crop_margin=-0.01", "data.crop_margin")):
         rc = main(["cgn-train", "--config", TINY, flag, "--workdir", str(tmp_path / "w")])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1 and want in err[0], err

@@ -43,6 +43,7 @@ from gsj.atomic import write_text
 from gsj.errors import GsjError
 from gsj.estimators.contact_graspnet import convert
 from gsj.estimators.contact_graspnet import losses as cl
+from gsj.estimators.contact_graspnet.estimator import BATCH_NORMS
 from gsj.estimators.contact_graspnet.model import CgnConfig, ContactGraspNet, group_points
 from gsj.train import checkpoints as ck
 from gsj.train import loop
@@ -58,7 +59,7 @@ PER_POINT = ("points", "contact", "baseline", "approach", "width")
 TRAIN_RULES = {
     "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
     "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "num_devices": "int>=0", "data.num_points": "int>0", "data.max_grasps": "int>0",
-    "data.radius": ">0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
+    "data.radius": ">0", "data.crop_margin": ">=0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
     "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.width_scale": ">0", "model.head_dropout": "[0,1)",
     "inference.depth_m": ">0", "inference.tip_offset_m": ">=0", "loss.confidence": ">=0",
     "loss.adds": ">=0", "loss.width": ">=0", "loss.baseline": ">=0", "loss.approach": ">=0", "loss.topk": "int>0",
@@ -117,6 +118,9 @@ def check_config(cfg) -> None:
         raise GsjError(f"--config.model.self_loop={cfg.model.self_loop!r}: choose one of {', '.join(SELF_LOOPS)}")
     if len(cfg.model.head_dropout) != 4:
         raise GsjError("--config.model.head_dropout: four drop rates (confidence, z1, z2, width heads)")
+    if cfg.inference.get("batch_norm", "running") not in BATCH_NORMS:
+        raise GsjError(f"--config.inference.batch_norm={cfg.inference.batch_norm!r}: choose one of "
+                       f"{', '.join(BATCH_NORMS)}")
 
 
 # ----------------------------------------------------------------------------- data
@@ -360,12 +364,17 @@ def make_train_step(model: ContactGraspNet, tx, loss_kw: dict, *, axis_name: str
     return step
 
 
-def make_eval_fn(model: ContactGraspNet, loss_kw: dict) -> Callable:
-    """jit (params, batch_stats, example) -> (loss, terms) in inference mode (running statistics)."""
-    one = make_example_loss(model, loss_kw, train=False)
+def make_eval_fn(model: ContactGraspNet, loss_kw: dict, batch_norm: str = "running") -> Callable:
+    """jit (params, batch_stats, example) -> (loss, terms) as the estimator runs the network:
+    ``batch_norm`` 'running' (running statistics) or 'cloud' (the cloud's own, dropout off)."""
+    if batch_norm == "cloud":
+        no_drop = model.clone(head_dropout=(0.0,) * len(model.head_dropout))
+        one = make_example_loss(no_drop, loss_kw, train=True)
+    else:
+        one = make_example_loss(model, loss_kw, train=False)
 
     def fn(params, batch_stats, ex):
-        loss, (terms, _) = one(params, batch_stats, ex, None)
+        loss, (terms, _) = one(params, batch_stats, ex, jax.random.PRNGKey(0))
         return loss, terms
     return jax.jit(fn)
 
@@ -378,7 +387,9 @@ def export_weights(workdir: Path, cfg, mcfg: CgnConfig, params, batch_stats, ste
     meta = {"source": "gsj cgn-train", "step": int(step), "init": str(cfg.init), "model": mcfg.to_dict(),
             INFERENCE: {"frame": "camera", "num_points": int(cfg.data.num_points),
                         "gripper_depth_m": float(mcfg.gripper_depth), "gripper_width_m": float(mcfg.gripper_width),
-                        "depth_m": float(cfg.inference.depth_m), "tip_offset_m": float(cfg.inference.tip_offset_m)}}
+                        "depth_m": float(cfg.inference.depth_m), "tip_offset_m": float(cfg.inference.tip_offset_m),
+                        "batch_norm": str(cfg.inference.get("batch_norm", "running")),
+                        "crop_margin_m": float(cfg.data.get("crop_margin", 0.0))}}
     variables = jax.device_get({"params": params, "batch_stats": batch_stats})
     convert.save_weights(workdir, variables, meta)
 
@@ -443,7 +454,7 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     loss_kw = loss_settings(cfg)
     axis = par.DATA_AXIS if cfg.parallel == "pmap" else None
     train_fn = par_.train_step(make_train_step(model, tx, loss_kw, axis_name=axis))
-    eval_fn = make_eval_fn(model, loss_kw) if val_src is not None and int(cfg.eval_every_steps) > 0 else None
+    eval_fn = make_eval_fn(model, loss_kw, str(cfg.inference.get("batch_norm", "running"))) if val_src is not None and int(cfg.eval_every_steps) > 0 else None
     seed, bsz = int(cfg.seed), int(cfg.batch_size)
 
     def host_state():

@@ -5,7 +5,8 @@ Per view:
 1. the observed cloud (valid depth pixels, camera frame, with their segmentation ids); in
    ``frame='table'`` (default) moved to the table frame (``cam0_wrt_table @ camera_pose``:
    the package README asks for a world-frame cloud), else left in the camera frame;
-2. a random subset of at most ``num_points`` (20000, cgn's inference) points IN RANDOM ORDER
+2. (``crop_margin_m`` > 0, set by a checkpoint trained so: only the points within that of an
+   object of the segmentation) a random subset of at most ``num_points`` (20000, cgn's inference) points IN RANDOM ORDER
    (seeded by the view's rng: the first-64-by-index ball rule then keeps an unbiased subset),
    centred by its mean (no scaling: the README's preprocessing);
 3. the network (``model.ContactGraspNet``; FPS from index ``fps_start``) -> per FPS centre a
@@ -26,11 +27,12 @@ Weights come from ``gsj cgn-import`` (``cache_dir``, default ``$GSJ_CACHE/cgn`` 
 ``checkpoint`` = a ``gsj cgn-train`` workdir, its trained weights (``weights/`` + ``cgn.json``,
 exported with each checkpoint) are used instead, fed as they were trained: the checkpoint's
 ``inference`` section sets ``frame`` ('camera': training clouds are camera-frame views),
-``num_points``, the pose's ``gripper_depth_m`` / ``gripper_width_m`` clamp and the placement
+``num_points``, the pose's ``gripper_depth_m`` / ``gripper_width_m`` clamp, the placement
 ``depth_m`` / ``tip_offset_m`` the training targets were built for (configs/cgn_train.py's
 ``inference``: 0.04 m and 0, the fingertip line through the contacts as in GraspNet's labels;
-the imported Panda network keeps 0.02 / 0.0088); the other settings apply as for the imported
-weights.
+the imported Panda network keeps 0.02 / 0.0088), ``batch_norm`` ('cloud': each cloud's own
+BatchNorm statistics, as in training; the imported network: 'running') and ``crop_margin_m``
+(the training clouds' crop); the other settings apply as for the imported weights.
 """
 
 from __future__ import annotations
@@ -41,8 +43,12 @@ from gsj.errors import GsjError
 from gsj.estimators.base import register_estimator
 
 FRAMES = ("table", "camera")
-# cgn.json "inference" keys that set the graspnetAPI placement of a trained checkpoint
-PLACEMENT_KEYS = ("depth_m", "tip_offset_m")
+# BatchNorm at inference: 'running' = the running averages (cgn's inference, the imported
+# weights); 'cloud' = each cloud's own statistics, exactly as gsj cgn-train normalises every cloud
+# in training (per cloud, vmapped), dropout off.
+BATCH_NORMS = ("running", "cloud")
+# cgn.json "inference" keys that set the graspnetAPI placement (and BatchNorm) of a trained checkpoint
+PLACEMENT_KEYS = ("depth_m", "tip_offset_m", "batch_norm", "crop_margin_m")
 
 
 def default_settings():
@@ -67,8 +73,12 @@ class ContactGraspNetEstimator:
         s = copy.deepcopy(settings)  # a private copy: later edits of the caller's config do not leak in
         if s.frame not in FRAMES:
             raise GsjError(f"contact_graspnet.frame={s.frame!r}: choose one of {', '.join(FRAMES)}")
-        if int(s.num_points) < 1 or float(s.width_margin_m) < 0 or float(s.depth_m) <= 0:
-            raise GsjError("contact_graspnet: num_points must be >= 1, width_margin_m >= 0, depth_m > 0")
+        if s.get("batch_norm", "running") not in BATCH_NORMS:
+            raise GsjError(f"contact_graspnet.batch_norm={s.batch_norm!r}: choose one of {', '.join(BATCH_NORMS)}")
+        if int(s.num_points) < 1 or float(s.width_margin_m) < 0 or float(s.depth_m) <= 0 \
+                or float(s.get("crop_margin_m", 0.0)) < 0:
+            raise GsjError("contact_graspnet: num_points must be >= 1, width_margin_m >= 0, depth_m > 0, "
+                           "crop_margin_m >= 0")
         self.s = s
         self.gripper = gripper_from_config(gripper_cfg) if gripper_cfg is not None else None
         if variables is None and s.get("checkpoint"):
@@ -78,7 +88,10 @@ class ContactGraspNetEstimator:
             s.gripper_depth_m, s.gripper_width_m = float(inf["gripper_depth_m"]), float(inf["gripper_width_m"])
             for key in PLACEMENT_KEYS:  # the placement the training targets were built with
                 if key in inf:
-                    s[key] = float(inf[key])
+                    s[key] = str(inf[key]) if key == "batch_norm" else float(inf[key])
+            if str(s.get("batch_norm", "running")) not in BATCH_NORMS:
+                raise GsjError(f"{s.checkpoint}: cgn.json inference.batch_norm={s.batch_norm!r}: expected one of "
+                               f"{', '.join(BATCH_NORMS)}")
         elif variables is None:
             model_cfg, variables, _ = convert.load_weights(s.cache_dir or None)
         self.cfg = dataclasses.replace(model_cfg, gripper_depth=float(s.gripper_depth_m),
@@ -88,7 +101,7 @@ class ContactGraspNetEstimator:
     def _network(self, n: int):
         """The jitted grouping + network (one per network config, shared by all estimators;
         jax compiles it once per cloud size n)."""
-        return network_fn(self.cfg)
+        return network_fn(self.cfg, str(self.s.get("batch_norm", "running")))
 
     def predict(self, points: np.ndarray) -> dict:
         """Raw network outputs (NumPy) on an already prepared (centred, ordered) cloud (N, 3)."""
@@ -109,13 +122,9 @@ class ContactGraspNetEstimator:
 
         s = self.s
         pts_cam, ids = observed_points(view, per_object=True)
-        if pts_cam.shape[0] < self.cfg.centers[0]:
+        pts, obj_of_point, T = self.cloud(view, pts_cam, ids, rng)
+        if pts.shape[0] < self.cfg.centers[0]:
             return np.zeros((0, 17), np.float32)
-        T = np.eye(4)
-        if s.frame == "table":
-            T = np.asarray(view.cam0_wrt_table, np.float64) @ np.asarray(view.camera_pose, np.float64)
-        order = rng.permutation(pts_cam.shape[0])[: int(s.num_points)]
-        pts = pts_cam[order].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
         centre = pts.mean(axis=0)
         out = self.predict((pts - centre).astype(np.float32))
 
@@ -134,7 +143,7 @@ class ContactGraspNetEstimator:
         depth = float(s.depth_m)
         R, t, widths = place_grasps(contacts, a, b, out["width_clamped"], s, max_w)
         scores = 1.0 / (1.0 + np.exp(-np.clip(out["logits"].astype(np.float64), -80, 80)))
-        obj = ids[order][self._fps_rows(out)]
+        obj = obj_of_point[self._fps_rows(out)]
         keep = ok & (scores >= float(s.min_score))
         if s.objects_only:
             keep &= obj >= 0
@@ -149,6 +158,24 @@ class ContactGraspNetEstimator:
         if int(s.max_per_view) > 0:
             g = g[: int(s.max_per_view)]
         return g.astype(np.float32)
+
+    def cloud(self, view, pts_cam: np.ndarray, ids: np.ndarray, rng: np.random.Generator):
+        """Steps 1-2 of the module docstring on a view's observed points (camera frame) and their
+        object ids: (points (n, 3) float64 in the input frame, not centred; their ids; T input
+        frame <- camera). ``crop_margin_m`` > 0 first keeps only the points within that of an
+        object (``targets.crop_near_objects``, how a checkpoint trained with data.crop_margin saw
+        its clouds)."""
+        from gsj.estimators.contact_graspnet.targets import crop_near_objects
+
+        s = self.s
+        if float(s.get("crop_margin_m", 0.0)) > 0:
+            keep = crop_near_objects(pts_cam, ids, float(s.crop_margin_m))
+            pts_cam, ids = pts_cam[keep], ids[keep]
+        T = np.eye(4)
+        if s.frame == "table":
+            T = np.asarray(view.cam0_wrt_table, np.float64) @ np.asarray(view.camera_pose, np.float64)
+        order = rng.permutation(pts_cam.shape[0])[: int(s.num_points)]
+        return pts_cam[order].astype(np.float64) @ T[:3, :3].T + T[:3, 3], ids[order], T
 
     @staticmethod
     def _fps_rows(out) -> np.ndarray:
@@ -203,20 +230,30 @@ def load_trained(workdir):
 _NETWORKS: dict = {}
 
 
-def network_fn(cfg):
-    """jit(variables, points (N, 3), start) -> network outputs, cached per (hashable) CgnConfig."""
-    if cfg not in _NETWORKS:
+def network_fn(cfg, batch_norm: str = "running"):
+    """jit(variables, points (N, 3), start) -> network outputs, cached per (hashable) CgnConfig and
+    ``batch_norm`` ('running' averages, or each 'cloud''s own statistics as in training)."""
+    key = (cfg, batch_norm)
+    if key not in _NETWORKS:
         import jax
 
         from gsj.estimators.contact_graspnet.model import ContactGraspNet, group_points
-        module = ContactGraspNet(cfg)
+        if batch_norm == "cloud":
+            module = ContactGraspNet(cfg, head_dropout=(0.0,) * len(cfg.out_dims))
 
-        def fn(variables, points, start):
-            # sa_final (cgn computes it, then ignores it) stays in the outputs: cheap, and the
-            # tests compare it with the reference.
-            return module.apply(variables, points, group_points(points, cfg, start))
-        _NETWORKS[cfg] = jax.jit(fn)
-    return _NETWORKS[cfg]
+            def fn(variables, points, start):   # training mode without dropout; the new statistics are dropped
+                out, _ = module.apply(variables, points, group_points(points, cfg, start), train=True,
+                                      mutable=["batch_stats"])
+                return out
+        else:
+            module = ContactGraspNet(cfg)
+
+            def fn(variables, points, start):
+                # sa_final (cgn computes it, then ignores it) stays in the outputs: cheap, and the
+                # tests compare it with the reference.
+                return module.apply(variables, points, group_points(points, cfg, start))
+        _NETWORKS[key] = jax.jit(fn)
+    return _NETWORKS[key]
 
 
 @register_estimator("contact_graspnet")

@@ -82,6 +82,7 @@ def default_target_config():
     c.gripper_depth = GRIPPER_DEPTH
     c.depth = "noisy"                    # 'noisy' (the sensor's depth) or 'clean' (generated worlds)
     c.z_val = ml_collections.FieldReference(None, field_type=float)  # None = cgn's released rule
+    c.crop_margin = 0.0                  # > 0: only the points within this of an object (crop_near_objects)
     return c
 
 
@@ -393,6 +394,23 @@ def _get(cfg, key, default):
     return default if v is None and key != "z_val" else v
 
 
+def crop_near_objects(points: np.ndarray, object_ids: np.ndarray, margin: float) -> np.ndarray:
+    """Row indices (sorted) of the points on an object (``object_ids >= 0``, the segmentation) or
+    within ``margin`` metres of one: the clutter with the table around it, as CGN's inference
+    crops local regions around segmented objects (``--local_regions``). ``margin <= 0`` or no
+    object point: every row. One KD-tree query, no loop over points."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    on = np.asarray(object_ids).reshape(-1) >= 0
+    if not margin > 0 or not on.any():
+        return np.arange(len(pts))
+    d, _ = cKDTree(pts[on]).query(pts[~on], k=1, distance_upper_bound=float(margin))
+    keep = on.copy()
+    keep[~on] = d <= float(margin)
+    return np.flatnonzero(keep)
+
+
 def sample_cloud(points: np.ndarray, num_points: int, rng: np.random.Generator) -> np.ndarray:
     """Row indices (num_points,) of a cloud of M points: a random subset in random order, or, when
     M < num_points, all M then random repeats (cgn ``regularize_pc_point_count``)."""
@@ -407,7 +425,9 @@ def sample_cloud(points: np.ndarray, num_points: int, rng: np.random.Generator) 
 def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     """One training example of fixed shapes (jit-friendly) for a view; cfg keys: see
     ``default_target_config`` (num_points, label_rows, max_grasps, radius, mu, gripper_depth,
-    depth, z_val); rng: np.random.Generator or seed (draws the cloud subset and the grasps).
+    depth, z_val, crop_margin); rng: np.random.Generator or seed (draws the cloud subset and the grasps).
+    ``crop_margin`` > 0: the cloud is first cropped to the points within that of an object
+    (``crop_near_objects``), as the estimator crops it for a checkpoint trained so.
 
     points (num_points, 3) float32 observed cloud, camera frame (not centred); contact, baseline,
     approach, width per point (``point_targets`` against ``label_rows`` drawn rows, cgn's 16,000:
@@ -428,6 +448,7 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     gripper_depth = float(_get(cfg, "gripper_depth", d.gripper_depth))
     depth = str(_get(cfg, "depth", d.depth))
     z_val = _get(cfg, "z_val", None)
+    crop_margin = float(_get(cfg, "crop_margin", 0.0))
     if depth not in DEPTH_KINDS:
         raise GsjError(f"depth={depth!r}: choose one of {', '.join(DEPTH_KINDS)}")
     if num_points < 1 or max_grasps < 0 or label_rows < 0 or not radius > 0:
@@ -439,6 +460,8 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     if len(pts) == 0:
         raise GsjError(f"{graspnet.image_path(root, scene, camera, 'depth', view)}: view {view} of scene {scene} "
                        f"({camera}) has no valid depth pixel")
+    crop = crop_near_objects(pts, obj, crop_margin)
+    pts, obj = pts[crop], obj[crop]
     order = sample_cloud(pts, num_points, rng)
     pts, obj = pts[order], obj[order]
     gt = view_gt_grasps(v, mu=mu, gripper_depth=gripper_depth, max_grasps=label_rows,

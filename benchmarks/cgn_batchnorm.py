@@ -4,7 +4,8 @@ gsj cgn-train normalises every cloud by its own BatchNorm statistics (per cloud,
 inference the running averages (cgn's rule) stand in for them, and per-cloud statistics differ
 from view to view (how much of the cloud is table). For each view (``--scenes``, ``--views``,
 both depths) and each mode (``running`` / ``cloud``: the estimator's ``contact_graspnet.batch_norm``),
-on the estimator's own cloud (the same seed as benchmarks/cgn_train_quality.py):
+on the estimator's own cloud (``ContactGraspNetEstimator.cloud``: the checkpoint's crop, the
+same seed as benchmarks/cgn_train_quality.py; a camera-frame checkpoint):
 
   auc        ROC AUC of the confidence logits of the FPS centres against their contact labels
              (``targets.point_targets`` at the centres: a good grasp's contact within 5 mm;
@@ -84,11 +85,10 @@ def main(argv=None) -> int:
                 pts_cam, ids = graspnet.observed_points(vw, per_object=True)
                 for mode, est in ests.items():
                     seed = 1000 * scene + v      # the estimator's own draw, as cgn_train_quality.py seeds it
-                    order = np.random.default_rng(seed).permutation(len(pts_cam))[: int(est.s.num_points)]
-                    p = pts_cam[order].astype(np.float64)
+                    p, p_ids, _ = est.cloud(vw, pts_cam, ids, np.random.default_rng(seed))  # camera frame
                     out = est.predict((p - p.mean(axis=0)).astype(np.float32))
                     lab = targets.point_targets(p[out["fps_index"]], gt_all, targets.LABEL_RADIUS)["contact"]
-                    on_obj = ids[order][out["fps_index"]] >= 0
+                    on_obj = p_ids[out["fps_index"]] >= 0
                     g = est(vw, np.random.default_rng(seed))
                     row = dict(scene=scene, view=v, depth=depth, mode=mode,
                                auc=round(roc_auc(out["logits"], lab), 4),

@@ -107,6 +107,12 @@ def get_config(preset=None):
     lo.confidence = 1.0
     lo.adds = 10.0
     lo.width = 1.0
+    # The width term's unit (metres): 0.01 = its squared error in cm^2. In metres^2 (cgn-pytorch,
+    # 1.0) a 2 cm error costs 4e-4 beside a confidence loss near 1: quick net, 200 steps, its
+    # widths at its 50 best object centres came out 14-20 mm short of the labels' (5.1 vs 6.9 cm),
+    # its grasps there collided 82-94%, and the same grasps with the labels' widths were good
+    # 35-47% instead of 6-9% (validation scene 5).
+    lo.width_unit = 0.01
     # CGN's dir-cosine term (its configs: weight 0). gsj: 1. Under the symmetric gripper of the
     # ADD-S loss a baseline pointing away from the other jaw is the same pose once the width is
     # 0, a minimum the ADD-S gradient cannot leave (half the tiny net's baselines end there).

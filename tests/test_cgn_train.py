@@ -120,6 +120,10 @@ def test_adds_of_a_width_error_and_the_width_loss():
     _, t = losses_of(*one_positive(8, dw=dw))
     np.testing.assert_allclose(t["adds_positives"], np.sqrt(5) * dw / 2, rtol=1e-4)
     np.testing.assert_allclose(t["width"], dw ** 2, rtol=1e-4)
+    # in centimetres (loss.width_unit 0.01, configs/cgn_train.py): the same 1 cm error costs 1
+    _, t_cm = losses_of(*one_positive(8, dw=dw), width_unit=0.01)
+    np.testing.assert_allclose(t_cm["width"], (dw / 0.01) ** 2, rtol=1e-4)
+    np.testing.assert_allclose(t_cm["adds_positives"], t["adds_positives"], rtol=1e-6)
 
 
 def test_adds_is_symmetric_in_the_two_jaws():

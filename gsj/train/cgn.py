@@ -62,7 +62,7 @@ TRAIN_RULES = {
     "data.radius": ">0", "data.crop_margin": ">=0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
     "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.width_scale": ">0", "model.head_dropout": "[0,1)",
     "inference.depth_m": ">0", "inference.tip_offset_m": ">=0", "loss.confidence": ">=0",
-    "loss.adds": ">=0", "loss.width": ">=0", "loss.baseline": ">=0", "loss.approach": ">=0", "loss.topk": "int>0",
+    "loss.adds": ">=0", "loss.width": ">=0", "loss.width_unit": ">0", "loss.baseline": ">=0", "loss.approach": ">=0", "loss.topk": "int>0",
     "optim.lr": ">0", "optim.decay_epochs": ">=0", "optim.decay_factor": "(0,1]", "optim.b1": "[0,1)",
     "optim.b2": "[0,1)", "optim.eps": ">0", "optim.grad_clip_norm": ">=0",
 }
@@ -312,7 +312,7 @@ def init_state(cfg, model, tx, schedule, log=print, imported=None) -> dict:
 def loss_settings(cfg) -> dict:
     lo = cfg.loss
     return dict(weights={k: float(lo[k]) for k in cl.DEFAULT_WEIGHTS}, topk=int(lo.topk), adds_gt=str(lo.adds_gt),
-                gripper_depth=float(cfg.model.gripper_depth))
+                gripper_depth=float(cfg.model.gripper_depth), width_unit=float(lo.get("width_unit", 1.0)))
 
 
 # ----------------------------------------------------------------------------- pure steps

@@ -18,7 +18,10 @@ section. All terms live at the M prediction points (the network's FPS centres):
    cross-entropy); the gsj network is cgn-pytorch's, whose width head is one regression
    output, so this is the squared error of the raw (unclamped) head against the label width on
    the positive points, summed and divided by max(#positives, 1) (CGN's own non-binned branch;
-   cgn-pytorch uses an MSE too). The clamp of the pose's width stays in the ADD-S term.
+   cgn-pytorch uses an MSE too), the error measured in ``width_unit`` metres (1: metres, as
+   cgn-pytorch; gsj cgn-train: 0.01, centimetres, else a 2 cm error costs 4e-4 beside a
+   confidence loss near 1 and the widths are not learned). The clamp of the pose's width stays
+   in the ADD-S term.
 4. **baseline / approach**: 1 - cosine on the positives / max(#positives, 1); the approach label
    is first orthogonalised to the predicted baseline (CGN). Weight 0 in both configs (defaults).
 
@@ -107,7 +110,7 @@ def confidence_loss(logits, labels, topk: int):
 
 
 def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt: str = "points",
-               gripper_depth: float = 0.1034) -> tuple:
+               gripper_depth: float = 0.1034, width_unit: float = 1.0) -> tuple:
     """All terms on one cloud -> (total loss, dict of the terms and diagnostics).
 
     pred (network outputs at the M prediction points): logits (M,), pose (M, 4, 4), width_raw (M,),
@@ -131,7 +134,7 @@ def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt:
     dist, _ = min_adds(pred["pose"], jax.lax.stop_gradient(gt_poses), gt_valid)
     adds = jnp.mean(jax.nn.sigmoid(pred["logits"]) * dist)
 
-    width = jnp.sum(labels * (pred["width_raw"] - tgt["width"]) ** 2) / divisor
+    width = jnp.sum(labels * ((pred["width_raw"] - tgt["width"]) / float(width_unit)) ** 2) / divisor
     baseline = jnp.sum(labels * (1.0 - jnp.sum(tgt["baseline"] * pred["baseline"], -1))) / divisor
     appr_lbl = _unit(tgt["approach"] - jnp.sum(pred["baseline"] * tgt["approach"], -1, keepdims=True) * pred["baseline"])
     approach = jnp.sum(labels * (1.0 - jnp.sum(appr_lbl * pred["approach"], -1))) / divisor

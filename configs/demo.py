@@ -70,7 +70,10 @@ def get_config(preset=None):
         # nothing to import) instead of
         # the antipodal estimator, on the quick world (8 scenes x 5 views: train 0-4, val 5, test
         # 6-7) with the tiny labels (25 mm grasp points, as measured in the README); no detector.
-        c.world_overrides = ()
+        # The world's dense model PLYs (dexnet_models): labelled on the quick preset's coarse ones,
+        # 38-51% of the label grasps are good by gsj's ground truth, on the dense ones 97-99%
+        # (benchmarks/RESULTS.md, "targets round trip"); the README's quality table is on those.
+        c.world_overrides = ("--config.dexnet_models=true",)
         c.world_labels = "configs/world_labels.py:tiny"
         c.prep = "configs/prep_cgn.py:quick"
         c.cgn_train = "configs/cgn_train.py:quick"

@@ -40,7 +40,7 @@ import readme_table  # noqa: E402
 # world and trained checkpoints (--data-root), reported on their own in RESULTS.md.
 NOT_BENCHMARKS = ("run_all.py", "gpu_bench.py", "readme_table.py", "seeds.py", "graspnetapi_agreement.py",
                   "scale.py", "cgn_train_quality.py", "cgn_target_roundtrip.py", "cgn_pred_errors.py",
-                  "cgn_batchnorm.py")
+                  "cgn_batchnorm.py", "cgn_grasp_parts.py")
 
 # make bench sizes (each benchmark's defaults otherwise), chosen so one run of everything fits in
 # ~30 minutes on 2 CPU cores shared with other jobs (load average 15-25): train's paper preset

@@ -5,8 +5,9 @@ pmap, Adam with the lr schedule as state, ``check_workdir_config``; ``gsj.train.
 ``gsj.train.metrics``) around its own pure step:
 
 - **Data.** A training example is one view of a world: ``targets.view_example`` (the observed
-  cloud of ``data.num_points`` points in the camera frame with per-point contact labels and the
-  view's good grasps), centred by its mean as the estimator centres its input. Examples are a
+  cloud, cropped to the points within ``data.crop_margin`` of a segmented object, of
+  ``data.num_points`` points in the camera frame with per-point contact labels and the view's
+  good grasps), centred by its mean as the estimator centres its input. Examples are a
   pure function of the step: global row ``r = step * batch + i`` takes view
   ``perm_epoch[r % n]`` (``perm_epoch`` = the seed's permutation of epoch ``r // n``) with the
   rng ``(seed, 1, r)``, so a resumed run draws exactly what the killed one would have drawn
@@ -14,7 +15,8 @@ pmap, Adam with the lr schedule as state, ``check_workdir_config``; ``gsj.train.
   device computes.
 - **Step.** Pure ``(state, batch) -> (state, metrics)`` with ``state = {params, batch_stats,
   opt_state, step, rng, lr, first_bad}``. Per cloud (vmapped): FPS + ball query, the network
-  in training mode (BatchNorm statistics of that cloud, dropout keyed by the example's global
+  in training mode (BatchNorm statistics of that cloud, as the estimator normalises it at
+  inference with ``inference.batch_norm='cloud'``; dropout keyed by the example's global
   row: jit and pmap draw the same masks), the losses of ``contact_graspnet.losses`` at the FPS
   centres; the batch loss is the mean over the global batch (pmap: ``pmean`` of gradients,
   losses and the clouds' updated BatchNorm statistics). ``first_bad`` records the first step

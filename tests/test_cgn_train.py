@@ -225,7 +225,7 @@ def test_cloud_batch_norm_is_the_running_network_with_the_cloud_s_own_statistics
 
 def test_jit_and_pmap_steps_agree_on_2_devices():
     """Two clouds, one per device under pmap, with dropout and per-cloud BatchNorm statistics:
-    the same losses over 3 steps and the same state after the first (1e-5)."""
+    the same losses over 3 steps and the same state after the first (1e-4 relative)."""
     assert jax.device_count() >= 2
     cfg = tiny_cfg()
     model, tx, state0 = _fresh(cfg)
@@ -245,13 +245,15 @@ def test_jit_and_pmap_steps_agree_on_2_devices():
         return first, out
 
     # The state after one step (later steps: Adam's g / sqrt(v) turns rounding-level differences of
-    # near-zero gradients into lr-sized ones); the losses of the first two steps at 1e-5, the third
-    # at 1e-3 (measured: 1e-4 apart, a width head in cm has 100x smaller gradients).
+    # near-zero gradients into lr-sized ones) at 1e-4 relative (the width term in cm^2 makes the
+    # gradients up to ~10: summed in another order, one Adam moment of 64 differed by 2.4e-5
+    # relative; a missing pmean would halve them); the losses of the first two steps at 1e-5, the
+    # third at 1e-3 (measured: 1e-4 apart, a width head in cm has 100x smaller gradients).
     (sj, lj), (sp, lp) = run("jit"), run("pmap")
     np.testing.assert_allclose(lj[:2], lp[:2], rtol=1e-5)
     np.testing.assert_allclose(lj[2], lp[2], rtol=1e-3)
     for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(sj), jax.tree_util.tree_leaves(sp)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5, err_msg=jax.tree_util.keystr(path))
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5, err_msg=jax.tree_util.keystr(path))
     k0 = np.asarray(state0["params"]["head_0_conv_1"]["kernel"])
     assert np.abs(np.asarray(sj["params"]["head_0_conv_1"]["kernel"]) - k0).max() > 1e-4   # the steps moved it
     s0 = np.asarray(state0["batch_stats"]["fp_2"]["bn_0"]["mean"])

@@ -23,7 +23,6 @@ baseline: with running averages).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -50,10 +49,10 @@ def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
 def main(argv=None) -> int:
     from gsj.errors import GsjError
     from gsj.estimators.contact_graspnet import targets
-    from gsj.estimators.contact_graspnet.estimator import ContactGraspNetEstimator, default_settings
     from gsj.labels.evaluate import evaluate_view_grasps
     from gsj.world import graspnet
 
+    from _cgn import centres, trained_estimator, with_depth
     from cgn_train_quality import top_good
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -65,41 +64,37 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     ests = {}
+    for mode in MODES:
+        ests[mode] = trained_estimator(args.checkpoint, "cgn_batchnorm", batch_norm=mode)
+        if ests[mode] is None:
+            return 2
+    rows = []
     try:
-        for mode in MODES:
-            s = default_settings()
-            s.checkpoint = args.checkpoint
-            ests[mode] = ContactGraspNetEstimator(s)
-            ests[mode].s.batch_norm = mode      # after the checkpoint's own setting
+        for scene in args.scenes:
+            for v in args.views:
+                view = graspnet.load_view(args.data_root, scene, args.camera, v)
+                meshes = graspnet.load_meshes(args.data_root, view.object_ids)
+                gt_all = targets.view_gt_grasps(view, mu=0.4, max_grasps=None)
+                for depth in ("noisy", "clean"):
+                    vw = with_depth(view, depth)
+                    for mode, est in ests.items():
+                        seed = 1000 * scene + v      # the estimator's own draw, as cgn_train_quality.py seeds it
+                        c = centres(est, vw, seed, gt_all)
+                        lab, on_obj, logits = c["labels"]["contact"], c["on_obj"], c["out"]["logits"]
+                        g = est(vw, np.random.default_rng(seed))
+                        row = dict(scene=scene, view=v, depth=depth, mode=mode,
+                                   auc=round(roc_auc(logits, lab), 4),
+                                   auc_obj=round(roc_auc(logits[on_obj], lab[on_obj]), 4),
+                                   top50_good=round(top_good(g, evaluate_view_grasps(g, vw, meshes)), 4),
+                                   positives=round(float(lab.mean()), 4), object_centres=int(on_obj.sum()),
+                                   positives_obj=round(float(lab[on_obj].mean()) if on_obj.any() else 0.0, 4))
+                        rows.append(row)
+                        print(f"scene {scene} view {v} {depth:<5} {mode:<7}: auc {row['auc']:.3f} (objects "
+                              f"{row['auc_obj']:.3f}), top-50 good {row['top50_good']:.1%}; {row['object_centres']} "
+                              f"object centres, {row['positives_obj']:.1%} of them positive", flush=True)
     except GsjError as e:
         print(f"cgn_batchnorm: {e}", file=sys.stderr)
         return 2
-    rows = []
-    for scene in args.scenes:
-        for v in args.views:
-            view = graspnet.load_view(args.data_root, scene, args.camera, v)
-            meshes = graspnet.load_meshes(args.data_root, view.object_ids)
-            gt_all = targets.view_gt_grasps(view, mu=0.4, max_grasps=None)
-            for depth in ("noisy", "clean"):
-                vw = view if depth == "noisy" else dataclasses.replace(view, depth_m=view.depth_clean_m)
-                pts_cam, ids = graspnet.observed_points(vw, per_object=True)
-                for mode, est in ests.items():
-                    seed = 1000 * scene + v      # the estimator's own draw, as cgn_train_quality.py seeds it
-                    p, p_ids, _ = est.cloud(vw, pts_cam, ids, np.random.default_rng(seed))  # camera frame
-                    out = est.predict((p - p.mean(axis=0)).astype(np.float32))
-                    lab = targets.point_targets(p[out["fps_index"]], gt_all, targets.LABEL_RADIUS)["contact"]
-                    on_obj = p_ids[out["fps_index"]] >= 0
-                    g = est(vw, np.random.default_rng(seed))
-                    row = dict(scene=scene, view=v, depth=depth, mode=mode,
-                               auc=round(roc_auc(out["logits"], lab), 4),
-                               auc_obj=round(roc_auc(out["logits"][on_obj], lab[on_obj]), 4),
-                               top50_good=round(top_good(g, evaluate_view_grasps(g, vw, meshes)), 4),
-                               positives=round(float(lab.mean()), 4), object_centres=int(on_obj.sum()),
-                               positives_obj=round(float(lab[on_obj].mean()) if on_obj.any() else 0.0, 4))
-                    rows.append(row)
-                    print(f"scene {scene} view {v} {depth:<5} {mode:<7}: auc {row['auc']:.3f} (objects {row['auc_obj']:.3f}), "
-                          f"top-50 good {row['top50_good']:.1%}; {row['object_centres']} object centres, "
-                          f"{row['positives_obj']:.1%} of them positive", flush=True)
     mean = {m: {k: round(float(np.nanmean([r[k] for r in rows if r["mode"] == m])), 4)
                 for k in ("auc", "auc_obj", "top50_good")} for m in MODES}
     print(json.dumps(dict(benchmark="cgn_batchnorm", checkpoint=args.checkpoint, data_root=args.data_root,

@@ -25,7 +25,6 @@ the label grasps' at the same centres).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -40,10 +39,12 @@ PARTS = ("network", "label", "network_label_width", "label_network_width", "labe
 def main(argv=None) -> int:
     from gsj.errors import GsjError
     from gsj.estimators.contact_graspnet import targets
-    from gsj.estimators.contact_graspnet.estimator import ContactGraspNetEstimator, default_settings, place_grasps
+    from gsj.estimators.contact_graspnet.estimator import place_grasps
     from gsj.grasps.array import make_grasps
     from gsj.labels.evaluate import evaluate_view_grasps
     from gsj.world import graspnet
+
+    from _cgn import centres, trained_estimator, with_depth
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data-root", required=True)
@@ -55,12 +56,8 @@ def main(argv=None) -> int:
     ap.add_argument("--top", type=int, default=50)
     args = ap.parse_args(argv)
 
-    s = default_settings()
-    s.checkpoint = args.checkpoint
-    try:
-        est = ContactGraspNetEstimator(s)
-    except GsjError as e:
-        print(f"cgn_grasp_parts: {e}", file=sys.stderr)
+    est = trained_estimator(args.checkpoint, "cgn_grasp_parts")
+    if est is None:
         return 2
     max_w = 0.1
 
@@ -76,40 +73,40 @@ def main(argv=None) -> int:
         return dict(good=round(float(np.mean((lad > 0) & (lad <= 0.4) & ~col)), 4), collides=round(float(np.mean(col)), 4))
 
     rows = []
-    for scene in args.scenes:
-        for v in args.views:
-            view = graspnet.load_view(args.data_root, scene, args.camera, v)
-            vw = view if args.depth == "noisy" else dataclasses.replace(view, depth_m=view.depth_clean_m)
-            meshes = graspnet.load_meshes(args.data_root, view.object_ids)
-            gt = targets.view_gt_grasps(view, mu=0.4, max_grasps=None)
-            pts_cam, ids = graspnet.observed_points(vw, per_object=True)
-            p, p_ids, _ = est.cloud(vw, pts_cam, ids, np.random.default_rng(1000 * scene + v))
-            c0 = p.mean(axis=0)
-            out = est.predict((p - c0).astype(np.float32))
-            lab = targets.point_targets(p[out["fps_index"]], gt, targets.LABEL_RADIUS)
-            on_obj = p_ids[out["fps_index"]] >= 0
-            top = np.argsort(-np.where(on_obj, out["logits"], -np.inf), kind="stable")[: args.top]
-            pos = top[lab["contact"][top] > 0]
-            if pos.size == 0:
-                print(f"scene {scene} view {v}: none of the top {args.top} centres is a label positive", flush=True)
-                continue
-            c = out["contacts"].astype(np.float64)[pos] + c0
-            a, b = out["approach"][pos].astype(np.float64), out["baseline"][pos].astype(np.float64)
-            w = out["width_clamped"][pos].astype(np.float64)
-            la, lb, lw = (lab[k][pos].astype(np.float64) for k in ("approach", "baseline", "width"))
-            sets = dict(network=(a, b, w), label=(la, lb, lw), network_label_width=(a, b, lw),
-                        label_network_width=(la, lb, w), label_approach=(la, b, w), label_baseline=(a, lb, w))
-            row = dict(scene=scene, view=v, depth=args.depth, top=len(top), label_positives=int(pos.size),
-                       **{k: judge(vw, meshes, c, *x) for k, x in sets.items()},
-                       approach_cos_median=round(float(np.median(np.sum(a * la, 1))), 3),
-                       baseline_cos_median=round(float(np.median(np.sum(b * lb, 1))), 3),
-                       width_err_median_mm=round(1000 * float(np.median(np.abs(w - lw))), 1),
-                       width_mean_m=round(float(w.mean()), 4), label_width_mean_m=round(float(lw.mean()), 4))
-            rows.append(row)
-            print(f"scene {scene} view {v}: {pos.size} of the top {len(top)} are label positives; good / collides: "
-                  + ", ".join(f"{k} {row[k]['good']:.0%}/{row[k]['collides']:.0%}" for k in PARTS)
-                  + f"; approach cos {row['approach_cos_median']}, baseline cos {row['baseline_cos_median']}, "
-                  f"width error {row['width_err_median_mm']} mm", flush=True)
+    try:
+        for scene in args.scenes:
+            for v in args.views:
+                view = graspnet.load_view(args.data_root, scene, args.camera, v)
+                vw = with_depth(view, args.depth)
+                meshes = graspnet.load_meshes(args.data_root, view.object_ids)
+                gt = targets.view_gt_grasps(view, mu=0.4, max_grasps=None)
+                cv = centres(est, vw, 1000 * scene + v, gt)   # the seed cgn_train_quality.py gives the view
+                out, lab, on_obj, c0 = cv["out"], cv["labels"], cv["on_obj"], cv["centre"]
+                top = np.argsort(-np.where(on_obj, out["logits"], -np.inf), kind="stable")[: args.top]
+                pos = top[lab["contact"][top] > 0]
+                if pos.size == 0:
+                    print(f"scene {scene} view {v}: none of the top {args.top} centres is a label positive", flush=True)
+                    continue
+                c = out["contacts"].astype(np.float64)[pos] + c0
+                a, b = out["approach"][pos].astype(np.float64), out["baseline"][pos].astype(np.float64)
+                w = out["width_clamped"][pos].astype(np.float64)
+                la, lb, lw = (lab[k][pos].astype(np.float64) for k in ("approach", "baseline", "width"))
+                sets = dict(network=(a, b, w), label=(la, lb, lw), network_label_width=(a, b, lw),
+                            label_network_width=(la, lb, w), label_approach=(la, b, w), label_baseline=(a, lb, w))
+                row = dict(scene=scene, view=v, depth=args.depth, top=len(top), label_positives=int(pos.size),
+                           **{k: judge(vw, meshes, c, *x) for k, x in sets.items()},
+                           approach_cos_median=round(float(np.median(np.sum(a * la, 1))), 3),
+                           baseline_cos_median=round(float(np.median(np.sum(b * lb, 1))), 3),
+                           width_err_median_mm=round(1000 * float(np.median(np.abs(w - lw))), 1),
+                           width_mean_m=round(float(w.mean()), 4), label_width_mean_m=round(float(lw.mean()), 4))
+                rows.append(row)
+                print(f"scene {scene} view {v}: {pos.size} of the top {len(top)} are label positives; good / collides: "
+                      + ", ".join(f"{k} {row[k]['good']:.0%}/{row[k]['collides']:.0%}" for k in PARTS)
+                      + f"; approach cos {row['approach_cos_median']}, baseline cos {row['baseline_cos_median']}, "
+                      f"width error {row['width_err_median_mm']} mm", flush=True)
+    except GsjError as e:
+        print(f"cgn_grasp_parts: {e}", file=sys.stderr)
+        return 2
     if not rows:
         print("cgn_grasp_parts: no view had a label positive among its top centres", file=sys.stderr)
         return 1

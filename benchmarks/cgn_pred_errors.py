@@ -27,6 +27,7 @@ import sys
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
@@ -35,7 +36,6 @@ def main(argv=None) -> int:
 
     from gsj.errors import GsjError
     from gsj.estimators.contact_graspnet import targets
-    from gsj.estimators.contact_graspnet.estimator import ContactGraspNetEstimator, default_settings
     from gsj.world import graspnet
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -48,21 +48,16 @@ def main(argv=None) -> int:
     ap.add_argument("--radius", type=float, default=0.01)
     args = ap.parse_args(argv)
 
-    s = default_settings()
-    s.checkpoint = args.checkpoint
-    try:
-        est = ContactGraspNetEstimator(s)
-    except GsjError as e:
-        print(f"cgn_pred_errors: {e}", file=sys.stderr)
+    from _cgn import centres, trained_estimator
+
+    est = trained_estimator(args.checkpoint, "cgn_pred_errors")
+    if est is None:
         return 2
     rows = []
     for scene in args.scenes:
         view = graspnet.load_view(args.data_root, scene, args.camera, args.view)
-        pts, _ = graspnet.observed_points(view, per_object=True)
-        order = np.random.default_rng(0).permutation(len(pts))[: est.s.num_points]
-        p = pts[order].astype(np.float64)
-        centre = p.mean(axis=0)
-        out = est.predict((p - centre).astype(np.float32))
+        cv = centres(est, view, 0)   # the estimator's own cloud (its crop), seed 0
+        out, centre = cv["out"], cv["centre"]
         top = np.argsort(-out["logits"], kind="stable")[: args.top]
         c = out["contacts"][top].astype(np.float64) + centre
         a, b, w = out["approach"][top], out["baseline"][top], out["width_clamped"][top]
@@ -93,4 +88,9 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from gsj.errors import GsjError
+    try:
+        sys.exit(main())
+    except GsjError as e:   # a view or its labels missing: one line
+        print(f"cgn_pred_errors: {e}", file=sys.stderr)
+        sys.exit(2)

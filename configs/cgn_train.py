@@ -134,8 +134,8 @@ def get_config(preset=None):
     # cloud (per cloud, vmapped; dropout off); 'running' = the running averages (cgn's inference).
     # Per-cloud statistics vary far more between views (how much of the cloud is table) than the
     # running averages follow: quick net from scratch, 200 steps, the confidence's ROC AUC against
-    # the centres' contact labels on 6 views 0.26-0.84 with running averages, 0.975-0.998 with the
-    # cloud's own (chosen on the validation scene: benchmarks/cgn_batchnorm.py).
+    # the centres' contact labels on the validation scene 5 (kinect, 10 view-depths) 0.783 with
+    # running averages, 0.971 with the cloud's own (benchmarks/cgn_batchnorm.py).
     inf.batch_norm = "cloud"
 
     o = c.optim = ml_collections.ConfigDict()

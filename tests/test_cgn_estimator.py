@@ -190,5 +190,9 @@ def test_estimator_frames_too_few_points_and_bad_settings(imported, world_root):
     assert make_estimator(None, _config(cache))(few, np.random.default_rng(0)).shape == (0, 17)
     with pytest.raises(GsjError, match="frame"):
         make_estimator(None, _config(cache, frame="world"))
+    with pytest.raises(GsjError, match=r"contact_graspnet\.batch_norm='batch': choose one of running, cloud"):
+        make_estimator(None, _config(cache, batch_norm="batch"))
+    with pytest.raises(GsjError, match="crop_margin_m >= 0"):
+        make_estimator(None, _config(cache, crop_margin_m=-0.01))
     with pytest.raises(GsjError, match="fps_start"):
         make_estimator(None, _config(cache, fps_start=10 ** 6))(view, np.random.default_rng(0))

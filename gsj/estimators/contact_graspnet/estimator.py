@@ -73,14 +73,13 @@ class ContactGraspNetEstimator:
         s = copy.deepcopy(settings)  # a private copy: later edits of the caller's config do not leak in
         if s.frame not in FRAMES:
             raise GsjError(f"contact_graspnet.frame={s.frame!r}: choose one of {', '.join(FRAMES)}")
-        if s.get("batch_norm", "running") not in BATCH_NORMS:
-            raise GsjError(f"contact_graspnet.batch_norm={s.batch_norm!r}: choose one of {', '.join(BATCH_NORMS)}")
         if int(s.num_points) < 1 or float(s.width_margin_m) < 0 or float(s.depth_m) <= 0 \
                 or float(s.get("crop_margin_m", 0.0)) < 0:
             raise GsjError("contact_graspnet: num_points must be >= 1, width_margin_m >= 0, depth_m > 0, "
                            "crop_margin_m >= 0")
         self.s = s
         self.gripper = gripper_from_config(gripper_cfg) if gripper_cfg is not None else None
+        where = "contact_graspnet"   # where the settings checked below come from
         if variables is None and s.get("checkpoint"):
             model_cfg, variables, meta = load_trained(s.checkpoint)
             inf = meta["inference"]
@@ -89,11 +88,12 @@ class ContactGraspNetEstimator:
             for key in PLACEMENT_KEYS:  # the placement the training targets were built with
                 if key in inf:
                     s[key] = str(inf[key]) if key == "batch_norm" else float(inf[key])
-            if str(s.get("batch_norm", "running")) not in BATCH_NORMS:
-                raise GsjError(f"{s.checkpoint}: cgn.json inference.batch_norm={s.batch_norm!r}: expected one of "
-                               f"{', '.join(BATCH_NORMS)}")
+            if "batch_norm" in inf:
+                where = f"{s.checkpoint}: cgn.json inference"
         elif variables is None:
             model_cfg, variables, _ = convert.load_weights(s.cache_dir or None)
+        if s.get("batch_norm", "running") not in BATCH_NORMS:   # the setting, or the checkpoint's cgn.json
+            raise GsjError(f"{where}.batch_norm={s.batch_norm!r}: choose one of {', '.join(BATCH_NORMS)}")
         self.cfg = dataclasses.replace(model_cfg, gripper_depth=float(s.gripper_depth_m),
                                        gripper_width=float(s.gripper_width_m))
         self.variables = variables

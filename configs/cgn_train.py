@@ -120,6 +120,10 @@ def get_config(preset=None):
     lo.approach = 0.0
     lo.topk = 512                  # hard-negative mining: mean of the 512 largest confidence losses
     lo.adds_gt = "points"          # 'points' (CGN: the positive points' label grasps) or 'view'
+    # The label of the width / baseline / approach terms at a positive point: 'point' (CGN: its
+    # own label grasp, one arbitrary good grasp of its nearest contact) or 'matched' (the label
+    # grasp the ADD-S term matched it to, so all terms pull towards one grasp).
+    lo.pose_targets = "point"
 
     # How the estimator turns the trained network's contacts into graspnetAPI grasps (written to
     # cgn.json's "inference"): the fingertip line through the two contacts (tip offset 0: the

@@ -139,6 +139,50 @@ def test_adds_is_symmetric_in_the_two_jaws():
     np.testing.assert_allclose(plain, 2 * np.sqrt(4) * R_FINGER, rtol=1e-4)   # the fingers swapped
 
 
+def two_modes(flip=False):
+    """Two positive points 1 mm apart whose label grasps are two modes of one pinch: point 0's
+    approach -z, width 4 cm; point 1's approach -y, width 6 cm (baseline +x for both). Both points
+    predict point 1's grasp (point 0 from 1 mm beside it; with ``flip`` point 0 predicts it from
+    the other jaw: contact + 6 cm x, baseline -x)."""
+    c = np.array([[0.0, 0.0, 0.0], [0.001, 0.0, 0.0]], np.float32)
+    b = np.array([[1, 0, 0], [1, 0, 0]], np.float32)
+    a = np.array([[0, 0, -1], [0, -1, 0]], np.float32)
+    tgt = dict(contact=np.ones(2, np.float32), baseline=b, approach=a, width=np.array([0.04, 0.06], np.float32))
+    pc, pb = c.copy(), b.copy()
+    if flip:
+        pc[0], pb[0] = c[1] + 0.06 * b[1], -b[1]
+    pa, pw = np.repeat(a[1:], 2, 0), np.full(2, 0.06, np.float32)
+    pose = np.array(build_6d_grasps(jnp.asarray(pc), jnp.asarray(pb), jnp.asarray(pa), jnp.asarray(pw), DEPTH))
+    pred = dict(contacts=pc if not flip else c, pose=pose, width_raw=pw, baseline=pb, approach=pa,
+                logits=np.full(2, 30.0, np.float32))
+    return pred, tgt
+
+
+def test_matched_pose_targets_take_the_grasp_the_adds_term_matched():
+    """loss.pose_targets: 'point' (CGN) pulls point 0's width and approach towards its own label
+    (4 cm, -z: width (2 cm)^2 / 2 positives = 2 cm^2, approach (1 - cos 90 deg) / 2 = 0.5) although
+    its ADD-S matched point 1's grasp (1 mm beside it: sqrt(5) * 1 mm); 'matched' takes the matched
+    grasp: 0 and 0. Predicted from the other jaw (the symmetric gripper matched) the matched
+    baseline is the label's negated: baseline term 0 (point: (1 - cos 180 deg) / 2 = 1)."""
+    pred, tgt = two_modes()
+    _, pt = losses_of(pred, tgt, width_unit=0.01)
+    _, mt = losses_of(pred, tgt, width_unit=0.01, pose_targets="matched")
+    np.testing.assert_allclose(pt["adds_positives"], np.sqrt(5) * 0.001 / 2, rtol=1e-3)
+    np.testing.assert_allclose(mt["adds_positives"], pt["adds_positives"], rtol=1e-6)
+    np.testing.assert_allclose([pt["width"], pt["approach"], pt["baseline"]], [2.0, 0.5, 0.0], atol=1e-4)
+    np.testing.assert_allclose([mt["width"], mt["approach"], mt["baseline"]], [0.0, 0.0, 0.0], atol=1e-4)
+    pred, tgt = two_modes(flip=True)
+    _, pt = losses_of(pred, tgt, width_unit=0.01)
+    _, mt = losses_of(pred, tgt, width_unit=0.01, pose_targets="matched")
+    np.testing.assert_allclose(mt["adds_positives"], pt["adds_positives"], rtol=1e-6)
+    assert mt["adds_positives"] < 2e-3
+    np.testing.assert_allclose([pt["baseline"], mt["baseline"], mt["width"], mt["approach"]], [1.0, 0.0, 0.0, 0.0],
+                               atol=1e-4)
+    with pytest.raises(ValueError, match="adds_gt='points'"):
+        losses_of(pred, dict(tgt, gt_poses=np.eye(4, dtype=np.float32)[None], gt_valid=np.ones(1, bool)),
+                  adds_gt="view", pose_targets="matched")
+
+
 def test_confidence_loss_is_the_mean_of_the_top_k_cross_entropies():
     rng = np.random.default_rng(3)
     logits = rng.normal(0, 3, 50).astype(np.float32)

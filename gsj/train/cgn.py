@@ -110,6 +110,12 @@ def check_config(cfg) -> None:
         raise GsjError(f"--config.data.depth={cfg.data.depth!r}: choose one of {', '.join(DEPTHS)}")
     if cfg.loss.adds_gt not in cl.ADDS_GT:
         raise GsjError(f"--config.loss.adds_gt={cfg.loss.adds_gt!r}: choose one of {', '.join(cl.ADDS_GT)}")
+    pose_targets = cfg.loss.get("pose_targets", "point")
+    if pose_targets not in cl.POSE_TARGETS:
+        raise GsjError(f"--config.loss.pose_targets={pose_targets!r}: choose one of {', '.join(cl.POSE_TARGETS)}")
+    if pose_targets == "matched" and cfg.loss.adds_gt != "points":
+        raise GsjError("--config.loss.pose_targets=matched needs --config.loss.adds_gt=points (the matched grasp is a "
+                       "prediction point's label grasp)")
     c = model_config(cfg)
     if len(c.centers) != 3 or not int(c.centers[0]) >= int(c.centers[1]) >= int(c.centers[2]):
         raise GsjError(f"--config.model.centers={list(c.centers)}: three decreasing centre counts")
@@ -314,7 +320,8 @@ def init_state(cfg, model, tx, schedule, log=print, imported=None) -> dict:
 def loss_settings(cfg) -> dict:
     lo = cfg.loss
     return dict(weights={k: float(lo[k]) for k in cl.DEFAULT_WEIGHTS}, topk=int(lo.topk), adds_gt=str(lo.adds_gt),
-                gripper_depth=float(cfg.model.gripper_depth), width_unit=float(lo.get("width_unit", 1.0)))
+                gripper_depth=float(cfg.model.gripper_depth), width_unit=float(lo.get("width_unit", 1.0)),
+                pose_targets=str(lo.get("pose_targets", "point")))
 
 
 # ----------------------------------------------------------------------------- pure steps

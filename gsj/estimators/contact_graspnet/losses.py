@@ -54,6 +54,7 @@ PANDA_CONTROL_POINTS_SYM = np.stack([np.zeros(3, np.float32), _CP[1], _CP[0], _C
 
 DEFAULT_WEIGHTS = {"confidence": 1.0, "adds": 10.0, "width": 1.0, "baseline": 0.0, "approach": 0.0}
 ADDS_GT = ("points", "view")
+POSE_TARGETS = ("point", "matched")
 
 
 def control_points(poses, symmetric: bool = False):
@@ -74,10 +75,11 @@ def _unit(v):
     return v / jnp.maximum(n, 1e-12)
 
 
-def min_adds(pred_poses, gt_poses, gt_valid):
+def min_adds(pred_poses, gt_poses, gt_valid, return_symmetric: bool = False):
     """Per prediction, the control-point distance to the nearest valid ground truth (or its
     symmetric gripper): pred (M, 4, 4), gt (G, 4, 4), gt_valid (G,) bool -> (M,) metres
-    (0 everywhere when no gt is valid) and (M,) int32 index of that gt (in 0..G-1)."""
+    (0 everywhere when no gt is valid) and (M,) int32 index of that gt (in 0..G-1);
+    ``return_symmetric``: also (M,) bool, True where the symmetric gripper was the nearer."""
     m, g = pred_poses.shape[0], gt_poses.shape[0]
     p = control_points(pred_poses).reshape(m, 15)
     gt = jnp.concatenate([control_points(gt_poses), control_points(gt_poses, symmetric=True)]).reshape(2 * g, 15)
@@ -88,6 +90,8 @@ def min_adds(pred_poses, gt_poses, gt_valid):
     j = jnp.argmin(jnp.where(valid2[None, :], d2, jnp.inf), axis=1)
     exact = jnp.sum((p - jax.lax.stop_gradient(gt)[j]) ** 2, axis=-1)
     dist = jnp.where(jnp.any(gt_valid), _safe_sqrt(exact), 0.0)
+    if return_symmetric:
+        return dist, (j % g).astype(jnp.int32), j >= g
     return dist, (j % g).astype(jnp.int32)
 
 
@@ -110,17 +114,25 @@ def confidence_loss(logits, labels, topk: int):
 
 
 def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt: str = "points",
-               gripper_depth: float = 0.1034, width_unit: float = 1.0) -> tuple:
+               gripper_depth: float = 0.1034, width_unit: float = 1.0, pose_targets: str = "point") -> tuple:
     """All terms on one cloud -> (total loss, dict of the terms and diagnostics).
 
     pred (network outputs at the M prediction points): logits (M,), pose (M, 4, 4), width_raw (M,),
     baseline (M, 3), approach (M, 3), contacts (M, 3).
     tgt (at the same points): contact (M,) {0, 1}, baseline (M, 3), approach (M, 3), width (M,);
     for ``adds_gt='view'`` also gt_poses (G, 4, 4) and gt_valid (G,) bool.
+    ``pose_targets``: the label of the width, baseline and approach terms at a positive point:
+    'point' (CGN) its own label grasp; 'matched' the label grasp its ADD-S term matched (the
+    nearest positive's, baseline negated where the symmetric gripper was the nearer), so the
+    three terms pull towards the grasp the ADD-S term pulls towards (``adds_gt='points'`` only).
     """
     w = dict(DEFAULT_WEIGHTS, **(weights or {}))
     if adds_gt not in ADDS_GT:
         raise ValueError(f"adds_gt={adds_gt!r}: expected one of {ADDS_GT}")
+    if pose_targets not in POSE_TARGETS:
+        raise ValueError(f"pose_targets={pose_targets!r}: expected one of {POSE_TARGETS}")
+    if pose_targets == "matched" and adds_gt != "points":
+        raise ValueError("pose_targets='matched' needs adds_gt='points' (the matched grasp is a point's label)")
     labels = tgt["contact"].astype(jnp.float32)
     n_pos = jnp.sum(labels)
     divisor = jnp.maximum(n_pos, 1.0)                # CGN's min_geom_loss_divisor 1
@@ -131,12 +143,18 @@ def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt:
         gt_valid = labels > 0
     else:
         gt_poses, gt_valid = tgt["gt_poses"], tgt["gt_valid"]
-    dist, _ = min_adds(pred["pose"], jax.lax.stop_gradient(gt_poses), gt_valid)
+    dist, j, sym = min_adds(pred["pose"], jax.lax.stop_gradient(gt_poses), gt_valid, return_symmetric=True)
     adds = jnp.mean(jax.nn.sigmoid(pred["logits"]) * dist)
 
-    width = jnp.sum(labels * ((pred["width_raw"] - tgt["width"]) / float(width_unit)) ** 2) / divisor
-    baseline = jnp.sum(labels * (1.0 - jnp.sum(tgt["baseline"] * pred["baseline"], -1))) / divisor
-    appr_lbl = _unit(tgt["approach"] - jnp.sum(pred["baseline"] * tgt["approach"], -1, keepdims=True) * pred["baseline"])
+    if pose_targets == "matched":
+        j = jax.lax.stop_gradient(j)
+        reg = {"width": tgt["width"][j], "approach": tgt["approach"][j],
+               "baseline": jnp.where(sym[:, None], -1.0, 1.0) * tgt["baseline"][j]}
+    else:
+        reg = tgt
+    width = jnp.sum(labels * ((pred["width_raw"] - reg["width"]) / float(width_unit)) ** 2) / divisor
+    baseline = jnp.sum(labels * (1.0 - jnp.sum(reg["baseline"] * pred["baseline"], -1))) / divisor
+    appr_lbl = _unit(reg["approach"] - jnp.sum(pred["baseline"] * reg["approach"], -1, keepdims=True) * pred["baseline"])
     approach = jnp.sum(labels * (1.0 - jnp.sum(appr_lbl * pred["approach"], -1))) / divisor
     terms = {"confidence": conf, "adds": adds, "width": width, "baseline": baseline, "approach": approach}
     total = sum(float(w[k]) * terms[k] for k in DEFAULT_WEIGHTS)

@@ -100,6 +100,10 @@ def get_config(preset=None):
     d.num_points = 20000
     d.max_grasps = 16000           # contact rows drawn per view (2 per good grasp; CGN: 8000 grasps), padded
     d.radius = 0.005               # a point is a positive contact within this of a good contact (CGN)
+    # Which good grasp labels a contact point: 'nearest' (CGN: the nearest good contact's grasp,
+    # one arbitrary mode of that contact's grasps) or 'view' (of the good contacts within the
+    # radius, the grasp whose approach is most aligned with the camera ray through the point).
+    d.label_choice = "nearest"
     d.mu = 0.4                     # good = force closure at friction <= mu, no collision
     d.gripper_depth = 0.1034
 

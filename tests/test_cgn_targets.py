@@ -247,6 +247,52 @@ def test_point_targets_follow_the_radius_rule_of_a_brute_force_distance_matrix(s
 
 
 @settings(max_examples=25)
+@given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(0, 200), g=st.integers(0, 120),
+       radius=st.floats(0.001, 0.02))
+def test_view_label_choice_takes_the_row_within_the_radius_best_aligned_with_the_camera_ray(seed, n, g, radius):
+    """label_choice 'view': the same contacts as 'nearest' (the radius rule); the row is, of the
+    32 nearest rows within the radius, the one whose approach has the largest dot product with the
+    unit ray from the origin (the camera) to the point (brute force over a distance matrix)."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(g, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    gt = dict(contacts=rng.uniform(0, 0.05, (g, 3)).astype(np.float32), baseline=rng.normal(size=(g, 3)).astype(np.float32),
+              approach=a.astype(np.float32), width=rng.uniform(0, 0.08, g).astype(np.float32))
+    points = rng.uniform(0.001, 0.05, (n, 3))
+    out = targets.point_targets(points, gt, radius, choose="view")
+    hit, _ = _brute(points, gt, radius)
+    np.testing.assert_array_equal(out["contact"], hit.astype(np.float32))
+    d2 = ((points[:, None, :] - gt["contacts"].astype(float)[None]) ** 2).sum(-1)
+    ray = points / np.linalg.norm(points, axis=1, keepdims=True)
+    for i in np.flatnonzero(hit):
+        cand = np.argsort(d2[i])[:32]
+        cand = cand[d2[i, cand] < radius ** 2]
+        want = cand[np.argmax(gt["approach"][cand].astype(float) @ ray[i])]
+        assert out["gt_index"][i] == want
+        np.testing.assert_array_equal(out["approach"][i], gt["approach"][want])
+        np.testing.assert_array_equal(out["width"][i], gt["width"][want])
+    assert np.all(out["gt_index"][~hit] == -1)
+
+
+def test_view_label_choice_by_hand():
+    """Two good grasps at one contact 1 mm and 3 mm from a point on the camera's optical axis: cgn's
+    'nearest' takes the 1 mm one (approach across the ray, +x); 'view' the 3 mm one (approach along
+    the ray, +z). A point 6 mm from both: no contact in either."""
+    gt = dict(contacts=np.array([[0.001, 0, 0.5], [0.003, 0, 0.5]], np.float32),
+              baseline=np.array([[0, 1, 0], [0, 1, 0]], np.float32),
+              approach=np.array([[1, 0, 0], [0, 0, 1]], np.float32), width=np.array([0.03, 0.05], np.float32))
+    points = np.array([[0.0, 0, 0.5], [0.009, 0, 0.5]])
+    near = targets.point_targets(points, gt, 0.005)
+    view = targets.point_targets(points, gt, 0.005, choose="view")
+    np.testing.assert_array_equal(near["gt_index"], [0, -1])
+    np.testing.assert_array_equal(view["gt_index"], [1, -1])
+    np.testing.assert_array_equal(view["approach"][0], [0, 0, 1])
+    np.testing.assert_array_equal(view["width"], np.array([0.05, 0.0], np.float32))
+    with pytest.raises(GsjError, match="label_choice='far'"):
+        targets.point_targets(points, gt, 0.005, choose="far")
+
+
+@settings(max_examples=25)
 @given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(0, 300), frac=st.floats(0.0, 1.0),
        margin=st.sampled_from([0.0, 0.002, 0.01, 0.05]))
 def test_crop_near_objects_keeps_object_points_and_the_points_within_the_margin_of_one(seed, n, frac, margin):

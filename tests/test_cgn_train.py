@@ -417,8 +417,13 @@ def test_bad_settings_are_one_line(tmp_path, capsys):
                        ("--config.data.num_points=50", "fewer than the 96 centres"),
                        ("--config.loss.adds_gt=mesh", "adds_gt='mesh'"),
                        ("--config.inference.batch_norm=batch", "--config.inference.batch_norm='batch': choose one of running, cloud"),
-                       ("--config.data.crop_margin=-0.01", "data.crop_margin")):
-        rc = main(["cgn-train", "--config", TINY, flag, "--workdir", str(tmp_path / "w")])
+                       ("--config.data.crop_margin=-0.01", "data.crop_margin"),
+                       ("--config.data.label_choice=far", "--config.data.label_choice='far': choose one of nearest, view"),
+                       ("--config.loss.pose_targets=own", "--config.loss.pose_targets='own': choose one of point, matched"),
+                       (("--config.loss.adds_gt=view", "--config.loss.pose_targets=matched"),
+                        "needs --config.loss.adds_gt=points")):
+        flags = [flag] if isinstance(flag, str) else list(flag)
+        rc = main(["cgn-train", "--config", TINY, *flags, "--workdir", str(tmp_path / "w")])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1 and want in err[0], err
     rc = main(["cgn-train", "--config", TINY, "--config.num_devices=1", "--workdir", str(tmp_path / "w")])   # no data_root

@@ -110,6 +110,11 @@ def check_config(cfg) -> None:
         raise GsjError(f"--config.data.depth={cfg.data.depth!r}: choose one of {', '.join(DEPTHS)}")
     if cfg.loss.adds_gt not in cl.ADDS_GT:
         raise GsjError(f"--config.loss.adds_gt={cfg.loss.adds_gt!r}: choose one of {', '.join(cl.ADDS_GT)}")
+    from gsj.estimators.contact_graspnet.targets import LABEL_CHOICES
+
+    if cfg.data.get("label_choice", "nearest") not in LABEL_CHOICES:
+        raise GsjError(f"--config.data.label_choice={cfg.data.label_choice!r}: choose one of "
+                       f"{', '.join(LABEL_CHOICES)}")
     pose_targets = cfg.loss.get("pose_targets", "point")
     if pose_targets not in cl.POSE_TARGETS:
         raise GsjError(f"--config.loss.pose_targets={pose_targets!r}: choose one of {', '.join(cl.POSE_TARGETS)}")

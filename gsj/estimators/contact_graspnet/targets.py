@@ -83,7 +83,12 @@ def default_target_config():
     c.depth = "noisy"                    # 'noisy' (the sensor's depth) or 'clean' (generated worlds)
     c.z_val = ml_collections.FieldReference(None, field_type=float)  # None = cgn's released rule
     c.crop_margin = 0.0                  # > 0: only the points within this of an object (crop_near_objects)
+    c.label_choice = "nearest"           # which good grasp labels a point (point_targets)
     return c
+
+
+LABEL_CHOICES = ("nearest", "view")
+_VIEW_CANDIDATES = 32
 
 
 # ------------------------------------------------------------------------------ scene cache
@@ -348,14 +353,21 @@ def gt_grasps(root, scene, camera, view, *, mu: float = 0.4, gripper_depth: floa
                           max_grasps=max_grasps, seed=seed)
 
 
-def point_targets(points, gt: dict, radius: float, *, z_val=None) -> dict:
+def point_targets(points, gt: dict, radius: float, *, z_val=None, choose: str = "nearest") -> dict:
     """CGN's ``compute_labels`` (k = 1) for points (N, 3) in the frame of ``gt``'s rows.
 
     contact (N,) float32 1 iff the nearest row's squared distance < radius**2 (strict, as cgn);
     baseline, approach (N, 3), width (N,) of that row (zeros where contact == 0); gt_index (N,)
     int32 its row (-1 where none). ``z_val``: None = cgn's released code (its filter_z has no
     effect); a float keeps only rows whose baseline z > z_val (cgn's intended filter_z).
+    ``choose``: which row labels a contact point: 'nearest' (cgn) the nearest row, one arbitrary
+    good grasp of its contact; 'view' of the rows within the radius (at most the 32 nearest), the
+    one whose approach is most aligned with the camera ray through the point (the frame's origin
+    is the camera): neighbouring points then get the same mode of a contact's good grasps, and
+    the hand comes from the side the camera sees. The contact labels are the same in both.
     """
+    if choose not in LABEL_CHOICES:
+        raise GsjError(f"label_choice={choose!r}: choose one of {', '.join(LABEL_CHOICES)}")
     from scipy.spatial import cKDTree
 
     pts = np.asarray(points, np.float64).reshape(-1, 3)
@@ -370,11 +382,25 @@ def point_targets(points, gt: dict, radius: float, *, z_val=None) -> dict:
     if n == 0 or rows.size == 0 or not radius > 0:
         return out
     tree = cKDTree(c[rows])
-    d, j = tree.query(pts, k=1, distance_upper_bound=float(radius) * (1 + 1e-6) + 1e-12)
-    near = np.isfinite(d)
-    r = rows[np.where(near, j, 0)]
-    d2 = np.sum((pts - c[r]) ** 2, axis=1)
-    hit = near & (d2 < float(radius) ** 2)
+    bound = float(radius) * (1 + 1e-6) + 1e-12
+    if choose == "nearest":
+        d, j = tree.query(pts, k=1, distance_upper_bound=bound)
+        near = np.isfinite(d)
+        r = rows[np.where(near, j, 0)]
+        d2 = np.sum((pts - c[r]) ** 2, axis=1)
+        hit = near & (d2 < float(radius) ** 2)
+    else:
+        k = min(_VIEW_CANDIDATES, len(rows))
+        d, j = tree.query(pts, k=k, distance_upper_bound=bound)
+        d, j = d.reshape(n, k), j.reshape(n, k)
+        near = np.isfinite(d)
+        rk = rows[np.where(near, j, 0)]                                   # (N, k) candidate rows
+        within = near & (np.sum((pts[:, None] - c[rk]) ** 2, axis=2) < float(radius) ** 2)
+        ray = pts / np.maximum(np.linalg.norm(pts, axis=1, keepdims=True), 1e-12)
+        align = np.einsum("nkj,nj->nk", np.asarray(gt["approach"], np.float64)[rk], ray)
+        best = np.argmax(np.where(within, align, -np.inf), axis=1)
+        r = rk[np.arange(n), best]
+        hit = within.any(axis=1)
     idx = np.where(hit, r, -1)
     out["contact"] = hit.astype(np.float32)
     out["gt_index"] = idx.astype(np.int32)
@@ -449,6 +475,7 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     depth = str(_get(cfg, "depth", d.depth))
     z_val = _get(cfg, "z_val", None)
     crop_margin = float(_get(cfg, "crop_margin", 0.0))
+    label_choice = str(_get(cfg, "label_choice", "nearest"))
     if depth not in DEPTH_KINDS:
         raise GsjError(f"depth={depth!r}: choose one of {', '.join(DEPTH_KINDS)}")
     if num_points < 1 or max_grasps < 0 or label_rows < 0 or not radius > 0:
@@ -466,7 +493,7 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     pts, obj = pts[order], obj[order]
     gt = view_gt_grasps(v, mu=mu, gripper_depth=gripper_depth, max_grasps=label_rows,
                         seed=int(rng.integers(0, 2 ** 63 - 1)))
-    tgt = point_targets(pts, gt, radius, z_val=z_val)
+    tgt = point_targets(pts, gt, radius, z_val=z_val, choose=label_choice)
     if len(gt["width"]) > max_grasps:  # a random subset of the pairs for the padded pose targets
         pairs = np.sort(rng.choice(len(gt["width"]) // 2, size=max_grasps // 2, replace=False))
         rows = np.stack([2 * pairs, 2 * pairs + 1], 1).reshape(-1)

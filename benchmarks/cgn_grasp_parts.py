@@ -5,7 +5,8 @@ estimator's own cloud: its crop, seed as benchmarks/cgn_train_quality.py), those
 positives (``targets.point_targets``: a good grasp's contact within 5 mm; good = force closure at
 mu <= 0.4 without collision, every good grasp of the scene) give five grasp sets at the same
 contacts, each placed by ``estimator.place_grasps`` (the checkpoint's placement) and judged by
-gsj's ground truth (good / collides):
+gsj's ground truth (good / collides; in the JSON also the collisions without the table: with the
+objects alone; a JSON ``means`` over the views per set):
 
   network                  the network's approach, baseline and width;
   label                    the label's (the nearest good contact row's): what a perfect
@@ -70,7 +71,10 @@ def main(argv=None) -> int:
                         object_ids=np.zeros(len(t), np.int64))
         r = evaluate_view_grasps(g, view, meshes)
         lad, col = np.asarray(r["min_friction_ladder"]), np.asarray(r["collision"])
-        return dict(good=round(float(np.mean((lad > 0) & (lad <= 0.4) & ~col)), 4), collides=round(float(np.mean(col)), 4))
+        on_objects = np.asarray(evaluate_view_grasps(g, view, meshes, {"with_table": False})["collision"])
+        fc = (lad > 0) & (lad <= 0.4)
+        return dict(good=round(float(np.mean(fc & ~col)), 4), collides=round(float(np.mean(col)), 4),
+                    collides_objects=round(float(np.mean(on_objects)), 4))
 
     rows = []
     try:
@@ -112,7 +116,9 @@ def main(argv=None) -> int:
         return 1
     print(json.dumps(dict(benchmark="cgn_grasp_parts", checkpoint=args.checkpoint, data_root=args.data_root,
                           figure=round(float(np.mean([r["network"]["good"] for r in rows])), 4),
-                          baseline=round(float(np.mean([r["label"]["good"] for r in rows])), 4), rows=rows)))
+                          baseline=round(float(np.mean([r["label"]["good"] for r in rows])), 4),
+                          means={k: {q: round(float(np.mean([r[k][q] for r in rows])), 4) for q in rows[0][k]}
+                                 for k in PARTS}, rows=rows)))
     return 0
 
 

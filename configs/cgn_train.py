@@ -75,7 +75,11 @@ def get_config(preset=None):
     # model, 400 steps: with the quirk the 10 most confident contacts lie 6-9 cm off, without
     # it all within 5 mm, as in training mode).
     m.self_loop = "centre"
-    m.head_dropout = (0.5, 0.7, 0.7, 0.0)   # cgn-pytorch multi.ps (drop rates: confidence, z1, z2, width)
+    # Drop rates of the confidence, z1, z2, width heads: cgn-pytorch's multi.ps. (NVlabs' heads
+    # use keep_prob 0.5 / 0.7 / 0.7, i.e. drop 0.5 / 0.3 / 0.3, which cgn-pytorch's 0.7 looks
+    # like a misreading of; measured: (0.5, 0.3, 0.3, 0) gave 4.8% top-50 good on validation
+    # scene 5 against 6.6% with these, quick, 200 steps: not adopted.)
+    m.head_dropout = (0.5, 0.7, 0.7, 0.0)
 
     d = c.data = ml_collections.ConfigDict()
     d.data_root = ""               # a world with dense labels (gsj world + gsj world-labels) or GraspNet-1Billion
@@ -103,6 +107,8 @@ def get_config(preset=None):
     # Which good grasp labels a contact point: 'nearest' (CGN: the nearest good contact's grasp,
     # one arbitrary mode of that contact's grasps) or 'view' (of the good contacts within the
     # radius, the grasp whose approach is most aligned with the camera ray through the point).
+    # 'view' makes neighbouring positives' approaches agree (median cos 0.96 vs 0.81-0.84, W scene
+    # 0) but trained no better: quick, 200 steps, validation scene 5 top-50 good 6.0% vs 6.6%.
     d.label_choice = "nearest"
     d.mu = 0.4                     # good = force closure at friction <= mu, no collision
     d.gripper_depth = 0.1034
@@ -126,7 +132,9 @@ def get_config(preset=None):
     lo.adds_gt = "points"          # 'points' (CGN: the positive points' label grasps) or 'view'
     # The label of the width / baseline / approach terms at a positive point: 'point' (CGN: its
     # own label grasp, one arbitrary good grasp of its nearest contact) or 'matched' (the label
-    # grasp the ADD-S term matched it to, so all terms pull towards one grasp).
+    # grasp the ADD-S term matched it to, so all terms pull towards one grasp). 'matched' trained
+    # worse: quick, 200 steps, validation scene 5 top-50 good 2.4% vs 6.6% (training scene 0: 5.0
+    # vs 13.2%).
     lo.pose_targets = "point"
 
     # How the estimator turns the trained network's contacts into graspnetAPI grasps (written to

@@ -382,25 +382,21 @@ def point_targets(points, gt: dict, radius: float, *, z_val=None, choose: str = 
     if n == 0 or rows.size == 0 or not radius > 0:
         return out
     tree = cKDTree(c[rows])
-    bound = float(radius) * (1 + 1e-6) + 1e-12
-    if choose == "nearest":
-        d, j = tree.query(pts, k=1, distance_upper_bound=bound)
-        near = np.isfinite(d)
-        r = rows[np.where(near, j, 0)]
-        d2 = np.sum((pts - c[r]) ** 2, axis=1)
-        hit = near & (d2 < float(radius) ** 2)
-    else:
-        k = min(_VIEW_CANDIDATES, len(rows))
-        d, j = tree.query(pts, k=k, distance_upper_bound=bound)
-        d, j = d.reshape(n, k), j.reshape(n, k)
-        near = np.isfinite(d)
-        rk = rows[np.where(near, j, 0)]                                   # (N, k) candidate rows
-        within = near & (np.sum((pts[:, None] - c[rk]) ** 2, axis=2) < float(radius) ** 2)
+    # The k nearest rows within the bound (cgn: k = 1), then the radius rule on exact distances.
+    k = 1 if choose == "nearest" else min(_VIEW_CANDIDATES, len(rows))
+    d, j = tree.query(pts, k=k, distance_upper_bound=float(radius) * (1 + 1e-6) + 1e-12)
+    d, j = d.reshape(n, k), j.reshape(n, k)
+    near = np.isfinite(d)
+    rk = rows[np.where(near, j, 0)]                                       # (N, k) candidate rows
+    within = near & (np.sum((pts[:, None] - c[rk]) ** 2, axis=2) < float(radius) ** 2)
+    if choose == "view":   # the candidate whose approach is best aligned with the camera ray
         ray = pts / np.maximum(np.linalg.norm(pts, axis=1, keepdims=True), 1e-12)
-        align = np.einsum("nkj,nj->nk", np.asarray(gt["approach"], np.float64)[rk], ray)
-        best = np.argmax(np.where(within, align, -np.inf), axis=1)
-        r = rk[np.arange(n), best]
-        hit = within.any(axis=1)
+        pref = np.einsum("nkj,nj->nk", np.asarray(gt["approach"], np.float64)[rk], ray)
+    else:                  # k = 1: the nearest
+        pref = np.zeros((n, k))
+    best = np.argmax(np.where(within, pref, -np.inf), axis=1)
+    r = rk[np.arange(n), best]
+    hit = within.any(axis=1)
     idx = np.where(hit, r, -1)
     out["contact"] = hit.astype(np.float32)
     out["gt_index"] = idx.astype(np.int32)

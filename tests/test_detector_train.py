@@ -61,6 +61,15 @@ def test_detector_cli_train_resume_eval(rect_records, capsys):
     assert "resuming from step 10" in out and "detector-train: step 20" in out
     steps = [r["step"] for r in read_metrics(wd) if "loss" in r]
     assert steps == sorted(steps) and steps[-1] == 20 and len(steps) == len(set(steps))
+    # ... and continues the same run: the uninterrupted 20 steps give the same weights (the data
+    # order, the anchors' sampling and the random flips are functions of the seed and the step)
+    once = rect_records / "run_once"
+    assert main(["detector-train", "--config", "configs/detector.py:tiny", "--workdir", str(once),
+                 f"--config.data.records_dir={rec}", "--config.progress=false", "--config.num_steps=20"]) == 0
+    import jax
+    for a, b in zip(jax.tree_util.tree_leaves(td.load_detector(wd).params),
+                    jax.tree_util.tree_leaves(td.load_detector(once).params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     assert main(["detector-eval", "--workdir", str(wd), "--angles", "2", "--fps-batches", "1", "--max-images", "4"]) == 0
     ev = json.loads((wd / "eval" / "eval.json").read_text())
     from gsj.eval.detector import EVAL_KEYS

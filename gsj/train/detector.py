@@ -119,6 +119,12 @@ def flip_batch(rng: np.random.Generator, rgb, depth_m, boxes):
     return flip_rows(rng.random(len(rgb)) < 0.5, rgb, depth_m, boxes)
 
 
+def step_flips(seed: int, step: int, n: int):
+    """The (n,) bool mirror mask of the global batch of 0-based step ``step``: a function of
+    (seed, step) alone, so a run resumed at any step flips exactly as the uninterrupted one."""
+    return np.random.default_rng([int(seed), 0x666C6970, int(step)]).random(int(n)) < 0.5
+
+
 def flip_rows(flip, rgb, depth_m, boxes):
     """Mirrors the rows where ``flip`` (B,) bool holds left-right (boxes follow; padding rows stay -1)."""
     flip = np.asarray(flip, bool)
@@ -467,7 +473,6 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
             truncate_metrics(workdir, start)
         log(f"detector-train: resuming from step {start}")
     step_fn = make_train_step(cfg, model, size, mesh)
-    flip_rng = np.random.default_rng([int(cfg.seed), start])
     num_steps = int(cfg.num_steps)
     writer = MetricWriter(workdir, enabled=is_main)
     t0 = time.time()
@@ -477,7 +482,7 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
         bar = tqdm(range(start, num_steps), desc="detector-train", unit="step", disable=not cfg.progress)
         for s in bar:
             rows = order.next()   # the global batch (every process draws the same order and flips)
-            flip = flip_rng.random(len(rows)) < 0.5 if cfg.data.random_flip else None
+            flip = step_flips(int(cfg.seed), s, len(rows)) if cfg.data.random_flip else None
             rows, flip = par.process_block(rows), None if flip is None else par.process_block(flip)
             rgb, depth, boxes = train["rgb"][rows], train["depth_m"][rows], train["boxes"][rows]
             if flip is not None:

@@ -18,6 +18,10 @@ points, 8000 grasps = 16,000 contact rows):
            weights; cost does not depend on their values) on the same cloud, jitted: a training
            step costs more (forward + backward), so this is a lower bound of a step
 
+  threads  warm views through cgn-train's input ``Prefetcher`` (``data.workers``) with 1 thread and
+           with min(4, cores) threads: views/s of each, the speedup (the work releases the GIL
+           for most of its time; on an accelerator the paper step needs more than one thread)
+
 warm and forward are interleaved (``_common.interleaved``); cold is timed in its own reps.
 ratio = warm / forward (< 1: the pipeline costs less than a fraction of a step, and one input
 worker keeps up). Prints one JSON line (last line).
@@ -26,6 +30,7 @@ worker keeps up). Prints one JSON line (last line).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -99,11 +104,26 @@ def main() -> None:
         times = _common.interleaved({"warm": example, "forward": forward}, reps=args.reps)
         warm, fw = _common.median(times["warm"]), _common.median(times["forward"])
         good = int(ex["gt_valid"].sum())
+        from gsj.train.cgn import Prefetcher
+        n_thr = max(1, min(4, os.cpu_count() or 1))
+        n_ex = 4 * max(n_thr, 2)
+
+        def through(workers):
+            t = time.perf_counter()
+            p = Prefetcher(lambda s: targets.view_example(root, scene, args.camera, views[s % len(views)], cfg,
+                                                          np.random.default_rng([1, s])), 0, n_ex, workers)
+            for _ in range(n_ex):
+                p.take()
+            p.close()
+            return n_ex / (time.perf_counter() - t)
+        vps = {w: _common.median([through(w) for _ in range(3)]) for w in sorted({1, n_thr})}
         _common.emit("cgn_targets", {
             "warm_s_per_view": round(warm, 4), "cold_s_per_view": round(cold_s, 4),
             "views_per_s_warm": round(1.0 / warm, 2), "num_points": args.num_points,
             "max_grasps_rows": args.max_grasps, "rows_drawn_first_view": good,
             "positive_points_first_view": int(ex["contact"].sum()),
+            "views_per_s_1_thread": round(vps[1], 2), f"views_per_s_{n_thr}_threads": round(vps[n_thr], 2),
+            "thread_speedup": round(vps[n_thr] / vps[1], 2),
             "world": str(args.root or "tiny (generated)"), "camera": args.camera, "views": len(views),
             "timing_wall_s": round(time.perf_counter() - t0, 1)},
             {"forward_s": round(fw, 4), "what": "Contact-GraspNet forward pass (paper sizes) on the same cloud"},

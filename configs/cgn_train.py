@@ -102,6 +102,12 @@ def get_config(preset=None):
     # half the gripper's opening of each object. Written to cgn.json: the estimator crops alike.
     d.crop_margin = 0.05
     d.num_points = 20000
+    # Input threads: each computes one step's batch (cloud, targets), up to this many steps ahead.
+    # 1 is enough beside a CPU step (a quick step ~3 s here, its batch ~0.3 s); on an accelerator
+    # the paper step outruns one thread (benchmarks/cgn_targets.py: ~16 cgn-sized views/s a
+    # thread, 1.59x on 2 threads of 2 cores).
+    # Results do not depend on it (each batch is a function of its step); a resumed run may change it.
+    d.workers = 1
     d.max_grasps = 16000           # contact rows drawn per view (2 per good grasp; CGN: 8000 grasps), padded
     d.radius = 0.005               # a point is a positive contact within this of a good contact (CGN)
     # Which good grasp labels a contact point: 'nearest' (CGN: the nearest good contact's grasp,
@@ -165,6 +171,7 @@ def get_config(preset=None):
 
     if preset == "cgn_paper":
         c.max_steps = 20_000
+        d.workers = 4              # an accelerator's step needs more than one input thread
         c.log_every_steps = 50
         c.checkpoint_every_steps = 1000
     elif preset == "quick":

@@ -393,6 +393,49 @@ def test_nan_loss_stops_with_one_line_and_keeps_the_good_checkpoint(tmp_path, mo
     manager.close()
 
 
+def test_prefetcher_gives_every_step_in_order_at_most_workers_ahead():
+    """Each step's batch once, in step order, whatever the workers' finishing order; at most
+    ``workers`` steps computed ahead of the one taken; a worker's error reaches the taker."""
+    import threading
+    import time
+
+    started, lock = [], threading.Lock()
+
+    def fn(s):
+        with lock:
+            started.append(s)
+        time.sleep(0.02 * ((7 * s) % 3))   # later steps may finish first
+        if s == 9:
+            raise GsjError("step 9 failed")
+        return {"step": s}
+
+    p = cgn.Prefetcher(fn, 2, 9, workers=3)
+    got = []
+    for _ in range(7):
+        with lock:
+            assert max(started) <= (got[-1] if got else 1) + 3, (started, got)
+        got.append(p.take()["step"])
+    assert got == list(range(2, 9)) and sorted(started) == list(range(2, 9))
+    with pytest.raises(IndexError):
+        p.take()
+    p.close()
+    p = cgn.Prefetcher(fn, 8, 10, workers=2)
+    assert p.take() == {"step": 8}
+    with pytest.raises(GsjError, match="step 9 failed"):
+        p.take()
+    p.close()
+
+
+def test_input_workers_change_no_result(tmp_path):
+    """data.workers 3 trains the same weights as 1 (each batch is a function of its step)."""
+    runs = []
+    for w in (1, 3):
+        cfg = tiny_cfg(max_steps=4, log_every_steps=2, checkpoint_every_steps=0, **{"data.workers": w})
+        runs.append(_run(cfg, tmp_path / f"w{w}", box_source(cfg, seeds=(0, 1, 2))))
+    for a, b in zip(jax.tree_util.tree_leaves(runs[0]["params"]), jax.tree_util.tree_leaves(runs[1]["params"])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_a_checkpoint_of_another_network_size_is_refused_in_one_line(tmp_path, capsys):
     """Fine-tuning (init='imported') from weights of another size: exit 2 and one line naming the key."""
     from gsj.estimators.contact_graspnet import convert

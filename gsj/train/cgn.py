@@ -61,6 +61,7 @@ PER_POINT = ("points", "contact", "baseline", "approach", "width")
 TRAIN_RULES = {
     "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
     "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "num_devices": "int>=0", "data.num_points": "int>0", "data.max_grasps": "int>0",
+    "data.workers": "int>0",
     "data.radius": ">0", "data.crop_margin": ">=0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
     "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.width_scale": ">0", "model.head_dropout": "[0,1)",
     "inference.depth_m": ">0", "inference.tip_offset_m": ">=0", "loss.confidence": ">=0",
@@ -265,6 +266,39 @@ def step_batch(source, step: int, batch_size: int, seed: int, rows_of_process=sl
     exs = [source.example(int(i), np.random.default_rng([seed, 1, int(r)]))
            for i, r in zip(idx[rows_of_process], rows[rows_of_process])]
     return {k: np.stack([e[k] for e in exs]) for k in exs[0]}
+
+
+class Prefetcher:
+    """``fn(step)`` for step = start, start + 1, ... < stop, in that order, each computed on one of
+    ``workers`` threads up to ``workers`` steps ahead of the one taken (the input pipeline's
+    NumPy / SciPy KD-tree / embree work releases the GIL for most of its time:
+    ``benchmarks/cgn_targets.py``, cgn's sizes, 1.59x the views/s on 2 threads of a 2-core
+    machine). A batch depends only on its step, so the number of workers changes no result."""
+
+    def __init__(self, fn: Callable[[int], dict], start: int, stop: int, workers: int = 1):
+        import collections
+
+        self.fn, self.next, self.stop = fn, int(start), int(stop)
+        self.pool = ThreadPoolExecutor(max_workers=max(1, int(workers)))
+        self.pending = collections.deque()
+        for _ in range(max(1, int(workers))):
+            self._submit()
+
+    def _submit(self) -> None:
+        if self.next < self.stop:
+            self.pending.append(self.pool.submit(self.fn, self.next))
+            self.next += 1
+
+    def take(self) -> dict:
+        """The next step's batch (blocks until it is ready); re-raises the worker's error."""
+        if not self.pending:
+            raise IndexError("Prefetcher: no step left")
+        f = self.pending.popleft()
+        self._submit()
+        return f.result()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
 
 
 # ----------------------------------------------------------------------------- state
@@ -501,17 +535,14 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     from tqdm.auto import tqdm
     bar = tqdm(total=total, initial=start, unit="step", disable=not cfg.progress or not is_main, dynamic_ncols=True)
     say = log if bar.disable else bar.write
-    pool = ThreadPoolExecutor(max_workers=1)
     last, t0 = {}, time.perf_counter()
     t_window, window = time.perf_counter(), 0
-
-    def fetch(step):   # module lookup at call time: tests replace step_batch
-        return pool.submit(lambda: globals()["step_batch"](train_src, step, bsz, seed, rows_here))
+    # 0-based step s's batch trains step s + 1; module lookup at call time: tests replace step_batch
+    batches = Prefetcher(lambda s: globals()["step_batch"](train_src, s, bsz, seed, rows_here), start, total,
+                         int(cfg.data.get("workers", 1)))
     try:
-        pending = fetch(start) if start < total else None
         for step in range(start + 1, total + 1):
-            batch = pending.result()
-            pending = fetch(step) if step < total else None
+            batch = batches.take()
             state, metrics = train_fn(state, par_.put_batch(batch))
             window += 1
             bar.update(1)
@@ -539,7 +570,7 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
         else:
             say(f"the run had finished (checkpoint at step {start})")
     finally:
-        pool.shutdown(wait=False, cancel_futures=True)
+        batches.close()
         bar.close()
         writer.close()
         manager.close()

@@ -33,7 +33,10 @@ from gsj.train import metrics as tmetrics
 from gsj.train import parallel as par
 
 # Config keys that may change between a run and its resumption (they do not change the trajectory).
-RESUMABLE_KEYS = ("progress", "max_steps", "distributed", "keep_checkpoints", "compilation_cache_dir")
+# Keys a run may change when it resumes: none changes what a step computes (data.workers: cgn-train's
+# input threads, each batch a function of its step alone).
+RESUMABLE_KEYS = ("progress", "max_steps", "distributed", "keep_checkpoints", "compilation_cache_dir",
+                  "data.workers")
 _TINY = 1e-12
 
 

@@ -82,8 +82,8 @@ def test_score_input_adds_one_input_to_the_head_and_changes_the_output():
     model = sup.from_config(sc.model)
     batch = sup.dummy_batch(2, sc.data.num_points, sc.data.crop_size)
     batch["grasp"] = batch["grasp"].at[:, 0].set(jnp.array([0.1, 0.9]))
-    params = model.init(jax.random.PRNGKey(0), batch)
-    out = model.apply(params, batch)  # same crops, different scores -> different outputs
+    params = {"params": sup.init_params(model, 0, sc.data.num_points, sc.data.crop_size)}   # (model.init: 47 s)
+    out = jax.jit(model.apply)(params, batch)  # same crops, different scores -> different outputs
     assert not np.allclose(out[0], out[1])
 
 

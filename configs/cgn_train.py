@@ -121,6 +121,8 @@ def get_config(preset=None):
 
     lo = c.loss = ml_collections.ConfigDict()
     lo.confidence = 1.0
+    # CGN's 10. Measured 100 (quick, 200 steps): validation scene 5 top-50 good 4.8% vs 6.6%, the
+    # pose no better and the confidence pushed down (the ADD-S term is weighted by it).
     lo.adds = 10.0
     lo.width = 1.0
     # The width term's unit (metres): 0.01 = its squared error in cm^2. In metres^2 (cgn-pytorch,

@@ -29,7 +29,9 @@ def few_images(n=4, size=96, seed=0):
 
 def test_detector_overfits_few_images_top1_100(tmp_path):
     cfg = load_config("configs/detector.py:tiny")
-    cfg = apply_overrides(cfg, {"progress": "false", "num_steps": "80"})
+    # 160 steps: at 80, whether all 4 images fit depended on the draw (seeds 0-2 and two flip
+    # streams gave top-1 0.75, 0 and 1.0); at 160 every one of them gives 1.0
+    cfg = apply_overrides(cfg, {"progress": "false", "num_steps": "160"})
     data = few_images()
     s = train_detector(cfg, tmp_path, train_data=data, eval_data=data, log=lambda *_: None)
     assert s["test_top1"] == 1.0 and s["test_top3"] == 1.0

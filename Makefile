@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(BIN)/gsj demo --out runs/demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup tests
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=30 tests
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py --write-docs

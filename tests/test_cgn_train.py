@@ -231,8 +231,8 @@ def test_imported_width_head_rescaled_to_centimetres_is_the_same_network():
     cm = cgn.ContactGraspNet(dataclasses.replace(model.cfg, width_scale=0.01))
     groups = cgn.group_points(ex["points"], model.cfg, 0)
     v = {"params": state["params"], "batch_stats": state["batch_stats"]}
-    want = metres.apply(v, ex["points"], groups)
-    got = cm.apply(dict(v, params=cgn.rescale_width_head(v["params"], 1.0, 0.01)), ex["points"], groups)
+    want = jax.jit(metres.apply)(v, ex["points"], groups)
+    got = jax.jit(cm.apply)(dict(v, params=cgn.rescale_width_head(v["params"], 1.0, 0.01)), ex["points"], groups)
     assert float(np.abs(np.asarray(want["width_raw"])).max()) > 0.01
     for k in ("width_raw", "width", "pose", "logits", "baseline"):
         np.testing.assert_allclose(np.asarray(got[k]), np.asarray(want[k]), rtol=1e-5, atol=1e-6, err_msg=k)

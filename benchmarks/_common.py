@@ -168,6 +168,41 @@ def interleaved_with_matmul(workload, workload_flops: float, reps: int = REPS, w
             "achieved_flops_per_s": workload_flops / median(work)}
 
 
+def cost_flops(compiled) -> float:
+    """XLA's FLOPs of a compiled computation (``jax.jit(f).lower(...).compile()``); NaN if unknown."""
+    cost = compiled.cost_analysis()
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else {}
+    return float((cost or {}).get("flops", float("nan")))
+
+
+def compiled_train_step(par, step, state, batch):
+    """(compiled step, compile seconds, FLOPs per step, device state, device batch): ``step``
+    through ``par.train_step`` (a ``gsj.train.loop.Parallel``) lowered on ``state`` / ``batch``
+    and compiled, not run."""
+    state, batch = par.put_state(state), par.put_batch(batch)
+    t0 = time.perf_counter()
+    compiled = par.train_step(step).lower(state, batch).compile()
+    return compiled, time.perf_counter() - t0, cost_flops(compiled), state, batch
+
+
+def time_train_step(par, step, state, batch, steps: int) -> dict:
+    """Compile a train step, then time ``steps`` runs of it (after one warm-up) interleaved with
+    the matmul floor (:func:`interleaved_with_matmul`). Returns that dict plus compile_s,
+    flops_step and state (the state after the timed steps)."""
+    import jax
+
+    compiled, compile_s, flops, state, batch = compiled_train_step(par, step, state, batch)
+    holder = [state]
+
+    def one_step():
+        holder[0], m = compiled(holder[0], batch)
+        jax.block_until_ready((holder[0], m))
+
+    t = interleaved_with_matmul(one_step, flops, reps=steps, warmup=1)
+    return dict(t, compile_s=round(compile_s, 2), flops_step=flops, state=holder[0])
+
+
 def emit(name: str, figures: dict, baseline: dict, ratio: dict) -> dict:
     record = {"benchmark": name, "figures": figures, "baseline": baseline, "ratio": ratio,
               "machine": machine_info()}

@@ -18,14 +18,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import _common  # noqa: E402
-from train import _cost_flops  # noqa: E402  (benchmarks/train.py)
 
 
 def synthetic_example(num_points: int, max_grasps: int, seed: int = 0) -> dict:
@@ -58,23 +56,11 @@ def measure(preset: str, steps: int) -> dict:
     src = cgn.ArraySource([synthetic_example(int(cfg.data.num_points), int(cfg.data.max_grasps), s) for s in range(B)])
     batch = cgn.step_batch(src, 0, B, 0)
     par = loop.Parallel("jit", devices=jax.devices()[:1])
-    state = par.put_state(state)
-    dev_batch = par.put_batch(batch)
-    t0 = time.perf_counter()
-    compiled = par.train_step(cgn.make_train_step(model, tx, cgn.loss_settings(cfg))).lower(state, dev_batch).compile()
-    compile_s = time.perf_counter() - t0
-    flops_step = _cost_flops(compiled)
-    holder = [state]
-
-    def one_step():
-        holder[0], m = compiled(holder[0], dev_batch)
-        jax.block_until_ready((holder[0], m))
-
-    t = _common.interleaved_with_matmul(one_step, flops_step, reps=steps, warmup=1)
-    sec = t["s_per_call"]
-    n_params = sum(int(x.size) for x in jax.tree_util.tree_leaves(holder[0]["params"]))
+    t = _common.time_train_step(par, cgn.make_train_step(model, tx, cgn.loss_settings(cfg)), state, batch, steps)
+    sec, flops_step = t["s_per_call"], t["flops_step"]
+    n_params = sum(int(x.size) for x in jax.tree_util.tree_leaves(t["state"]["params"]))
     return {"batch_size": B, "num_points": int(cfg.data.num_points), "centers": list(cfg.model.centers),
-            "parameters": n_params, "steps_timed": steps, "warmup_steps": 1, "compile_s": round(compile_s, 2),
+            "parameters": n_params, "steps_timed": steps, "warmup_steps": 1, "compile_s": t["compile_s"],
             "s_per_step": sec, "samples_per_s": B / sec, "flops_per_sample": flops_step / B,
             "achieved_flops_per_s": flops_step / sec, "matmul_flops_per_s": t["matmul_flops_per_s"],
             "fraction_of_matmul": t["fraction_of_matmul"], "matmul_n": t["matmul_n"]}

@@ -243,11 +243,8 @@ def train_flops_per_sample() -> dict:
     batch = tdata.device_batch({k: np.stack([r[k] for r in rows]) for k in rows[0]}, P, S)
     par = loop.Parallel("jit", devices=jax.devices()[:1])
     step = loop.make_train_step(model, tx, log_every=cfg.log_every_steps)
-    compiled = par.train_step(step).lower(par.put_state(state), par.put_batch(batch)).compile()
-    cost = compiled.cost_analysis()
-    if isinstance(cost, (list, tuple)):
-        cost = cost[0] if cost else {}
-    return dict(flops_per_sample=float(cost["flops"]) / B, num_epochs=int(cfg.num_epochs), batch_size=int(cfg.batch_size),
+    _, _, flops, _, _ = _common.compiled_train_step(par, step, state, batch)
+    return dict(flops_per_sample=flops / B, num_epochs=int(cfg.num_epochs), batch_size=int(cfg.batch_size),
                 num_points=P, crop_size=S)
 
 

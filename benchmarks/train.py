@@ -18,20 +18,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import _common  # noqa: E402
-
-
-def _cost_flops(compiled) -> float:
-    cost = compiled.cost_analysis()
-    if isinstance(cost, (list, tuple)):
-        cost = cost[0] if cost else {}
-    return float((cost or {}).get("flops", float("nan")))
 
 
 def measure(preset: str, batch_size: int | None, steps: int) -> dict:
@@ -55,24 +47,11 @@ def measure(preset: str, batch_size: int | None, steps: int) -> dict:
     batch = tdata.device_batch({k: np.stack([r[k] for r in rows]) for k in rows[0]}, P, S)
     par = loop.Parallel("jit", devices=jax.devices()[:1])
     step = loop.make_train_step(model, tx, log_every=cfg.log_every_steps)
-    state = par.put_state(state)
-    dev_batch = par.put_batch(batch)
-    t0 = time.perf_counter()
-    jitted = par.train_step(step)
-    compiled = jitted.lower(state, dev_batch).compile()
-    compile_s = time.perf_counter() - t0
-    flops_step = _cost_flops(compiled)
-    holder = [state]
-
-    def one_step():
-        holder[0], m = compiled(holder[0], dev_batch)
-        jax.block_until_ready((holder[0], m))
-
-    t = _common.interleaved_with_matmul(one_step, flops_step, reps=steps, warmup=1)
-    sec_step = t["s_per_call"]
+    t = _common.time_train_step(par, step, state, batch, steps)
+    sec_step, flops_step = t["s_per_call"], t["flops_step"]
     return {"batch_size": B, "num_points": P, "crop_size": S, "width": float(cfg.model.width),
-            "parameters": sup.parameter_count(holder[0]["params"]), "steps_timed": steps, "warmup_steps": 1,
-            "compile_s": round(compile_s, 2), "s_per_step": sec_step, "samples_per_s": B / sec_step,
+            "parameters": sup.parameter_count(t["state"]["params"]), "steps_timed": steps, "warmup_steps": 1,
+            "compile_s": t["compile_s"], "s_per_step": sec_step, "samples_per_s": B / sec_step,
             "flops_per_sample": flops_step / B, "achieved_flops_per_s": flops_step / sec_step,
             "matmul_flops_per_s": t["matmul_flops_per_s"], "fraction_of_matmul": t["fraction_of_matmul"],
             "matmul_n": t["matmul_n"]}

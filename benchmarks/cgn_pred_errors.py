@@ -31,6 +31,27 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+def near_grasp_errors(c, a, b, w, tree, gt: dict, radius: float):
+    """For each contact c[i] with a good contact within ``radius`` (in the order of i): the best
+    approach cosine, the best baseline cosine over those good grasps, and |w[i] - width| of the
+    one maximising their sum (ties: the lowest grasp row). All (centre, grasp) pairs at once."""
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(c).sparse_distance_matrix(tree, radius, output_type="ndarray")
+    i, j = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    o = np.lexsort((j, i))
+    i, j = i[o], j[o]
+    if i.size == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    ca = np.sum(gt["approach"][j] * a[i], axis=1)
+    cb = np.sum(gt["baseline"][j] * b[i], axis=1)
+    rows, starts = np.unique(i, return_index=True)
+    s = -(ca + cb)
+    first = np.lexsort((j, s, i))[starts]          # per centre, the largest sum (sorted by i first)
+    werr = np.abs(gt["width"][j[first]].astype(np.float64) - w[rows].astype(np.float64))
+    return np.maximum.reduceat(ca, starts), np.maximum.reduceat(cb, starts), werr
+
+
 def main(argv=None) -> int:
     from scipy.spatial import cKDTree
 
@@ -64,20 +85,11 @@ def main(argv=None) -> int:
         gt = targets.gt_grasps(args.data_root, scene, args.camera, args.view, mu=0.4)
         tree = cKDTree(gt["contacts"])
         dist, _ = tree.query(c)
-        best_a, best_b, werr = [], [], []
-        for i, nb in enumerate(tree.query_ball_point(c, args.radius)):   # the top-k centres, not the grasps
-            if not nb:
-                continue
-            nb = np.asarray(nb)
-            ca, cb = gt["approach"][nb] @ a[i], gt["baseline"][nb] @ b[i]
-            j = int(np.argmax(ca + cb))
-            best_a.append(ca.max())
-            best_b.append(cb.max())
-            werr.append(abs(float(gt["width"][nb][j]) - float(w[i])))
+        best_a, best_b, werr = near_grasp_errors(c, a, b, w, tree, gt, args.radius)
         med = (lambda x: round(float(np.median(x)), 4) if len(x) else None)
         row = dict(scene=scene, top=len(top), contact_median_mm=round(1000 * float(np.median(dist)), 1),
                    within_radius=len(best_a), approach_cos_median=med(best_a), baseline_cos_median=med(best_b),
-                   width_err_median_mm=None if not werr else round(1000 * float(np.median(werr)), 1))
+                   width_err_median_mm=None if len(werr) == 0 else round(1000 * float(np.median(werr)), 1))
         rows.append(row)
         print(f"scene {scene}: top-{len(top)} contacts {row['contact_median_mm']} mm from a good contact (median), "
               f"{row['within_radius']} within {1000 * args.radius:.0f} mm; there: approach cos {row['approach_cos_median']}, "

@@ -68,7 +68,7 @@ def main(argv=None) -> int:
         b = b / np.linalg.norm(b, axis=1, keepdims=True)
         R, t, opening = place_grasps(contacts, a, b, w, est.s, max_w)
         g = make_grasps(R, t, opening, scores=np.ones(len(t)), depths=float(est.s.depth_m),
-                        object_ids=np.zeros(len(t), np.int64))
+                        object_ids=np.full(len(t), -1, np.int64))   # -1: the evaluator assigns (column 16 only validated)
         r = evaluate_view_grasps(g, view, meshes)
         lad, col = np.asarray(r["min_friction_ladder"]), np.asarray(r["collision"])
         on_objects = np.asarray(evaluate_view_grasps(g, view, meshes, {"with_table": False})["collision"])

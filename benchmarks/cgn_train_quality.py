@@ -2,7 +2,8 @@
 
 Run:  .venv/bin/python benchmarks/cgn_train_quality.py --data-root W \\
           [--checkpoint fine_tuned=RUN_A --checkpoint scratch=RUN_B] [--no-imported] \\
-          [--cameras kinect realsense] [--views-per-scene 0] [--out results.json]
+          [--cameras kinect realsense] [--views-per-scene 0] [--no-nms] \\
+          [--centres 2048 512 128] [--num-points 20000] [--out results.json]
 
 W is a generated world (`gsj world`, with `gsj world-labels` when the checkpoints were trained
 on it). The measured views are those of W's TEST scenes, by gsj prep's split rule
@@ -22,6 +23,15 @@ Per (estimator, camera, depth), from gsj's ground truth on the meshes
                estimated score > 0.4, the fraction whose ground truth fails (ladder > 0.4 or -1:
                needs more friction, no force closure, collides or empty), with its parts
                (the paper: 70-78% on real data).
+--no-nms turns every estimator's pose NMS off (contact_graspnet.nms=false; antipodal's
+nms_translation_m=0, which suppresses nothing: its per-object and per-view caps stay): a
+diagnostic of what the NMS costs each estimator's top 50, not the metric (GraspNet's evaluation
+and every default keep it on).
+--centres / --num-points run the TRAINED checkpoints (not the imported one, which has
+cgn_paper's 2048 / 20,000) with other FPS centre counts per set-abstraction level and another
+cloud size than they were trained with: the shared MLPs apply to any count, and a ball query
+draws its neighbours at random from the ball at any density, so a net trained small can be asked
+for cgn_paper's density of candidate grasps (a test-time change, not a paper-scale training).
 Prints the table, writes --out (JSON, written to a temporary name and renamed) and prints one
 JSON line (figures; baseline = antipodal; ratio = each estimator's top50_good / antipodal's).
 """
@@ -104,6 +114,22 @@ def cgn_config(checkpoint: str | None):
     return configlib.apply_overrides(cfg, over, source=str(meta_path))
 
 
+def at_inference(est, name: str, centres, num_points) -> None:
+    """Sets a trained estimator's FPS centres per level and cloud size (None: keep its own);
+    GsjError when they do not fit its network (one count per level, decreasing, within the cloud)."""
+    cfg = est.cfg
+    if centres is not None:
+        c = tuple(int(k) for k in centres)
+        if len(c) != len(cfg.centers) or min(c) < 1 or any(a < b for a, b in zip(c, c[1:])):
+            raise GsjError(f"--centres {' '.join(map(str, c))}: checkpoint {name} has {len(cfg.centers)} levels "
+                           f"({' '.join(map(str, cfg.centers))}); give {len(cfg.centers)} positive, non-increasing counts")
+        est.cfg = dataclasses.replace(cfg, centers=c)
+    if num_points is not None:
+        if int(num_points) < est.cfg.centers[0]:
+            raise GsjError(f"--num-points {num_points}: fewer than checkpoint {name}'s {est.cfg.centers[0]} centres")
+        est.s.num_points = int(num_points)
+
+
 # ----------------------------------------------------------------------------- main
 
 def main() -> int:
@@ -115,6 +141,11 @@ def main() -> int:
     ap.add_argument("--cameras", nargs="+", default=list(graspnet.CAMERAS), choices=graspnet.CAMERAS)
     ap.add_argument("--test-scenes", type=int, nargs="*", default=(), help="default: gsj prep's test split")
     ap.add_argument("--views-per-scene", type=int, default=0, help="first N views of each test scene (0 = all)")
+    ap.add_argument("--no-nms", action="store_true",
+                    help="pose NMS off for every estimator (a diagnostic; the metric keeps it on)")
+    ap.add_argument("--centres", type=int, nargs="+", help="FPS centres per level for the trained checkpoints "
+                    "(default: each checkpoint's own)")
+    ap.add_argument("--num-points", type=int, help="cloud size for the trained checkpoints (default: each's own)")
     ap.add_argument("--out", help="results JSON (default: none)")
     args = ap.parse_args()
 
@@ -130,11 +161,19 @@ def main() -> int:
             raise SystemExit(f"cgn_train_quality: --checkpoint {name}: {path} does not exist")
         specs[name] = path
     try:
-        estimators = {name: make_estimator(None, cgn_config(path)) for name, path in specs.items()}
+        cfgs = {name: cgn_config(path) for name, path in specs.items()}
+        cfgs["antipodal"] = configlib.load_config(str(REPO / "configs" / "estimator.py"))
+        if args.no_nms:
+            cfgs = {name: configlib.apply_overrides(
+                cfg, {"antipodal.nms_translation_m": "0.0"} if name == "antipodal" else {"contact_graspnet.nms": "false"},
+                source="--no-nms") for name, cfg in cfgs.items()}
+        estimators = {name: make_estimator(None, cfg) for name, cfg in cfgs.items()}
+        for name, path in specs.items():
+            if path is not None:
+                at_inference(estimators[name], name, args.centres, args.num_points)
     except GsjError as e:
         print(f"cgn_train_quality: {e}", file=sys.stderr)
         return 2
-    estimators["antipodal"] = make_estimator(None, configlib.load_config(str(REPO / "configs" / "estimator.py")))
 
     t_start = time.perf_counter()
     rows: dict = {}
@@ -177,7 +216,8 @@ def main() -> int:
                 grasps_per_view=round(float(np.mean(a["n"])), 1),
                 **{k: (round(x, 4) if isinstance(x, float) else x) for k, x in oc.items()})
 
-    figures: dict = dict(rows=rows, data_root=str(root), checkpoints=dict(specs), top=TOP,
+    figures: dict = dict(rows=rows, data_root=str(root), checkpoints=dict(specs), top=TOP, nms=not args.no_nms,
+                         centres=args.centres, num_points=args.num_points,
                          wall_s=round(time.perf_counter() - t_start, 1))
     n_view_runs = {k: sum(len(per_view[key]) for key in per_view if key.startswith(k + "/")) for k in estimators}
     figures["s_per_view"] = {k: round(secs[k] / max(n_view_runs[k], 1), 3) for k in estimators}

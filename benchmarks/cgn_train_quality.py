@@ -3,7 +3,7 @@
 Run:  .venv/bin/python benchmarks/cgn_train_quality.py --data-root W \\
           [--checkpoint fine_tuned=RUN_A --checkpoint scratch=RUN_B] [--no-imported] \\
           [--cameras kinect realsense] [--views-per-scene 0] [--no-nms] \\
-          [--centres 2048 512 128] [--num-points 20000] [--out results.json]
+          [--centres 2048 512 128] [--num-points 20000] [--set KEY=VALUE ...] [--out results.json]
 
 W is a generated world (`gsj world`, with `gsj world-labels` when the checkpoints were trained
 on it). The measured views are those of W's TEST scenes, by gsj prep's split rule
@@ -32,6 +32,9 @@ cgn_paper's 2048 / 20,000) with other FPS centre counts per set-abstraction leve
 cloud size than they were trained with: the shared MLPs apply to any count, and a ball query
 draws its neighbours at random from the ball at any density, so a net trained small can be asked
 for cgn_paper's density of candidate grasps (a test-time change, not a paper-scale training).
+--set KEY=VALUE (repeatable) sets a key of the contact_graspnet section for every Contact-GraspNet
+estimator (say width_margin_m=0.02), as `gsj estimate --config.estimator.contact_graspnet.KEY=VALUE`
+would; a checkpoint's own placement keys (cgn.json "inference") still win.
 Prints the table, writes --out (JSON, written to a temporary name and renamed) and prints one
 JSON line (figures; baseline = antipodal; ratio = each estimator's top50_good / antipodal's).
 """
@@ -146,6 +149,8 @@ def main() -> int:
     ap.add_argument("--centres", type=int, nargs="+", help="FPS centres per level for the trained checkpoints "
                     "(default: each checkpoint's own)")
     ap.add_argument("--num-points", type=int, help="cloud size for the trained checkpoints (default: each's own)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                    help="a contact_graspnet setting for every Contact-GraspNet estimator, repeatable")
     ap.add_argument("--out", help="results JSON (default: none)")
     args = ap.parse_args()
 
@@ -163,6 +168,14 @@ def main() -> int:
     try:
         cfgs = {name: cgn_config(path) for name, path in specs.items()}
         cfgs["antipodal"] = configlib.load_config(str(REPO / "configs" / "estimator.py"))
+        sets = {}
+        for item in args.sets:
+            key, sep, value = item.partition("=")
+            if not sep or not key:
+                raise GsjError(f"--set {item!r}: expected KEY=VALUE (a key of configs/cgn.py's contact_graspnet)")
+            sets[f"contact_graspnet.{key}"] = value
+        cfgs = {name: cfg if name == "antipodal" else configlib.apply_overrides(cfg, sets, source="configs/cgn.py")
+                for name, cfg in cfgs.items()}
         if args.no_nms:
             cfgs = {name: configlib.apply_overrides(
                 cfg, {"antipodal.nms_translation_m": "0.0"} if name == "antipodal" else {"contact_graspnet.nms": "false"},
@@ -217,7 +230,7 @@ def main() -> int:
                 **{k: (round(x, 4) if isinstance(x, float) else x) for k, x in oc.items()})
 
     figures: dict = dict(rows=rows, data_root=str(root), checkpoints=dict(specs), top=TOP, nms=not args.no_nms,
-                         centres=args.centres, num_points=args.num_points,
+                         centres=args.centres, num_points=args.num_points, sets=args.sets,
                          wall_s=round(time.perf_counter() - t_start, 1))
     n_view_runs = {k: sum(len(per_view[key]) for key in per_view if key.startswith(k + "/")) for k in estimators}
     figures["s_per_view"] = {k: round(secs[k] / max(n_view_runs[k], 1), 3) for k in estimators}

@@ -165,6 +165,12 @@ def main() -> int:
         if not Path(path).exists():
             raise SystemExit(f"cgn_train_quality: --checkpoint {name}: {path} does not exist")
         specs[name] = path
+    if (args.centres is not None or args.num_points is not None) and not any(specs.values()):
+        raise SystemExit("cgn_train_quality: --centres / --num-points apply to trained checkpoints; "
+                         "give one with --checkpoint NAME=PATH")
+    if args.sets and not specs:
+        raise SystemExit("cgn_train_quality: --set applies to Contact-GraspNet estimators and none is measured "
+                         "(drop --no-imported or add --checkpoint NAME=PATH)")
     try:
         cfgs = {name: cgn_config(path) for name, path in specs.items()}
         cfgs["antipodal"] = configlib.load_config(str(REPO / "configs" / "estimator.py"))

@@ -27,6 +27,7 @@ from gsj.errors import GsjError, require
 from gsj.records import pipeline, schema
 
 PREP_MARKER = "prep.json"
+RECORDS_LOST = "records_lost"  # prep.json status when the shards hold fewer records than the caches
 
 
 # ----------------------------------------------------------------------------- views and splits
@@ -145,6 +146,8 @@ def _beam_options(cfg: dict, extra: list[str]):
     flags = [f"--runner={b['runner']}", f"--direct_running_mode={b['direct_running_mode']}",
              f"--direct_num_workers={int(b['direct_num_workers'])}", "--default_sdk_harness_log_level=CRITICAL",
              *b["options"], *extra]
+    from gsj.records.builder import check_beam_options
+    check_beam_options(flags, "--beam-option / config key beam.options")
     return PipelineOptions(flags=flags)
 
 
@@ -193,6 +196,7 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
     out = Path(out)
     fingerprint = pipeline.dataset_fingerprint(cfg)
     old = _check_out(out, fingerprint, cfg)
+    options = _beam_options(cfg, list(beam_options))  # a bad Beam flag is refused before anything is written
     views = select_views(cfg)
     splits = split_views(cfg, views)
     t0 = time.time()
@@ -213,6 +217,10 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
         for p in tfds_root.rglob("*incomplete*"):
             if p.is_dir():
                 shutil.rmtree(p, ignore_errors=True)
+    # Shards of an unfinished run (e.g. one whose records check failed: status 'records_lost') are
+    # rebuilt from the per-view caches; TFDS would otherwise reuse them as a finished dataset.
+    if (old is None or old.get("status") != "done") and data_dir.is_dir():
+        shutil.rmtree(data_dir)
 
     tfds.disable_progress_bar()  # one bar: views (below)
     bcfg = builder_lib.make_config(cfg, str(out.resolve()), fingerprint, splits)
@@ -228,7 +236,6 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
     # exception itself carries the message, so Beam's own log stays quiet.
     beam_logger.setLevel(logging.CRITICAL)
     try:
-        options = _beam_options(cfg, list(beam_options))
         builder.download_and_prepare(download_config=tfds.download.DownloadConfig(
             beam_options=options, beam_runner=builder_lib.local_runner(options)))
     except Exception as e:
@@ -266,13 +273,13 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
         results[(s, v)] = res
     report = dict(camera=cfg["camera"], config_name=meta["config_name"], num_views=len(views),
                   views_from_cache=cached_before, splits={})
+    _check_written(out, meta, data_dir, {split: (builder.info.splits[split].num_examples,
+                                                 sum(int(pipeline.kept(results[sv]).sum()) for sv in vs))
+                                         for split, vs in splits.items()})
     for split, vs in splits.items():
         sub = {sv: results[sv] for sv in vs}
         raw = pipeline.raw_from_results(sub)
         n_written = builder.info.splits[split].num_examples
-        require(n_written == len(raw["est_score"]),
-                f"{data_dir}: split {split} holds {n_written} records, the caches give {len(raw['est_score'])}; "
-                f"delete {out} and rerun gsj prep")
         atomic.save_npz(out / f"raw_{split}.npz", schema_version=np.int32(schema.SCHEMA_VERSION),
                         fingerprint=np.array(fingerprint), **raw)
         skips = [pipeline.skip_counts(r) for r in sub.values()]
@@ -292,6 +299,26 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
     meta["shards"] = _shard_sizes(data_dir)
     atomic.write_json(out / PREP_MARKER, meta)
     return report
+
+
+def _check_written(out: Path, meta: dict, data_dir: Path, counts: dict[str, tuple[int, int]]) -> None:
+    """Refuses shards that hold fewer (or more) records than the per-view caches give.
+
+    counts: split -> (records in the shards, records the caches give). On a mismatch the shards
+    are removed and prep.json's status becomes 'records_lost' (``gsj demo`` retries such a stage
+    once); a rerun of the same command rebuilds the shards from the complete caches.
+    """
+    bad = {k: v for k, v in counts.items() if v[0] != v[1]}
+    if not bad:
+        return
+    shutil.rmtree(data_dir, ignore_errors=True)
+    atomic.write_json(out / PREP_MARKER, {**meta, "status": RECORDS_LOST,
+                                          "records_lost": {k: dict(written=w, cached=c) for k, (w, c) in bad.items()}})
+    what = "; ".join(f"split {k} holds {w} records, the caches give {c}" for k, (w, c) in bad.items())
+    raise GsjError(f"{data_dir}: {what} (records lost between Beam stages: README, gsj prep); the view caches "
+                   f"in {out / 'cache'} are complete and the bad shards were removed: rerun the same command to "
+                   "rebuild the shards from the caches (nothing is recomputed)")
+
 
 
 def _label_counts(raw: dict, tau_score: float = 0.4, tau_mu: float = 0.4) -> dict:

@@ -29,6 +29,7 @@ below also gives up when the cluster has had no worker for that long, but a run 
 
 from __future__ import annotations
 
+import threading
 import time
 
 from apache_beam.runners.dask.dask_runner import DaskOptions, DaskRunner, DaskRunnerResult
@@ -67,6 +68,37 @@ def _where(opts: dict) -> str:
     return "a local Dask cluster"
 
 
+def connect_client(make_client, opts: dict, timeout_s: float, where: str):
+    """``make_client(**opts)`` within ``timeout_s`` (plus a grace of 5 s), else one GsjError.
+
+    distributed's own ``timeout`` bounds the TCP connect, not the handshake after it: a port that
+    accepts but does not speak Dask's protocol (an HTTP server, the scheduler's dashboard) holds
+    ``Client()`` forever. The client is made in a daemon thread and abandoned past the deadline.
+    """
+    box: dict = {}
+
+    def make():
+        try:
+            box["client"] = make_client(**opts)
+        except BaseException as e:  # handed to the caller below
+            box["error"] = e
+
+    t = threading.Thread(target=make, name="gsj-dask-connect", daemon=True)
+    t.start()
+    t.join(timeout_s + 5.0)
+    if t.is_alive():
+        raise GsjError(f"{where}: connected, but nothing answered as a Dask scheduler within {timeout_s:g} s "
+                       "(is it the scheduler's port, not its dashboard or another server?); give the address "
+                       "`dask scheduler` prints (tcp://HOST:8786 by default)")
+    e = box.get("error")
+    if isinstance(e, (OSError, TimeoutError)):
+        raise GsjError(f"{where}: no Dask scheduler answered within {timeout_s:g} s ({str(e).splitlines()[0]}); "
+                       "start one (`dask scheduler`, then `dask worker ADDRESS`) or fix the address") from e
+    if e is not None:
+        raise e
+    return box["client"]
+
+
 class GsjDaskRunner(DaskRunner):
     """``DaskRunner`` computing every sink of the pipeline (see the module docstring)."""
 
@@ -81,11 +113,7 @@ class GsjDaskRunner(DaskRunner):
         timeout_s = float(timeout) if isinstance(timeout, (int, float)) else DEFAULT_TIMEOUT_S
         opts["timeout"] = timeout_s
         where = _where(opts)
-        try:
-            client = ddist.Client(**opts)
-        except (OSError, TimeoutError) as e:
-            raise GsjError(f"{where}: no Dask scheduler answered within {timeout_s:g} s ({str(e).splitlines()[0]}); "
-                           "start one (`dask scheduler`, then `dask worker ADDRESS`) or fix the address") from e
+        client = connect_client(ddist.Client, opts, timeout_s, where)
         try:
             try:
                 client.wait_for_workers(1, timeout=timeout_s)

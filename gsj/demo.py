@@ -21,6 +21,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 from gsj import atomic, configlib
 from gsj.errors import GsjError, require
@@ -36,6 +37,7 @@ class Stage:
     output: Path                 # what the stage writes (a dir)
     keep_partial: bool = False   # rerun on top of a partial output (the command resumes)
     resume_argv: tuple = ()      # extra args when rerun on a partial output
+    retry_if: "Callable[[Path], str | None] | None" = None  # after a failure: why to rerun once, or None
 
 
 def resolve_spec(spec: str) -> str:
@@ -92,7 +94,7 @@ def plan(cfg, out: Path) -> list[Stage]:
         stages += [
             Stage(f"prep-{cam}", ["prep", "--config", resolve_spec(cfg.prep), f"--config.data_root={world}",
                                   f"--config.camera={cam}", "--out", str(rec), *estimator_args, *cfg.prep_overrides],
-                  rec, keep_partial=True),
+                  rec, keep_partial=True, retry_if=records_lost),
             Stage(f"train-{cam}", ["train", "--config", resolve_spec(cfg.train), "--workdir", str(wd),
                                    f"--config.data.records_dir={rec}", *cfg.train_overrides],
                   wd, keep_partial=True),
@@ -120,6 +122,21 @@ def plan(cfg, out: Path) -> list[Stage]:
     return stages
 
 
+def records_lost(records_dir: Path) -> str | None:
+    """Why a failed ``gsj prep`` into ``records_dir`` is worth one rerun, or None: its records check
+    found shards with fewer records than the complete per-view caches (prep.json status
+    'records_lost'); the rerun rebuilds the shards from the caches."""
+    from gsj.records.prep import PREP_MARKER, RECORDS_LOST
+    try:
+        meta = json.loads((Path(records_dir) / PREP_MARKER).read_text())
+    except (OSError, ValueError):
+        return None
+    if meta.get("status") != RECORDS_LOST:
+        return None
+    lost = "; ".join(f"{k}: {v['written']} of {v['cached']} records" for k, v in meta.get("records_lost", {}).items())
+    return f"the shards lost records ({lost})"
+
+
 def _marker(out: Path, stage: Stage) -> Path:
     return out / DONE / f"{stage.name}.json"
 
@@ -140,10 +157,11 @@ def run_stage(out: Path, stage: Stage, index: int, total: int, log=print) -> flo
             shutil.rmtree(stage.output)
     log(f"[{index}/{total}] {stage.name}: gsj {' '.join(argv)}")
     t0 = time.perf_counter()
-    try:
-        rc = cli_main(argv)
-    except SystemExit as e:  # argparse exits on a bad command line
-        rc = e.code if isinstance(e.code, int) else 2
+    rc = _run_cli(cli_main, argv)
+    why = stage.retry_if(stage.output) if rc != 0 and stage.retry_if is not None else None
+    if why:
+        log(f"[{index}/{total}] {stage.name}: {why}; retrying the stage once (finished work is kept)")
+        rc = _run_cli(cli_main, argv)
     seconds = time.perf_counter() - t0
     if rc != 0:
         raise GsjError(f"demo stage {stage.name!r} failed (exit {rc}): gsj {' '.join(argv)}; fix the cause "
@@ -152,6 +170,13 @@ def run_stage(out: Path, stage: Stage, index: int, total: int, log=print) -> flo
                                    finished=time.strftime("%Y-%m-%dT%H:%M:%S%z")))
     log(f"[{index}/{total}] {stage.name}: finished in {seconds:.1f} s")
     return seconds
+
+
+def _run_cli(cli_main, argv: list[str]) -> int:
+    try:
+        return cli_main(argv)
+    except SystemExit as e:  # argparse exits on a bad command line
+        return e.code if isinstance(e.code, int) else 2
 
 
 def stage_seconds(out: Path, order: list[str] | None = None) -> dict[str, float]:

@@ -134,3 +134,55 @@ def test_time_flush_experiment_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "data_buffer_time_limit_ms=1000" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def _fake_prep(statuses, calls):
+    """A stand-in for gsj.cli.main: the i-th call leaves prep.json with statuses[i] (exit 0 iff 'done')."""
+    def cli_main(argv):
+        out = argv[argv.index("--out") + 1]
+        status = statuses[len(calls)]
+        calls.append(list(argv))
+        from pathlib import Path
+        Path(out).mkdir(parents=True, exist_ok=True)
+        meta = dict(status=status)
+        if status == "records_lost":
+            meta["records_lost"] = {"train": dict(written=6928, cached=9214)}
+        (Path(out) / "prep.json").write_text(json.dumps(meta))
+        return 0 if status == "done" else 2
+    return cli_main
+
+
+@pytest.mark.parametrize("statuses, runs, ok", [
+    (["records_lost", "done"], 2, True),            # lost once: one retry, says so, finishes
+    (["records_lost", "records_lost"], 2, False),   # lost twice: fails after the one retry
+    (["running", "done"], 1, False),                # another failure: no retry
+])
+def test_demo_retries_a_prep_stage_with_lost_records_once(monkeypatch, tmp_path, statuses, runs, ok):
+    import gsj.cli
+    from gsj.demo import Stage, records_lost, run_stage
+
+    calls, logs = [], []
+    monkeypatch.setattr(gsj.cli, "main", _fake_prep(statuses, calls))
+    rec = tmp_path / "records" / "kinect"
+    stage = Stage("prep-kinect", ["prep", "--out", str(rec)], rec, keep_partial=True, retry_if=records_lost)
+    if ok:
+        run_stage(tmp_path, stage, 1, 1, log=logs.append)
+        assert (tmp_path / ".done" / "prep-kinect.json").is_file()
+    else:
+        with pytest.raises(GsjError, match="demo stage 'prep-kinect' failed"):
+            run_stage(tmp_path, stage, 1, 1, log=logs.append)
+        assert not (tmp_path / ".done" / "prep-kinect.json").exists()
+    assert len(calls) == runs and all(c == calls[0] for c in calls)
+    retried = [m for m in logs if "retrying the stage once" in m]
+    assert retried == ([] if runs == 1 else
+                       ["[1/1] prep-kinect: the shards lost records (train: 6928 of 9214 records); "
+                        "retrying the stage once (finished work is kept)"])
+
+
+def test_demo_plan_retries_exactly_the_prep_stages(tmp_path):
+    from gsj import configlib
+    from gsj.demo import plan, records_lost
+
+    stages = plan(configlib.load_config("configs/demo.py"), tmp_path)
+    assert {s.name for s in stages if s.retry_if is records_lost} == {s.name for s in stages if s.name.startswith("prep-")}
+    assert any(s.name.startswith("prep-") for s in stages)

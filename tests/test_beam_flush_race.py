@@ -126,6 +126,25 @@ def test_prep_loses_records_with_beams_time_flush_and_not_with_gsjs_runner(monke
         assert (out / m_out["tfds_dir"] / name).read_bytes() == (ref / m_ref["tfds_dir"] / name).read_bytes()
 
 
+@pytest.mark.xdist_group("beam_race")
+def test_multi_processing_prep_makes_no_time_flushed_stream(monkeypatch, tmp_path):
+    """Beam's default mode for gsj prep: the runner side (this process) at Beam's own 1000 ms makes
+    none; the worker processes take data_buffer_time_limit_ms from --experiments (default 0, and a
+    non-zero one is refused: test_time_flush_experiment_is_refused)."""
+    from apache_beam.runners.worker import data_plane
+
+    from gsj.records.prep import run_prep
+
+    made = []
+    init = data_plane.TimeBasedBufferingClosableOutputStream.__init__
+    monkeypatch.setattr(data_plane.TimeBasedBufferingClosableOutputStream, "__init__",
+                        lambda self, *a, **k: (made.append(1), init(self, *a, **k))[1])
+    cfg = prep_config("synthetic", **{"beam.direct_running_mode": "multi_processing", "beam.direct_num_workers": 2,
+                                      "synthetic.num_scenes": 2, "synthetic.num_views": 1})
+    rep = run_prep(cfg, tmp_path / "mp", progress=False)
+    assert rep["splits"]["train"]["records"] > 0 and made == []
+
+
 def test_time_flush_experiment_is_refused(tmp_path, capsys):
     from gsj.cli import main
 

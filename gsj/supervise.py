@@ -47,18 +47,75 @@ def check_grasps(grasps, source: str = "grasps", *, max_width: float | None = 0.
     return validate_grasps(grasps, source=source, max_width=max_width)
 
 
-def check_depth_and_K(depth_m, K, source: str = "depth image") -> tuple[np.ndarray, np.ndarray]:
-    """(depth_m (H, W) float32 metres, K (3, 3) float64), or GsjError when they disagree.
+#: the largest median depth (metres) taken as metres; a larger one is millimetres (or another unit)
+MAX_MEDIAN_DEPTH_M = 20.0
+#: focal lengths (pixels) outside this range are not a camera's
+FOCAL_RANGE_PX = (1.0, 1e6)
 
-    A camera's principal point lies near its image centre; a K whose (cx, cy) is farther than
-    a quarter of the image from the centre of this depth image belongs to another image size.
+
+def check_depth_scale(depth_scale, what: str = "--depth-scale") -> float:
+    """depth_scale (depth units per metre) as a float; GsjError unless finite and > 0."""
+    try:
+        scale = float(depth_scale)
+    except (TypeError, ValueError):
+        raise GsjError(f"{what} {depth_scale!r}: must be a number (depth units per metre; GraspNet: 1000)") from None
+    require(bool(np.isfinite(scale)) and scale > 0,
+            f"{what} {depth_scale}: must be finite and > 0 (depth units per metre; GraspNet: 1000)")
+    return scale
+
+
+def check_K(K, source: str = "camera intrinsics K", shape: tuple[int, int] | None = None) -> np.ndarray:
+    """K (3, 3) float64, or GsjError naming source: finite, bottom row (0, 0, 1), focal lengths
+    positive within FOCAL_RANGE_PX and, given the image shape (H, W), a field of view between
+    0.5 and 175 degrees."""
+    K = np.asarray(K, dtype=np.float64)
+    require(K.shape == (3, 3), f"{source}: camera intrinsics K must be a 3x3 matrix, got shape {K.shape}")
+    require(bool(np.all(np.isfinite(K))), f"{source}: camera intrinsics K has non-finite values (NaN or inf)")
+    require(bool(np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6)),
+            f"{source}: camera intrinsics K's last row must be (0, 0, 1), got {K[2].tolist()}")
+    fx, fy = K[0, 0], K[1, 1]
+    lo, hi = FOCAL_RANGE_PX
+    require(lo <= fx <= hi and lo <= fy <= hi,
+            f"{source}: camera intrinsics K's focal lengths fx = {fx:g}, fy = {fy:g} pixels are outside "
+            f"[{lo:g}, {hi:g}]: not a camera's K (fx, fy are K[0, 0], K[1, 1] in pixels)")
+    if shape is not None:
+        H, W = shape
+        fov = np.degrees(2 * np.arctan2([W / 2, H / 2], [fx, fy]))
+        require(bool(np.all((fov >= 0.5) & (fov <= 175.0))),
+                f"{source}: camera intrinsics K's focal lengths fx = {fx:g}, fy = {fy:g} pixels give a "
+                f"{fov[0]:.3g} x {fov[1]:.3g} degree field of view on a {W}x{H} image: not this camera's K")
+    return K
+
+
+def check_depth_and_K(depth_m, K, source: str = "depth image", *, depth_scale=None,
+                      K_source: str = "camera intrinsics K") -> tuple[np.ndarray, np.ndarray]:
+    """(depth_m (H, W) float32 metres, K (3, 3) float64), or GsjError when either is not usable.
+
+    depth_m: float metres, 0 (or NaN) = no reading; with depth_scale (depth units per metre,
+    1000 for millimetres) any numeric dtype, divided by it. An integer depth without
+    depth_scale, or one whose median valid value exceeds MAX_MEDIAN_DEPTH_M (millimetres
+    given as metres), is refused; so is a depth without any valid pixel. A camera's principal
+    point lies near its image centre; a K whose (cx, cy) is farther than a quarter of the image
+    from the centre of this depth image belongs to another image size.
     """
     depth_m = np.asarray(depth_m)
-    K = np.asarray(K, dtype=np.float64)
     require(depth_m.ndim == 2 and depth_m.size > 0, f"{source}: depth must be one (H, W) image, got shape {depth_m.shape}")
-    require(K.shape == (3, 3) and bool(np.all(np.isfinite(K))) and K[0, 0] > 0 and K[1, 1] > 0,
-            f"camera intrinsics K must be a finite 3x3 matrix with fx, fy > 0, got shape {K.shape}")
+    if depth_scale is not None:
+        require(depth_m.dtype.kind in "uif", f"{source}: depth has dtype {depth_m.dtype}, not a number")
+        depth_m = depth_m.astype(np.float32) / np.float32(check_depth_scale(depth_scale, "depth_scale"))
+    else:
+        require(depth_m.dtype.kind == "f",
+                f"{source}: depth has dtype {depth_m.dtype}: a float depth in metres is expected (an integer depth "
+                "image is usually millimetres: divide it by 1000, or pass depth_scale=1000)")
+    valid = np.isfinite(depth_m) & (depth_m > 0)
+    require(bool(valid.any()), f"{source}: depth has no valid pixel (every value is 0, negative or not finite): "
+                               "nothing can be supervised; give a depth image with readings")
+    med = float(np.median(depth_m[valid]))
+    require(med <= MAX_MEDIAN_DEPTH_M,
+            f"{source}: median depth {med:g} over the valid pixels is not metres (over {MAX_MEDIAN_DEPTH_M:g}: "
+            "millimetres?): divide the depth by 1000, or pass depth_scale (--depth-scale: depth units per metre)")
     H, W = depth_m.shape
+    K = check_K(K, K_source, (H, W))
     cx, cy = K[0, 2], K[1, 2]
     require(abs(cx - (W - 1) / 2) <= W / 4 and abs(cy - (H - 1) / 2) <= H / 4,
             f"{source} is {W}x{H} but K's principal point is ({cx:.1f}, {cy:.1f}), far from its centre: K "
@@ -163,10 +220,14 @@ class Supervisor:
         """(B,) float32 p_overconfident of model inputs (points, mask, choose, depth, grasp)."""
         return np.asarray(self.apply_fn(inputs), np.float32)
 
-    def p_overconfident(self, depth_m, K, grasps) -> np.ndarray:
-        """(N,) float32 p_overconfident of grasps (N, 17) on a view; NaN where prep keeps no record."""
+    def p_overconfident(self, depth_m, K, grasps, *, depth_scale: float | None = None) -> np.ndarray:
+        """(N,) float32 p_overconfident of grasps (N, 17) on a view; NaN where prep keeps no record.
+
+        depth_m: (H, W) float metres (0 = no reading); or, with depth_scale (units per metre,
+        1000 for GraspNet's uint16 millimetres), the raw depth image.
+        """
         g = check_grasps(grasps)
-        depth_m, K = check_depth_and_K(depth_m, K)
+        depth_m, K = check_depth_and_K(depth_m, K, depth_scale=depth_scale)
         check_in_frame(g, K, depth_m.shape)
         c = self.crops(depth_m, K, g)
         p = np.full(len(g), np.nan, np.float32)
@@ -175,11 +236,11 @@ class Supervisor:
             p[sel] = self.forward({k: c[k][sel] for k in ("points", "mask", "choose", "depth", "grasp")})
         return p
 
-    def filter(self, depth_m, K, grasps, tau_p: float | None = None) -> np.ndarray:
+    def filter(self, depth_m, K, grasps, tau_p: float | None = None, *, depth_scale: float | None = None) -> np.ndarray:
         """The grasps (M, 17) float32 with p_overconfident <= tau_p (default: self.tau_p), in input order."""
         g = check_grasps(grasps)
         tau = self.tau_p if tau_p is None else check_tau_p(tau_p)
-        return g[keep_mask(self.p_overconfident(depth_m, K, g), tau)]
+        return g[keep_mask(self.p_overconfident(depth_m, K, g, depth_scale=depth_scale), tau)]
 
 
 def _read_prep(records_dir: Path, workdir: Path) -> dict:
@@ -267,11 +328,13 @@ class SensorView:
 def read_depth_png(path, depth_scale: float = 1000.0) -> np.ndarray:
     """A uint16 depth PNG -> (H, W) float32 metres (value / depth_scale, 0 = no reading)."""
     from gsj.world.graspnet import read_png
-    require(float(depth_scale) > 0, f"--depth-scale {depth_scale}: must be positive (GraspNet: 1000 per metre)")
+    scale = check_depth_scale(depth_scale)
     img = read_png(path, what="depth image")
     require(img.ndim == 2 and img.dtype == np.uint16,
             f"{path}: depth image must be a single-channel uint16 PNG, got shape {img.shape} dtype {img.dtype}")
-    return img.astype(np.float32) / np.float32(depth_scale)
+    require(bool(np.any(img > 0)), f"{path}: depth image has no valid pixel (every value is 0): nothing can be "
+                                   "supervised; give a depth image with readings")
+    return img.astype(np.float32) / np.float32(scale)
 
 
 def read_K(path) -> np.ndarray:
@@ -282,14 +345,16 @@ def read_K(path) -> np.ndarray:
         K = np.load(path, allow_pickle=False) if path.suffix == ".npy" else np.loadtxt(path)
     except Exception as e:
         raise GsjError(f"{path}: camera intrinsics are not a readable .npy / text 3x3 matrix ({e})") from e
-    K = np.asarray(K, dtype=np.float64)
-    require(K.size == 9, f"{path}: camera intrinsics must be a 3x3 matrix, got shape {K.shape}")
-    return K.reshape(3, 3)
+    K = np.asarray(K)
+    require(K.size == 9 and K.dtype.kind in "uif", f"{path}: camera intrinsics must be a 3x3 matrix of numbers, "
+                                                   f"got shape {K.shape} dtype {K.dtype}")
+    return check_K(K.astype(np.float64).reshape(3, 3), str(path))
 
 
 def read_capture(depth_path, K_path, depth_scale: float = 1000.0, label_path=None) -> SensorView:
     """A bare capture (depth PNG + K file) as a SensorView, depth and K checked against each other."""
-    depth_m, K = check_depth_and_K(read_depth_png(depth_path, depth_scale), read_K(K_path), str(depth_path))
+    depth_m, K = check_depth_and_K(read_depth_png(depth_path, depth_scale), read_K(K_path), str(depth_path),
+                                   K_source=str(K_path))
     return SensorView(depth_m, K, label_path=label_path)
 
 
@@ -305,7 +370,8 @@ def read_view(root, scene: int, camera: str, view: int, depth_scale: float = 100
     cdir = graspnet.camera_dir(root, scene, camera)
     dpath = graspnet.image_path(root, scene, camera, "depth", view)
     require(dpath.is_file(), f"{dpath}: depth image of scene {scene} {camera} view {view} is missing")
-    depth_m, K = check_depth_and_K(read_depth_png(dpath, depth_scale), read_K(cdir / "camK.npy"), str(dpath))
+    depth_m, K = check_depth_and_K(read_depth_png(dpath, depth_scale), read_K(cdir / "camK.npy"), str(dpath),
+                                   K_source=str(cdir / "camK.npy"))
     return SensorView(depth_m, K, label_path=graspnet.image_path(root, scene, camera, "label", view),
                       scene=scene, camera=camera, view=view, root=root)
 
@@ -358,6 +424,24 @@ def plot_filtered(path, view: SensorView, grasps: np.ndarray, p: np.ndarray, tau
 DUMP_MARKER = "filter.json"
 
 
+def _dump_file(rel: str) -> bool:
+    """A name filter_dump writes: scene_%04d/<camera>/%04d.npy (kept grasps) or .npz (scores)."""
+    import re
+    return re.fullmatch(r"scene_\d{4}/[a-z]+/\d{4}\.np[yz]", rel) is not None
+
+
+def check_dump_outputs(dump_dir, data_root, out_dir, scores_dir=None, *, inputs=()) -> None:
+    """GsjError before anything is written when filter_dump's outputs are not safe to write:
+    out_dir / scores_dir overlapping the dump, the data root's scenes, ``inputs`` ((label, path)
+    pairs) or each other; or an existing folder holding anything gsj filter did not write there."""
+    from gsj import atomic
+    ins = [("--dump", dump_dir), ("--data-root", None if data_root is None else Path(data_root) / "scenes"), *inputs]
+    atomic.check_io_paths(ins, [("--out", out_dir, "dir"), ("--scores", scores_dir, "dir")])
+    for d, what in ((out_dir, "--out"), (scores_dir, "--scores")):
+        if d is not None:
+            atomic.check_replaceable_dir(d, DUMP_MARKER, what=what, command="gsj filter", known=_dump_file)
+
+
 def dump_views(dump_dir, camera: str) -> list[tuple[int, int]]:
     """(scene, view) pairs of a graspnet-baseline dump folder DIR/scene_%04d/<camera>/%04d.npy, sorted."""
     import re
@@ -397,13 +481,9 @@ def filter_dump(sup: Supervisor, dump_dir, data_root, camera: str, out_dir, *, s
     from gsj import atomic
     from gsj.grasps.array import load_grasps, save_grasps
     dump_dir, out_dir = Path(dump_dir), Path(out_dir)
-    for d, what in ((out_dir, "--out"), (Path(scores_dir) if scores_dir else None, "--scores")):
-        if d is None:
-            continue
-        require(d.resolve() != dump_dir.resolve(), f"{what} {d} is the dump folder itself: give a new folder")
-        if d.exists():
-            require(d.is_dir() and (not any(d.iterdir()) or (d / DUMP_MARKER).is_file()),
-                    f"{what} {d} exists and was not written by gsj filter (no {DUMP_MARKER}): choose a new folder")
+    scores_dir = Path(scores_dir) if scores_dir else None
+    check_depth_scale(depth_scale)
+    check_dump_outputs(dump_dir, data_root, out_dir, scores_dir)
     views = dump_views(dump_dir, camera)
     problems = []
     for scene in sorted({s for s, _ in views}):
@@ -440,7 +520,7 @@ def filter_dump(sup: Supervisor, dump_dir, data_root, camera: str, out_dir, *, s
         for tmp, final in ((tmp_out, out_dir), (tmp_scores, scores_dir)):
             if tmp is None:
                 continue
-            atomic.write_json(tmp / DUMP_MARKER, summary)
+            atomic.write_json(tmp / DUMP_MARKER, dict(summary, **{atomic.MANIFEST_KEY: atomic.folder_manifest(tmp)}))
             with atomic.atomic_path(final) as t:
                 tmp.rename(t)
     finally:

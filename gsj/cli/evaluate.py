@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from gsj.cli.common import positive_int
+from gsj.cli.common import positive_int, workdir_inputs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,6 +54,10 @@ def run(args: argparse.Namespace) -> int:
             say("note: the records have no validation split (re-prep with >= 2 training scenes); predicting test only")
     require(args.out is None or len(splits) == 1, f"--out names one file but --split gives {len(splits)} splits; "
             "pass one --split with --out")
+    from gsj import atomic
+    outs = [Path(args.out) if args.out else predict.predictions_path(args.workdir, s) for s in splits]
+    atomic.check_io_paths([*workdir_inputs(args.workdir), ("--records-dir", args.records_dir)],
+                          [("--out", o, "file") for o in outs])
     loaded = predict.load_supervisor(args.workdir, args.checkpoint)
     for split in splits:
         preds, info = predict.predict_split(args.workdir, split, step=args.checkpoint, batch_size=args.batch_size,

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 
+from gsj.cli.common import positive_float
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", required=True, help="the supervisor's gsj train workdir")
@@ -28,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--view", type=int, help="view number (%%04d)")
     parser.add_argument("--depth", help="a bare capture: uint16 depth PNG (instead of --data-root/--scene/--view)")
     parser.add_argument("--K", dest="K", help="the bare capture's 3x3 intrinsics (.npy, or a text file of 9 numbers)")
-    parser.add_argument("--depth-scale", type=float, default=1000.0,
+    parser.add_argument("--depth-scale", type=positive_float, default=1000.0,
                         help="depth PNG units per metre (default 1000: millimetres, GraspNet's factor_depth)")
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--grasps", help="the view's grasps, a graspnetAPI (N, 17) .npy")
@@ -43,11 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (batch mode)")
 
 
-def _single(args, sup, tau_p: float) -> int:
-    import time
-
-    import numpy as np
-
+def _read_view(args):
+    """(the view, its name): depth and K read and checked (before the slow model load)."""
     from gsj import supervise
     from gsj.errors import require
 
@@ -55,15 +54,49 @@ def _single(args, sup, tau_p: float) -> int:
         require(bool(args.depth and args.K), "a bare capture needs both --depth depth.png and --K camK.npy")
         require(args.data_root is None and args.scene is None and args.view is None,
                 "give either --depth/--K (a bare capture) or --data-root/--scene/--view, not both")
-        view = supervise.read_capture(args.depth, args.K, args.depth_scale)
-        name = f"capture {args.depth}"
-    else:
-        missing = [f for f, v in (("--data-root", args.data_root), ("--camera", args.camera), ("--scene", args.scene),
-                                  ("--view", args.view)) if v is None]
-        require(not missing, f"missing {', '.join(missing)}: give the view (--data-root, --camera, --scene, --view) "
-                             "or a bare capture (--depth, --K)")
-        view = supervise.read_view(args.data_root, args.scene, args.camera, args.view, args.depth_scale)
-        name = f"scene {args.scene} {args.camera} view {args.view}"
+        return supervise.read_capture(args.depth, args.K, args.depth_scale), f"capture {args.depth}"
+    missing = [f for f, v in (("--data-root", args.data_root), ("--camera", args.camera), ("--scene", args.scene),
+                              ("--view", args.view)) if v is None]
+    require(not missing, f"missing {', '.join(missing)}: give the view (--data-root, --camera, --scene, --view) "
+                         "or a bare capture (--depth, --K)")
+    view = supervise.read_view(args.data_root, args.scene, args.camera, args.view, args.depth_scale)
+    return view, f"scene {args.scene} {args.camera} view {args.view}"
+
+
+def _inputs(args) -> list:
+    """What gsj filter reads, as gsj.atomic.check_io_paths inputs (the dump is added by its own check)."""
+    from pathlib import Path
+
+    from gsj.cli.common import config_file, workdir_inputs
+    ins = [("--grasps", args.grasps), ("--depth", args.depth), ("--K", args.K),
+           ("--config", config_file(args.config)), ("--records-dir", args.records_dir),
+           *workdir_inputs(args.workdir), ("--workdir", Path(args.workdir) / "sweep" / "sweep.json")]
+    if not args.dump:
+        ins.append(("--data-root", None if args.data_root is None else Path(args.data_root) / "scenes"))
+    return ins
+
+
+def _check_paths(args) -> None:
+    """Outputs that overlap the inputs or each other are refused; stale temporaries of killed runs removed."""
+    from gsj import atomic, supervise
+
+    if args.dump:
+        supervise.check_dump_outputs(args.dump, args.data_root, args.out, args.scores, inputs=_inputs(args))
+        return
+    outs = [("--out", args.out), ("--scores", args.scores), ("--plot", args.plot)]
+    atomic.check_io_paths(_inputs(args), [(flag, p, "file") for flag, p in outs])
+    for _, p in outs:
+        if p:
+            atomic.remove_stale_temporaries(p)
+
+
+def _single(args, sup, tau_p: float, view, name: str) -> int:
+    import time
+
+    import numpy as np
+
+    from gsj import supervise
+
     notes = []
     if args.camera and sup.camera and args.camera != sup.camera:
         notes.append(f"note: the supervisor was trained on {sup.camera} records, this view is {args.camera}")
@@ -119,18 +152,23 @@ def run(args: argparse.Namespace) -> int:
     from gsj.errors import GsjError, require
 
     tau = None if args.tau_p is None else supervise.check_tau_p(args.tau_p)
+    # everything below up to the (slow) model load is checked first: nothing is read twice or written
     if args.dump:
         require(args.data_root and args.camera, "--dump needs --data-root (the views' depth and camK.npy) and --camera")
         require(args.scene is None and args.view is None and not args.depth and not args.plot,
                 "--dump filters every view of the dump folder: drop --scene/--view/--depth/--plot")
-    else:  # checked before the (slow) model load
+    else:
         require(str(args.out).endswith(".npy"), f"--out {args.out}: the kept grasps are a .npy array; end it in .npy")
         require(not args.scores or str(args.scores).endswith(".npz"), f"--scores {args.scores}: end it in .npz")
         require(not args.plot or str(args.plot).endswith(".png"), f"--plot {args.plot}: end it in .png")
+    _check_paths(args)
+    view = name = None
+    if not args.dump:
+        view, name = _read_view(args)
     sup = supervise.load(args.workdir, step=args.step, records_dir=args.records_dir, tau_p=tau)
     print(f"tau_p = {sup.tau_p:g} ({sup.tau_p_source})")
     if not args.dump:
-        return _single(args, sup, sup.tau_p)
+        return _single(args, sup, sup.tau_p, view, name)
     res = supervise.filter_dump(sup, args.dump, args.data_root, args.camera, args.out, scores_dir=args.scores,
                                 depth_scale=args.depth_scale, progress=not args.no_progress)
     print(f"dump {args.dump}: {res['views']} views, {res['grasps']} grasps, {res['kept']} kept (p <= {sup.tau_p:g}) "

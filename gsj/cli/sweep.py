@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gsj.cli.common import add_config_argument, config_from_args
+from gsj.cli.common import add_config_argument, config_file, config_from_args, workdir_inputs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,6 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gsj import atomic
     from gsj.errors import require
     from gsj.eval import predict, reports
 
@@ -27,10 +28,14 @@ def run(args: argparse.Namespace) -> int:
     split = args.split or cfg.split
     workdir = Path(args.workdir)
     path = Path(args.predictions) if args.predictions else workdir / "predictions" / f"{split}.npz"
-    preds = _nonempty(predict.load_predictions(path), path)
     out = Path(args.out) if args.out else workdir / "sweep"
     choose = cfg.get("choose_split", "val")
     vpath = Path(args.val_predictions) if args.val_predictions else workdir / "predictions" / f"{choose}.npz"
+    # before anything is read: the output folder (replaced whole) must not hold or be any input
+    atomic.check_io_paths([("--predictions", path), ("--val-predictions", vpath), ("--config", config_file(args.config)),
+                           *workdir_inputs(workdir)], [("--out", out, "dir")])
+    reports.check_sweep_out(out)
+    preds = _nonempty(predict.load_predictions(path), path)
     require(choose != split, f"--config.choose_split={choose!r} is the reported split: tau_p must be chosen on "
             "validation predictions, not on the split it is reported on")
     if vpath.is_file():

@@ -45,10 +45,18 @@ def validate_predictions(preds: dict, source: str = "predictions") -> dict:
     require(not np.isnan(p).any() and bool(np.all((p >= 0) & (p <= 1))),
             f"{source}: p_overconfident must be probabilities in [0, 1] without NaN (a NaN from gsj eval "
             f"means the checkpoint's model outputs NaN: check its training loss)")
-    require(not np.isnan(out["est_score"]).any(), f"{source}: est_score has NaN values")
-    require(not np.isnan(out["min_friction"]).any(), f"{source}: min_friction has NaN values (inf = no contact)")
-    lad = out["min_friction_ladder"]
-    require(not np.isnan(lad).any(), f"{source}: min_friction_ladder has NaN values (-1 = fails)")
+    def refuse_bad(key, bad, what, note=""):
+        k = int(bad.sum())
+        require(k == 0, f"{source}: {key} has {k} {what} value{'s' if k > 1 else ''} of {n} (first at row "
+                        f"{int(np.flatnonzero(bad)[0]) if k else -1}){note}: not a label; re-run gsj eval on "
+                        "records written by gsj prep")
+
+    # a non-finite est_score would count as labelled (inf > tau_score) and a NaN as never
+    refuse_bad("est_score", ~np.isfinite(out["est_score"]), "non-finite (NaN or inf)")
+    refuse_bad("min_friction", np.isnan(out["min_friction"]) | np.isneginf(out["min_friction"]), "NaN or -inf",
+               "; inf = no contact is its only non-finite value")
+    refuse_bad("min_friction_ladder", ~np.isfinite(out["min_friction_ladder"]), "non-finite (NaN or inf)",
+               "; -1 = fails")
     camera = np.asarray(preds["camera"])
     require(camera.dtype.kind == "U" and camera.ndim == 0,
             f"{source}: camera must be a 0-d unicode string array, got dtype {camera.dtype} shape {camera.shape}")
@@ -68,6 +76,7 @@ def save_predictions(path, preds: dict) -> Path:
     """Validates and writes preds to path (.npz, atomic, no pickle); returns the path."""
     path = Path(path)
     clean = validate_predictions(preds, source=str(path))
+    atomic.remove_stale_temporaries(path)
     atomic.save_npz(path, **clean)
     return path
 

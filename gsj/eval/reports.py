@@ -36,9 +36,13 @@ where each P (``sweep.point`` + ``sweep.derived_figures``; NaN written as null) 
   headline     lift (after / before), kept_confident_fraction (= recall_confident), kept_fraction
                (remaining / labelled), majority_class, majority_accuracy (constant predictor).
 
+Each marker also holds ``written``: {relative path: sha256} of every other file of the folder.
+
 Each directory is built under a temporary name and renamed into place whole, so a failed run
-leaves no half directory. An existing output directory is replaced only when it carries this
-module's marker file (a previous run's output); anything else there is refused.
+leaves no half directory (and a rerun removes the temporaries of a killed one). An existing
+output directory is replaced only when every file in it is one this module wrote there (listed
+in its marker's ``written``, unchanged); a folder holding anything else is refused, naming the
+file.
 """
 
 from __future__ import annotations
@@ -57,11 +61,32 @@ SWEEP_MARKER = "sweep.json"
 REPORT_MARKER = "report.json"
 
 
-def _check_replaceable(out_dir: Path, marker: str) -> None:
-    if out_dir.exists():
-        require(out_dir.is_dir() and ((out_dir / marker).is_file() or not any(out_dir.iterdir())),
-                f"{out_dir} exists and is not a previous gsj output (no {marker} inside); "
-                f"move it away or choose another --out")
+_SWEEP_STEMS = ("headline", "table1", "table2_paper_point", "table3_paper_point", "table2_chosen_point",
+                "table3_chosen_point", "graspnet_ap", "calibration", "operating_points", "fig1_cross_score")
+_SWEEP_FILES = frozenset([f"{s}.{e}" for s in _SWEEP_STEMS for e in ("md", "csv")] + [
+    "SUMMARY.md", "grid.npz", "fig1_cross_score.png", "pr_curves.png", "heatmap_confident_rate.png",
+    "heatmap_confident_rate_chosen.png", "graspnet_precision_at_k.png", "reliability.png"])
+
+
+def _report_file(rel: str) -> bool:
+    import re
+    return rel in ("REPORT.md", "table1.md", "table1.csv") or re.fullmatch(r"fig1_[^/]+\.(md|csv|png)", rel) is not None
+
+
+def check_sweep_out(out_dir, what: str = "--out") -> None:
+    """GsjError unless out_dir may be written whole by gsj sweep (absent, empty, or all of it a sweep's own)."""
+    atomic.check_replaceable_dir(out_dir, SWEEP_MARKER, what=what, command="gsj sweep",
+                                 known=_SWEEP_FILES.__contains__)
+
+
+def check_report_out(out_dir, what: str = "--out") -> None:
+    """GsjError unless out_dir may be written whole by gsj dataset-report."""
+    atomic.check_replaceable_dir(out_dir, REPORT_MARKER, what=what, command="gsj dataset-report", known=_report_file)
+
+
+def _write_marker(tmp: Path, marker: str, content: dict) -> None:
+    """The folder's marker JSON with the manifest of every other file written there."""
+    atomic.write_json(tmp / marker, dict(content, **{atomic.MANIFEST_KEY: atomic.folder_manifest(tmp, exclude=(marker,))}))
 
 
 def _jsonable(obj):
@@ -138,7 +163,8 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
     from gsj.eval import calibration
 
     out_dir = Path(out_dir)
-    _check_replaceable(out_dir, SWEEP_MARKER)
+    check_sweep_out(out_dir)
+    atomic.remove_stale_temporaries(out_dir)
     camera = str(preds["camera"])
     summary = sweep_summary(preds, cfg, choose_preds)
     ap_res = ap_lib.graspnet_ap(preds, ap_filters(summary, cfg), views)
@@ -196,7 +222,7 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
         if summary["chosen_tau_p"] is not None and summary["chosen_tau_p"] != pp.tau_p:
             plots.save_png(plots.heatmap_figure(grid, summary["chosen_tau_p"], f"{camera} {split}"),
                            tmp / "heatmap_confident_rate_chosen.png")
-        atomic.write_json(tmp / SWEEP_MARKER, _jsonable(dict(
+        _write_marker(tmp, SWEEP_MARKER, _jsonable(dict(
             source=str(source), split=split, camera=camera, friction=cfg.friction,
             checkpoint_step=int(preds["checkpoint_step"]) if "checkpoint_step" in preds else None,
             n_total=int(grid["n_total"]), min_recall_confident=cfg.min_recall_confident,
@@ -239,7 +265,8 @@ def write_dataset_report(raw_by_split: dict[str, dict], out_dir, *, camera: str 
                          tau_mu: float = 0.4, friction: str = "ladder", source: str = "") -> dict:
     """Writes out_dir: table1.md/.csv, fig1_<split>.md/.csv/.png, REPORT.md, report.json."""
     out_dir = Path(out_dir)
-    _check_replaceable(out_dir, REPORT_MARKER)
+    check_report_out(out_dir)
+    atomic.remove_stale_temporaries(out_dir)
     require(raw_by_split, "dataset report: no splits to report")
     res = dataset_tables(raw_by_split, camera=camera, tau_score=tau_score, tau_mu=tau_mu, friction=friction)
     with atomic.atomic_path(out_dir) as tmp:
@@ -252,7 +279,7 @@ def write_dataset_report(raw_by_split: dict[str, dict], out_dir, *, camera: str 
             plots.save_png(plots.cross_score_figure(matrix, f"Fig. 1 ({camera or ''} {split})", tau_score, tau_mu),
                            tmp / f"fig1_{split}.png")
         atomic.write_text(tmp / "REPORT.md", "\n".join(md))
-        atomic.write_json(tmp / REPORT_MARKER, _jsonable(dict(
+        _write_marker(tmp, REPORT_MARKER, _jsonable(dict(
             source=str(source), camera=camera, tau_score=tau_score, tau_mu=tau_mu, friction=friction,
             points=res["points"], matrices={k: dict(counts=v["counts"], row_labels=v["row_labels"],
                                                     score_edges=v["score_edges"])

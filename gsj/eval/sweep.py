@@ -166,8 +166,11 @@ def validate_sweep_inputs(p_overconfident, est_score, friction, collision, empty
     f = arrays["friction"].astype(np.float32)
     require(not np.isnan(p).any(), f"{source}: p_overconfident has NaN values (re-run gsj eval)")
     require(bool(np.all((p >= 0) & (p <= 1))), f"{source}: p_overconfident must lie in [0, 1]")
-    require(not np.isnan(s).any(), f"{source}: est_score has NaN values")
-    require(not np.isnan(f).any(), f"{source}: friction has NaN values (use inf for 'no contact', -1 for fails)")
+    bad_s, bad_f = int((~np.isfinite(s)).sum()), int((np.isnan(f) | np.isneginf(f)).sum())
+    require(bad_s == 0, f"{source}: est_score has {bad_s} non-finite (NaN or inf) values of {n}: they would count "
+                        "as labelled (inf) or never (NaN); give finite estimated scores")
+    require(bad_f == 0, f"{source}: friction has {bad_f} NaN or -inf values of {n} (use inf for 'no contact', "
+                        "-1 for fails)")
     return p, s, f, arrays["collision"].astype(bool), arrays["empty"].astype(bool)
 
 

@@ -279,12 +279,13 @@ def test_sweep_replaces_its_own_folder_and_cleans_a_killed_runs_temporary(tmp_pa
 def test_eval_out_onto_an_input_is_refused(tmp_path, capsys):
     wd = tmp_path / "wd"
     (wd / "checkpoints" / "10").mkdir(parents=True)
-    (wd / "config.json").write_text('{"precious": 1}')
+    cfg = json.dumps({"model": {"mode": "fused"}, "data": {"tau_score": 0.4, "crop_size": 64}, "batch_size": 2})
+    (wd / "config.json").write_text(cfg)   # looks like a supervisor's, so only the path check can refuse
     _bad(["eval", "--workdir", wd, "--split", "test", "--out", wd / "config.json"], capsys,
          f"--out {wd / 'config.json'} is the input --workdir")
     _bad(["eval", "--workdir", wd, "--split", "test", "--out", wd / "checkpoints" / "p.npz"], capsys,
          "is inside the input folder --workdir")
-    assert (wd / "config.json").read_text() == '{"precious": 1}'
+    assert (wd / "config.json").read_text() == cfg
 
 
 def test_dataset_report_folder_with_a_copied_marker_is_refused(tmp_path):

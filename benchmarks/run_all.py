@@ -32,15 +32,11 @@ sys.path.insert(0, str(HERE))
 from _common import best_matmul_size, machine_info  # noqa: E402
 import readme_table  # noqa: E402
 
-# gpu_bench.py: the accelerator script (benchmarks/gpu.sh); seeds.py: trains the demo's supervisor
-# per seed and camera (an experiment reported on its own, not a timing); readme_table.py: the tables;
-# graspnetapi_agreement.py: needs graspnetAPI's own venv (make graspnetapi-venv), reported on its own;
-# scale.py: the full-size cost projection of README "At scale" (minutes of Dask runs), reported on its own;
-# cgn_train_quality.py, cgn_target_roundtrip.py, cgn_pred_errors.py: quality experiments on a labelled
-# world and trained checkpoints (--data-root), reported on their own in RESULTS.md.
-NOT_BENCHMARKS = ("run_all.py", "gpu_bench.py", "readme_table.py", "seeds.py", "graspnetapi_agreement.py",
-                  "scale.py", "cgn_train_quality.py", "cgn_target_roundtrip.py", "cgn_pred_errors.py",
-                  "cgn_batchnorm.py", "cgn_grasp_parts.py")
+# The tools of the benchmark machinery, not benchmarks: run_all.py (this), readme_table.py (the
+# tables it writes) and gpu_bench.py (the accelerator benchmark, run by benchmarks/gpu.sh). One-off
+# investigations (training seeds, the graspnetAPI agreement, the full-size cost, the CGN recipe
+# studies) live in experiments/<topic>/, each with a README.md.
+NOT_BENCHMARKS = ("run_all.py", "gpu_bench.py", "readme_table.py")
 
 # make bench sizes (each benchmark's defaults otherwise), chosen so one run of everything fits in
 # ~30 minutes on 2 CPU cores shared with other jobs (load average 15-25): train's paper preset

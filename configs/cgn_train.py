@@ -150,7 +150,7 @@ def get_config(preset=None):
     # labels' contacts lie on it) and GraspNet's deepest grasp depth, 0.04 m. The CGN contact
     # representation has no depth; rebuilt at 0.04 the label grasps of the training scenes stay
     # good far more often than at 0.01-0.03 (the hand's palm comes no nearer the object than
-    # the labelled one): benchmarks/cgn_target_roundtrip.py.
+    # the labelled one): experiments/cgn-recipe/cgn_target_roundtrip.py.
     inf = c.inference = ml_collections.ConfigDict()
     inf.depth_m = 0.04
     inf.tip_offset_m = 0.0
@@ -159,7 +159,7 @@ def get_config(preset=None):
     # Per-cloud statistics vary far more between views (how much of the cloud is table) than the
     # running averages follow: quick net from scratch, 200 steps, the confidence's ROC AUC against
     # the centres' contact labels on the validation scene 5 (kinect, 10 view-depths) 0.783 with
-    # running averages, 0.971 with the cloud's own (benchmarks/cgn_batchnorm.py).
+    # running averages, 0.971 with the cloud's own (experiments/cgn-recipe/cgn_batchnorm.py).
     inf.batch_norm = "cloud"
 
     o = c.optim = ml_collections.ConfigDict()

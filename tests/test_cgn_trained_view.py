@@ -8,7 +8,7 @@ checkpoint (export, loading, the trained placement) is judged on those views (th
 view's top-10) by gsj's ground truth (force closure at mu <= 0.4 without collision): this tests the
 path from training to the estimator's grasps, not generalisation (this small network, 400
 steps, finds nothing on the held-out view 1). Generalisation to held-out scenes of a real-sized
-world, against the real imported checkpoint, is benchmarks/cgn_train_quality.py (README).
+world, against the real imported checkpoint, is experiments/cgn-recipe/cgn_train_quality.py (README).
 """
 
 from __future__ import annotations

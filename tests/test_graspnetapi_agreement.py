@@ -1,7 +1,7 @@
 """gsj's mode graspnetapi beside graspnetAPI 1.2.11's own evaluation (optional: needs its venv).
 
-Runs benchmarks/graspnetapi_agreement.py on a tiny world (one view, 3 objects): graspnetAPI's own
-collision_detection and dex-net get_grasp_score in .venv-graspnetapi (built by
+Runs experiments/graspnetapi-agreement/graspnetapi_agreement.py on a tiny world (one view, 3
+objects): graspnetAPI's own collision_detection and dex-net get_grasp_score in .venv-graspnetapi (built by
 ``make graspnetapi-venv``), gsj in both modes on the same grasps. Skipped, saying so, without
 that venv.
 """
@@ -15,7 +15,8 @@ import pytest
 
 from world_fixtures import REPO
 
-sys.path.insert(0, str(REPO / "benchmarks"))
+SCRIPT = REPO / "experiments" / "graspnetapi-agreement" / "graspnetapi_agreement.py"
+sys.path.insert(0, str(SCRIPT.parent))
 import graspnetapi_agreement as agreement  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("graspnetapi_agreement")]
@@ -27,7 +28,7 @@ def measured(tmp_path_factory):
         where = os.environ.get("GSJ_GRASPNETAPI_VENV", agreement.DEFAULT_VENV)
         pytest.skip(f"graspnetAPI venv not built ({where}); run: {agreement.SETUP}")
     out = tmp_path_factory.mktemp("agreement") / "agreement.json"
-    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "graspnetapi_agreement.py"), "--views", "1",
+    r = subprocess.run([sys.executable, str(SCRIPT), "--views", "1",
                         "--objects", "3", "--grasps-per-view", "200", "--json", str(out)],
                        capture_output=True, text=True, cwd=REPO, timeout=1500)
     assert r.returncode == 0, r.stderr[-3000:]

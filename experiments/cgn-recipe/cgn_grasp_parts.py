@@ -1,7 +1,7 @@
 """Which part of a trained Contact-GraspNet's best grasps fails: orientation, width, or both.
 
 For the ``--top`` most confident FPS centres on objects of a checkpoint on a view (the
-estimator's own cloud: its crop, seed as benchmarks/cgn_train_quality.py), those that are label
+estimator's own cloud: its crop, seed as cgn_train_quality.py), those that are label
 positives (``targets.point_targets``: a good grasp's contact within 5 mm; good = force closure at
 mu <= 0.4 without collision, every good grasp of the scene) give five grasp sets at the same
 contacts, each placed by ``estimator.place_grasps`` (the checkpoint's placement) and judged by
@@ -18,7 +18,7 @@ objects alone; a JSON ``means`` over the views per set):
 Also the median cosines of the network's approach and baseline to the label's, the median width
 error and the mean widths.
 
-    .venv/bin/python benchmarks/cgn_grasp_parts.py --data-root W --checkpoint RUN [--scenes 5] [--views 0 1 2] [--depth clean]
+    .venv/bin/python experiments/cgn-recipe/cgn_grasp_parts.py --data-root W --checkpoint RUN [--scenes 5] [--views 0 1 2] [--depth clean]
 Prints a line per view and one JSON line (figure: mean good of the network's grasps; baseline:
 the label grasps' at the same centres).
 """
@@ -32,7 +32,8 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:0] = [_HERE, os.path.dirname(os.path.dirname(_HERE))]   # _cgn / gsj
 
 PARTS = ("network", "label", "network_label_width", "label_network_width", "label_approach", "label_baseline")
 

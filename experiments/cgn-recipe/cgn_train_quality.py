@@ -1,6 +1,6 @@
 """Quality of Contact-GraspNet checkpoints (imported, fine-tuned, from scratch) vs antipodal, on held-out generated scenes.
 
-Run:  .venv/bin/python benchmarks/cgn_train_quality.py --data-root W \\
+Run:  .venv/bin/python experiments/cgn-recipe/cgn_train_quality.py --data-root W \\
           [--checkpoint fine_tuned=RUN_A --checkpoint scratch=RUN_B] [--no-imported] \\
           [--cameras kinect realsense] [--views-per-scene 0] [--no-nms] \\
           [--centres 2048 512 128] [--num-points 20000] [--set KEY=VALUE ...] [--out results.json]
@@ -51,8 +51,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+_HERE = os.path.dirname(os.path.abspath(__file__))
+_REPO = os.path.dirname(os.path.dirname(_HERE))
+sys.path[:0] = [_HERE, os.path.join(_REPO, "benchmarks"), _REPO]   # this folder / _common, estimate / gsj
 
 from _common import emit  # noqa: E402
 
@@ -64,7 +65,7 @@ from gsj.world import graspnet  # noqa: E402
 
 from estimate import overconfidence  # noqa: E402  (the overconfidence table of benchmarks/estimate.py)
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TOP = 50
 DEPTHS = ("noisy", "clean")
 

@@ -1,7 +1,7 @@
 """The supervisor's headline figures as mean +- std over training seeds, both cameras (the demo's world).
 
-    .venv/bin/python benchmarks/seeds.py [--out runs/seeds] [--seeds 0,1,2] [--cameras kinect,realsense]
-    .venv/bin/python benchmarks/seeds.py --out runs/seeds --summarize-only   # tables from finished runs
+    .venv/bin/python experiments/supervisor-seeds/seeds.py [--out runs/seeds] [--seeds 0,1,2] [--cameras kinect,realsense]
+    .venv/bin/python experiments/supervisor-seeds/seeds.py --out runs/seeds --summarize-only   # tables from finished runs
 
 It runs the documented commands (through ``gsj.cli.main``, as ``gsj demo`` does) with the
 settings of ``configs/demo.py`` (default preset): ``gsj world`` once, ``gsj prep`` per camera,
@@ -27,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 

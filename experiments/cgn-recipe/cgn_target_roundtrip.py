@@ -14,7 +14,7 @@ no collision, in the world's GraspNet-format labels), two checks under gsj's exa
 
 A network that predicted every target perfectly would score what (2) scores.
 
-    .venv/bin/python benchmarks/cgn_target_roundtrip.py --data-root W [--scenes 0 2] [--n 400]
+    .venv/bin/python experiments/cgn-recipe/cgn_target_roundtrip.py --data-root W [--scenes 0 2] [--n 400]
 """
 
 from __future__ import annotations

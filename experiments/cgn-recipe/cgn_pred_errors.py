@@ -15,7 +15,7 @@ mu <= 0.4 without collision, contact rows in the camera frame):
 A network that ranks its contacts right but orients them wrongly shows small distances and low
 cosines; one that puts its confidence on the wrong places shows large distances.
 
-    .venv/bin/python benchmarks/cgn_pred_errors.py --data-root W --checkpoint RUN [--scenes 0 6] [--camera kinect]
+    .venv/bin/python experiments/cgn-recipe/cgn_pred_errors.py --data-root W --checkpoint RUN [--scenes 0 6] [--camera kinect]
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:0] = [_HERE, os.path.dirname(os.path.dirname(_HERE))]   # _cgn / gsj
 
 
 def near_grasp_errors(c, a, b, w, tree, gt: dict, radius: float):

@@ -1,8 +1,8 @@
 """graspnetAPI 1.2.11's own evaluation of saved grasps: runs INSIDE the graspnetAPI venv.
 
-    .venv-graspnetapi/bin/python benchmarks/_graspnetapi_eval.py JOB.json
+    .venv-graspnetapi/bin/python experiments/graspnetapi-agreement/_graspnetapi_eval.py JOB.json
 
-Called by ``benchmarks/graspnetapi_agreement.py`` (which never imports graspnetAPI). JOB.json:
+Called by ``graspnetapi_agreement.py`` beside it (which never imports graspnetAPI). JOB.json:
 ``{"root": DIR, "out": DIR, "views": [{"scene": s, "camera": c, "ann_id": v, "grasps": FILE.npy}]}``.
 Reads and writes .npy / .json only (no pickle). Per view it does what ``GraspNetEval.eval_scene``
 and ``eval_utils.eval_grasp`` do, with graspnetAPI's own functions, minus NMS and the top-k cut

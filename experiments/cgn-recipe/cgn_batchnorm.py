@@ -5,7 +5,7 @@ inference the running averages (cgn's rule) stand in for them, and per-cloud sta
 from view to view (how much of the cloud is table). For each view (``--scenes``, ``--views``,
 both depths) and each mode (``running`` / ``cloud``: the estimator's ``contact_graspnet.batch_norm``),
 on the estimator's own cloud (``ContactGraspNetEstimator.cloud``: the checkpoint's crop, the
-same seed as benchmarks/cgn_train_quality.py; a camera-frame checkpoint):
+same seed as cgn_train_quality.py; a camera-frame checkpoint):
 
   auc        ROC AUC of the confidence logits of the FPS centres against their contact labels
              (``targets.point_targets`` at the centres: a good grasp's contact within 5 mm;
@@ -15,7 +15,7 @@ same seed as benchmarks/cgn_train_quality.py; a camera-frame checkpoint):
              cgn_train_quality.py);
   positives  the fraction of centres (and of object centres) that are labelled positive.
 
-    .venv/bin/python benchmarks/cgn_batchnorm.py --data-root W --checkpoint RUN [--scenes 5] [--views 0 1 2 3 4]
+    .venv/bin/python experiments/cgn-recipe/cgn_batchnorm.py --data-root W --checkpoint RUN [--scenes 5] [--views 0 1 2 3 4]
 Prints a line per view and mode, then one JSON line (figure: mean auc with the cloud's statistics;
 baseline: with running averages).
 """
@@ -29,8 +29,8 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:0] = [_HERE, os.path.dirname(os.path.dirname(_HERE))]   # _cgn / gsj
 
 MODES = ("running", "cloud")
 

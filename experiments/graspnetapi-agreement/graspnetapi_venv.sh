@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Builds graspnetAPI 1.2.11 (the reference for `benchmarks/graspnetapi_agreement.py`) in its own venv.
+# Builds graspnetAPI 1.2.11 (the reference for `graspnetapi_agreement.py`, beside this script) in its own venv.
 #
-#   bash benchmarks/graspnetapi_venv.sh [VENV_DIR]      (default: .venv-graspnetapi; `make graspnetapi-venv`)
+#   bash experiments/graspnetapi-agreement/graspnetapi_venv.sh [VENV_DIR]      (default: .venv-graspnetapi; `make graspnetapi-venv`)
 #
 # graspnetAPI's own `pip install` is broken on current Python: its setup.py pins numpy==1.20.3,
 # transforms3d==0.3.1 and open3d, which do not build on Python 3.11. So: its sdist from PyPI
@@ -17,7 +17,7 @@
 # depends on this venv.
 set -euo pipefail
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-ROOT="$(cd "$HERE/.." && pwd)"
+ROOT="$(cd "$HERE/../.." && pwd)"
 VENV="${1:-$ROOT/.venv-graspnetapi}"
 PY="${PYTHON:-python3}"
 STAMP="$VENV/.graspnetapi-1.2.11-ok"

@@ -1,6 +1,6 @@
 """The cost of GraspNet-1Billion at full size: measured per-view costs, Dask 1 -> 2 worker scaling, projection.
 
-    .venv/bin/python benchmarks/scale.py [--scenes 2] [--views 2] [--out DIR]
+    .venv/bin/python experiments/full-size-cost/scale.py [--scenes 2] [--views 2] [--out DIR]
 
 Measured here, on a generated world at GraspNet-1Billion's resolution (``configs/world.py:graspnet``,
 1280x720, both cameras; ``--scenes`` x ``--views``, 12 models, no dex-net files):
@@ -37,12 +37,11 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+REPO = Path(__file__).resolve().parents[2]
+sys.path[:0] = [str(REPO / "benchmarks"), str(REPO)]   # _common (emit, matmul floor) / gsj
 
 import _common  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
 FULL_SCENES, FULL_VIEWS, FULL_CAMERAS = 190, 256, 2
 # The paper preset of configs/prep.py (GraspNet's 100 training scenes): test 85-99, val 72-84.
 PAPER_TRAIN_SCENES = 72

@@ -1,6 +1,6 @@
 """Patches graspnetAPI 1.2.11's sdist for numpy 2 / no open3d / no IPython (graspnetapi_venv.sh).
 
-    python benchmarks/_graspnetapi_patch.py SRC/graspnetAPI
+    python experiments/graspnetapi-agreement/_graspnetapi_patch.py SRC/graspnetAPI
 
 Only imports and the removed ``np.int`` alias change; every patch must match the 1.2.11 source
 exactly once (a different sdist fails here, loudly, instead of being half patched).

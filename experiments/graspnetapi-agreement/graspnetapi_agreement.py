@@ -2,7 +2,7 @@
 
 Run (after ``make graspnetapi-venv``, which builds graspnetAPI in .venv-graspnetapi):
 
-    .venv/bin/python benchmarks/graspnetapi_agreement.py [--views 2] [--grasps-per-view 325]
+    .venv/bin/python experiments/graspnetapi-agreement/graspnetapi_agreement.py [--views 2] [--grasps-per-view 325]
 
 What it does, on a tiny generated world (configs/world.py:tiny, one scene of 5 objects, kinect):
 1. the world's models made dex-net ready with gsj.world.dexnet: nontextured.ply rewritten with
@@ -10,7 +10,7 @@ What it does, on a tiny generated world (configs/world.py:tiny, one scene of 5 o
    textured.obj and textured.sdf (SDFGen's grid, dim 100, padding 5, exact signed distance);
 2. grasps: gsj's antipodal estimator on each view's observed depth (--grasps-per-view of them,
    seeded), saved as (N, 17) .npy;
-3. graspnetAPI: ``benchmarks/_graspnetapi_eval.py`` in the graspnetAPI venv (a subprocess;
+3. graspnetAPI: ``_graspnetapi_eval.py`` (beside this script) in the graspnetAPI venv (a subprocess;
    .npy / .json in and out, no pickle): collision_detection and dex-net get_grasp_score, with
    graspnetAPI's own assignment (see that file);
 4. gsj: ``evaluate_view_grasps`` in mode ``exact`` and mode ``graspnetapi``, each cold (fresh
@@ -39,14 +39,13 @@ from pathlib import Path
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(HERE)
-sys.path.insert(0, HERE)
-sys.path.insert(0, REPO)
+REPO = os.path.dirname(os.path.dirname(HERE))
+sys.path[:0] = [HERE, os.path.join(REPO, "benchmarks"), REPO]   # _common (emit) / gsj
 
 from _common import emit  # noqa: E402
 
 DEFAULT_VENV = os.path.join(REPO, ".venv-graspnetapi")
-SETUP = "make graspnetapi-venv  (bash benchmarks/graspnetapi_venv.sh)"
+SETUP = "make graspnetapi-venv  (bash experiments/graspnetapi-agreement/graspnetapi_venv.sh)"
 
 
 def venv_python(venv: str | None = None) -> str | None:

@@ -22,10 +22,10 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py --write-docs
 
-# graspnetAPI 1.2.11 in its own venv (.venv-graspnetapi), for benchmarks/graspnetapi_agreement.py
+# graspnetAPI 1.2.11 in its own venv (.venv-graspnetapi), for experiments/graspnetapi-agreement/graspnetapi_agreement.py
 # and tests/test_graspnetapi_agreement.py (skipped without it); downloads from PyPI.
 graspnetapi-venv:
-	bash benchmarks/graspnetapi_venv.sh
+	bash experiments/graspnetapi-agreement/graspnetapi_venv.sh
 
 clean-venv:
 	rm -rf $(VENV)

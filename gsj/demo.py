@@ -253,13 +253,13 @@ def headline_row(label: str, s: dict, tau: str) -> str:
 
 def supervisor_section(cam: str, sj: dict, train_seed: int | None, seeds_measured: bool = True) -> list[str]:
     """REPORT.md lines of one camera: the paper's rule, the validation-chosen point, AP, calibration.
-    seeds_measured: whether benchmarks/seeds.py's mean +- std covers this run's setting (the
+    seeds_measured: whether experiments/supervisor-seeds/seeds.py's mean +- std covers this run's setting (the
     antipodal records; not the trained Contact-GraspNet's)."""
     summ = supervisor_summary(sj)
     paper = paper_row(cam)
     seed = "unknown" if train_seed is None else str(train_seed)
     spread = ("Mean +- std over 3 training seeds (this config, 8 epochs) is in benchmarks/RESULTS.md "
-              "(`benchmarks/seeds.py`)." if seeds_measured else
+              "(`experiments/supervisor-seeds/seeds.py`)." if seeds_measured else
               "No spread over seeds was measured for this setting (a trained Contact-GraspNet's records).")
     lines = [f"Test scenes, reported once; these figures come from one training run (seed {seed}). {spread}", ""]
     lines += HEADLINE_HEADER

@@ -199,7 +199,9 @@ def test_memory_error_is_one_line(world_root, tmp_path, monkeypatch, capsys):
         return est
     monkeypatch.setattr(gsj.estimators, "make_estimator", make)
     rc, lines = run_cli(_estimate(world_root, tmp_path / "g.npy"), capsys)
-    assert_one_line(rc, lines, "out of memory", "--config.batch_size")
+    # generic: gsj estimate has no batch size (the advice named one); trainers name their own knobs
+    line = assert_one_line(rc, lines, "out of memory", "--help")
+    assert "batch" not in line
     assert not (tmp_path / "g.npy").exists()
 
 

@@ -19,7 +19,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from gsj.train.cgn import train
-    s = train(config_from_args(args), args.workdir, log=lambda line: print(line, flush=True))
+    from gsj.errors import memory_advice
+    from gsj.train.budget import CGN_KNOBS
+    with memory_advice(CGN_KNOBS):  # out of memory anyway: this command's own sizes
+        s = train(config_from_args(args), args.workdir, log=lambda line: print(line, flush=True))
     loss = s.get("loss")
     shown = "n/a" if loss is None else f"{loss:.4f}"
     print(f"cgn-train: step {s['step']} loss {shown} in {s['seconds']:.0f} s -> {args.workdir}")

@@ -12,7 +12,10 @@ def add_arguments(parser):
 
 def run(args) -> int:
     from gsj.train.detector import train_detector
-    s = train_detector(config_from_args(args), args.workdir)
+    from gsj.errors import memory_advice
+    from gsj.train.budget import DETECTOR_KNOBS
+    with memory_advice(DETECTOR_KNOBS):  # out of memory anyway: this command's own sizes
+        s = train_detector(config_from_args(args), args.workdir)
     fmt = lambda v: "n/a" if v is None else f"{v:.4f}"
     line = (f"detector-train: step {s['step']} loss {fmt(s['loss'])} (cls {fmt(s['cls_loss'])}, box {fmt(s['box_loss'])})"
             f" in {s['seconds']:.0f} s")

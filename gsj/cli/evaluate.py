@@ -32,6 +32,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gsj.errors import memory_advice
+
+    with memory_advice("--batch-size"):   # out of memory anyway: eval's own size
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import json
     from pathlib import Path
 
     import numpy as np
@@ -43,6 +51,12 @@ def run(args: argparse.Namespace) -> int:
     par.maybe_initialize_distributed(args.distributed, where="--distributed")  # before any JAX work
     main = par.is_main_process()
     say = print if main else (lambda *a, **k: None)
+    from gsj.train import workdir as wd
+    stored = wd.require_workdir_family(args.workdir, "supervisor")  # a cgn-train / detector workdir: one line
+    if stored is not None and args.batch_size:
+        from gsj import configlib
+        from gsj.train import budget
+        budget.check_supervisor_inference(configlib.config_from_json(json.dumps(stored)), args.batch_size)
 
     if args.split:
         splits = [s.strip() for s in args.split.split(",") if s.strip()]

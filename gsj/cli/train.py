@@ -16,5 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     cfg = config_from_args(args)
     from gsj.train.loop import train_and_evaluate
-    train_and_evaluate(cfg, args.workdir, log=lambda s: print(s, flush=True))
+    from gsj.errors import memory_advice
+    from gsj.train.budget import SUPERVISOR_KNOBS
+    with memory_advice(SUPERVISOR_KNOBS):  # out of memory anyway: this command's own sizes
+        train_and_evaluate(cfg, args.workdir, log=lambda s: print(s, flush=True))
     return 0

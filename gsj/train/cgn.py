@@ -41,7 +41,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from gsj import configlib
-from gsj.atomic import write_text
 from gsj.errors import GsjError
 from gsj.estimators.contact_graspnet import convert
 from gsj.estimators.contact_graspnet import losses as cl
@@ -104,6 +103,8 @@ def check_same_size(have: CgnConfig, want: CgnConfig, where: str, what_to_do: st
 
 def check_config(cfg) -> None:
     """Bad settings -> GsjError before anything is written."""
+    from gsj.train.workdir import require_family
+    require_family(cfg, "cgn")
     configlib.check_settings(cfg, TRAIN_RULES, "the cgn-train config")
     if cfg.init not in INITS:
         raise GsjError(f"--config.init={cfg.init!r}: choose one of {', '.join(INITS)}")
@@ -463,6 +464,8 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     """
     workdir = Path(workdir)
     check_config(cfg)
+    from gsj.train import budget
+    budget.check_cgn(cfg)   # sizes the machine cannot hold (data.num_points=1e8): refused before allocating
     imported = load_imported(cfg, log)   # of another size: refused before anything is read or written
     # --- devices
     n_dev = int(cfg.num_devices)
@@ -474,15 +477,14 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     is_main = pid == 0
     log(f"devices: {par_.describe()}; global batch {cfg.batch_size}")
 
-    # --- workdir, config, data
-    loop.check_workdir_config(workdir, cfg)
+    # --- workdir, config, data (a workdir that never made a checkpoint is replaced: gsj.train.workdir)
+    from gsj.train import workdir as wd
+    wd.check(workdir, cfg, "cgn", loop.RESUMABLE_KEYS)
     train_src, val_src = sources if sources is not None else make_sources(cfg, log)
     if len(train_src) == 0:
         raise GsjError("no training examples")
     log(f"data: {len(train_src)} training views" + (f", {len(val_src)} validation views" if val_src else ""))
-    if is_main:
-        workdir.mkdir(parents=True, exist_ok=True)
-        write_text(workdir / "config.json", configlib.config_to_json(cfg))
+    wd.claim(workdir, cfg, "cgn", loop.RESUMABLE_KEYS, write=is_main, log=log)
 
     # --- model, optimiser, state
     model = make_model(cfg)
@@ -511,8 +513,8 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     def check_finite(where: str) -> None:
         bad = int(np.asarray(par_.scalars(state["first_bad"])))
         if bad >= 0:
-            raise GsjError(f"the loss became NaN/inf at step {bad} (the checkpoint at step {ck.latest_step(manager)} "
-                           f"is kept; {where}); lower --config.optim.lr or set --config.optim.grad_clip_norm")
+            raise GsjError(f"the loss became NaN/inf at step {bad} ({ck.kept(manager)}; {where}); "
+                           "lower --config.optim.lr or set --config.optim.grad_clip_norm")
 
     def save(step: int) -> None:
         check_finite(f"not saving step {step}")

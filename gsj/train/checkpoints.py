@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import json
+import sys
 from pathlib import Path
 
 import jax
@@ -80,6 +81,68 @@ def latest_step(manager: ocp.CheckpointManager) -> int | None:
     return manager.latest_step()
 
 
+def kept(manager: ocp.CheckpointManager) -> str:
+    """What a failed run leaves behind, for its message: the checkpoint kept, or that there is none."""
+    last = manager.latest_step()
+    if last is None:
+        return "no checkpoint was written, so the same --workdir takes the corrected command"
+    return f"the checkpoint at step {last} is kept"
+
+
+def _is_event_loop_noise(unraisable) -> bool:
+    exc = getattr(unraisable, "exc_value", None)
+    if isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed":
+        return True
+    code = getattr(getattr(unraisable, "object", None), "cr_code", None)   # an orbax read's coroutine, closed
+    return code is not None and "orbax" in str(getattr(code, "co_filename", ""))
+
+
+def silence_orbax_thread_noise() -> None:
+    """Drops the thread noise of a failed restore, for the rest of the process.
+
+    When one array of a checkpoint fails to read, orbax closes its event loop while TensorStore
+    still completes the other reads; each completion's callback then fails on the closed loop
+    and is reported through ``sys.unraisablehook`` from TensorStore's threads ("RuntimeError:
+    Event loop is closed", or the read's coroutine closed with its error), and each failed read's task, garbage-collected later, is logged by
+    asyncio ("Task exception was never retrieved"): one traceback per array, 100-4000 lines
+    after the one-line error. Those two reports are dropped (the error itself is raised);
+    every other report goes where it went.
+    """
+    previous = sys.unraisablehook
+    if getattr(previous, "_gsj_orbax_filter", False):
+        return
+    import logging
+
+    logging.getLogger("asyncio").addFilter(
+        lambda record: not str(record.msg).startswith("Task exception was never retrieved"))
+
+    def hook(unraisable):
+        if not _is_event_loop_noise(unraisable):
+            previous(unraisable)
+    hook._gsj_orbax_filter = True
+    sys.unraisablehook = hook
+
+
+_SHAPE_WORDS = ("not compatible with the stored shape", "tree structure", "Missing keys", "Unexpected keys",
+                "do not match", "mismatch", "not found in")
+
+
+def restore_failure(directory, step: int, e: Exception) -> GsjError:
+    """The one-line error of a checkpoint that could not be restored: of another model, or damaged."""
+    where = Path(directory) / str(step)
+    text = " ".join(str(e).split())
+    first = text[:240] + ("..." if len(text) > 240 else "")
+    cause = e.__cause__ if e.__cause__ is not None else e.__context__
+    if cause is not None and type(e) is Exception:   # orbax wraps TensorStore's reason: show that
+        first = " ".join(str(cause).split())[:240]
+    if any(w.lower() in text.lower() for w in _SHAPE_WORDS):
+        return GsjError(f"checkpoint {where} holds a model of another size or layout than the config asks for "
+                        f"({type(e).__name__}: {first}); restore it with the config it was trained with "
+                        "(its workdir's config.json) or train into a new --workdir")
+    return GsjError(f"checkpoint {where} is truncated or damaged ({type(e).__name__}: {first}); remove that step "
+                    "folder to fall back on an earlier checkpoint, or train again into a new --workdir")
+
+
 def abstract_like(state):
     """A pytree of ShapeDtypeStruct (with the leaves' shardings) to restore into."""
     def one(x):
@@ -103,8 +166,21 @@ def restore(manager: ocp.CheckpointManager, abstract_state, step: int | None = N
                        f"(available: {sorted(manager.all_steps())})")
     if not all(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree_util.tree_leaves(abstract_state)):
         abstract_state = abstract_like(abstract_state)
-    restored = manager.restore(step, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(abstract_state), data=ocp.args.JsonRestore()))
-    payload = restored["data"]
+    try:
+        restored = manager.restore(step, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(abstract_state), data=ocp.args.JsonRestore()))
+    except (GsjError, MemoryError, KeyboardInterrupt):
+        raise
+    except OSError as e:
+        if e.filename is not None:   # a permission / missing-file error names its path: the boundary says it
+            raise
+        silence_orbax_thread_noise()
+        raise restore_failure(manager.directory, step, e) from e
+    except Exception as e:  # a stored file's content is untrusted input: one line, not orbax's traceback
+        silence_orbax_thread_noise()
+        raise restore_failure(manager.directory, step, e) from e
+    payload = restored["data"] if isinstance(restored["data"], dict) or restored["data"] is None else None
+    if restored["data"] is not None and payload is None:
+        raise restore_failure(manager.directory, step, ValueError(f"data item is {type(restored['data']).__name__}"))
     data_state = None if (payload is None or payload.get("__none__")) else decode_data_state(payload)
     return restored["state"], data_state

@@ -394,8 +394,17 @@ def load_detector(workdir, step: int | None = None) -> Detector:
     workdir = Path(workdir)
     cfg_path = workdir / "config.json"
     require(cfg_path.exists(), f"{cfg_path}: missing; is {workdir} a 'gsj detector-train' workdir?")
-    cfg = configlib.config_from_json(cfg_path.read_text())
-    info = json.loads((workdir / "detector.json").read_text()) if (workdir / "detector.json").exists() else {}
+    from gsj.train import workdir as wd
+    cfg = configlib.config_from_json(json.dumps(wd.stored_config(workdir)))
+    family = wd.config_family(cfg)
+    require(family == "detector", f"{workdir} is " + (f"a {wd.FAMILIES[family][0]} workdir" if family else
+            "not a detector workdir") + f" ({cfg_path} is no detector config); give the --workdir of a "
+            "`gsj detector-train` run")
+    try:
+        info = json.loads((workdir / "detector.json").read_text()) if (workdir / "detector.json").exists() else {}
+    except (UnicodeDecodeError, ValueError) as e:
+        raise GsjError(f"{workdir}/detector.json: not valid JSON ({e}); re-run detector-train") from e
+    require(isinstance(info, dict), f"{workdir}/detector.json: not a JSON object; re-run detector-train")
     require("image_size" in info, f"{workdir}/detector.json: missing or without image_size; re-run detector-train")
     manager = ck.make_manager(workdir, max_to_keep=None)
     step = ck.latest_step(manager) if step is None else step
@@ -409,6 +418,11 @@ def load_detector(workdir, step: int | None = None) -> Detector:
 
 
 # -------------------- The loop ---------------------------------------------------------------
+
+# Keys a resumed run may change (none changes what a step computes): how long it runs, its logging,
+# how many checkpoints it keeps, the processes it runs in.
+RESUMABLE_KEYS = ("progress", "num_steps", "keep_checkpoints", "distributed", "log_every_steps",
+                  "checkpoint_every_steps", "eval")
 
 
 def evaluate_split(detector: Detector, data: dict, threshold: float) -> dict:
@@ -426,6 +440,8 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
     """
     workdir = Path(workdir)
     from gsj.configlib import DETECTOR_RULES, check_settings
+    from gsj.train import workdir as wd
+    wd.require_family(cfg, "detector")
     check_settings(cfg, DETECTOR_RULES, "the detector config")  # before anything is written
     in_channels(cfg)
     make_optimizer(cfg)          # bad input fails before anything is written
@@ -436,22 +452,22 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
     if mesh is not None:
         par.check_batch_size(int(cfg.batch_size), mesh.devices.size)
     is_main = jax.process_index() == 0
+    from gsj.train import budget
+    if int(cfg.data.image_size) > 0:   # the split is resized to it when loaded: refused before that
+        budget.check_detector(cfg, int(cfg.data.image_size))
     train = train_data if train_data is not None else load_detector_split(cfg, cfg.data.train_split)
     evald = eval_data if eval_data is not None else (
         load_detector_split(cfg, cfg.data.eval_split) if cfg.data.records_dir else None)
     size = int(train["rgb"].shape[1])
     require(train["rgb"].shape[1] == train["rgb"].shape[2], "detector crops must be square")
     require(size >= 32, f"image size {size}: the ZF stride-16 map needs >= 32 px")
-    workdir.mkdir(parents=True, exist_ok=True)
+    budget.check_detector(cfg, size)
     if not is_main:
         log = lambda s: None  # noqa: E731  (process 0 reports)
-    cfg_json = configlib.config_to_json(cfg)
-    if (workdir / "config.json").exists():
-        old = (workdir / "config.json").read_text()
-        if old != cfg_json:
-            log(f"detector-train: note: {workdir}/config.json differs from this run's config; overwriting")
+    # A workdir with checkpoints of another config is refused (resuming them would restore another
+    # model); one that never made a checkpoint is replaced (gsj.train.workdir, as gsj train).
+    wd.claim(workdir, cfg, "detector", RESUMABLE_KEYS, write=is_main, log=log)
     if is_main:
-        atomic.write_text(workdir / "config.json", cfg_json)
         atomic.write_json(workdir / "detector.json", {"image_size": size,
                                                       "num_anchors": int(all_anchors(cfg, size).shape[0]),
                                                       "train_images": int(len(train["rgb"]))})

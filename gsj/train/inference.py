@@ -23,9 +23,12 @@ def load_config(workdir):
         raise GsjError(f"{path} does not exist: {workdir} is not a training workdir (run `gsj train "
                        "--workdir DIR` first)")
     try:
-        return configlib.config_from_json(path.read_text())
-    except ValueError as e:
+        cfg = configlib.config_from_json(path.read_text())
+    except (UnicodeDecodeError, ValueError) as e:
         raise GsjError(f"{path}: not valid JSON ({e})") from e
+    from gsj.train.workdir import require_workdir_family
+    require_workdir_family(workdir, "supervisor")   # a cgn-train / detector workdir: one line
+    return cfg
 
 
 def load_params(workdir, step: int | None = None):

@@ -22,7 +22,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from gsj import configlib
 from gsj.atomic import write_text
 from gsj.errors import GsjError
 from gsj.models import supervisor as sup
@@ -228,33 +227,10 @@ class Parallel:
 # ----------------------------------------------------------------------------- workdir, data
 
 def check_workdir_config(workdir: Path, cfg) -> None:
-    """GsjError when ``workdir`` holds checkpoints of a run with a different config."""
-    path = workdir / "config.json"
-    if not path.exists() or not (workdir / "checkpoints").exists():
-        return
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise GsjError(f"{path}: unreadable ({e}); use a new --workdir") from e
-    new = json.loads(configlib.config_to_json(cfg))
-
-    def flat(d, prefix=""):
-        out = {}
-        for k, v in d.items():
-            if isinstance(v, dict):
-                out.update(flat(v, f"{prefix}{k}."))
-            else:
-                out[f"{prefix}{k}"] = v
-        return out
-
-    a, b = flat(old), flat(new)
-    # A dict-valued key (distributed={coordinator_address, ...}) flattens to distributed.*: resumable too.
-    resumable = lambda k: any(k == r or k.startswith(r + ".") for r in RESUMABLE_KEYS)  # noqa: E731
-    diff = [k for k in sorted(set(a) | set(b)) if not resumable(k) and a.get(k) != b.get(k)]
-    if diff:
-        shown = "; ".join(f"{k}: {a.get(k)!r} there, {b.get(k)!r} now" for k in diff[:6])
-        raise GsjError(f"workdir {workdir} holds a run of a different config ({shown}); "
-                       "resume it with the same config or pass a new --workdir")
+    """GsjError when ``workdir`` holds checkpoints of a run with a different config (or another
+    command's run); a workdir that never made a checkpoint is free (``gsj.train.workdir.check``)."""
+    from gsj.train import workdir as wd
+    wd.check(workdir, cfg, "supervisor", RESUMABLE_KEYS)
 
 
 def record_splits(cfg) -> dict | None:
@@ -383,6 +359,8 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     """
     workdir = Path(workdir)
     from gsj.configlib import SUPERVISOR_RULES, check_settings
+    from gsj.train.workdir import require_family
+    require_family(cfg, "supervisor")
     check_settings(cfg, SUPERVISOR_RULES, "the supervisor config")  # before anything is written
     # --- processes, devices, compilation cache
     par.maybe_initialize_distributed(cfg.distributed, global_batch=int(cfg.batch_size))
@@ -392,6 +370,8 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     par_ = Parallel(cfg.parallel)
     par.check_process_batch(int(cfg.batch_size), jax.process_count())
     par.check_batch_size(int(cfg.batch_size), par_.n_devices)
+    from gsj.train import budget
+    budget.check_supervisor(cfg)  # sizes the machine cannot hold: refused before anything is allocated
     per_process_batch = int(cfg.batch_size) // jax.process_count()
     is_main = jax.process_index() == 0
     procs = f"; process {jax.process_index()} of {jax.process_count()}" if jax.process_count() > 1 else ""
@@ -399,11 +379,9 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     if not is_main:
         log = lambda s: None  # noqa: E731  (process 0 reports; the others train silently)
 
-    # --- workdir and config
-    check_workdir_config(workdir, cfg)
-    if is_main:
-        workdir.mkdir(parents=True, exist_ok=True)
-        write_text(workdir / "config.json", configlib.config_to_json(cfg))
+    # --- workdir and config (a workdir that never made a checkpoint is replaced: gsj.train.workdir)
+    from gsj.train import workdir as wd
+    wd.claim(workdir, cfg, "supervisor", RESUMABLE_KEYS, write=is_main, log=log)
 
     # --- splits: per-epoch validation on data.eval_split ('val', carved from the training scenes)
     splits = record_splits(cfg)
@@ -456,8 +434,7 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     def save(step: int, force: bool = False) -> None:
         host_acc = par_.scalars(state["acc"])
         if not math.isfinite(float(host_acc["loss_num"])):
-            last = ck.latest_step(manager)
-            raise GsjError(f"the loss became NaN/inf before step {step} (the checkpoint at step {last} is kept); "
+            raise GsjError(f"the loss became NaN/inf before step {step} ({ck.kept(manager)}); "
                            "lower --config.optim.lr or set --config.optim.grad_clip_norm")
         ck.save(manager, step, par_.host_state(state), global_data_state(train_it.get_state()), force=force)
 
@@ -483,9 +460,8 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
                 # The window restarts at multiples of log_every; a final partial window is its tail.
                 loss = float(acc["loss_num"]) / max(float(acc["loss_den"]), _TINY)
                 if not math.isfinite(loss):
-                    raise GsjError(f"the loss is NaN/inf ({loss}) at step {step} (the checkpoint at step "
-                                   f"{ck.latest_step(manager)} is kept); lower --config.optim.lr or set "
-                                   "--config.optim.grad_clip_norm")
+                    raise GsjError(f"the loss is NaN/inf ({loss}) at step {step} ({ck.kept(manager)}); "
+                                   "lower --config.optim.lr or set --config.optim.grad_clip_norm")
                 conf = acc["confusion"]
                 dt = time.perf_counter() - t_window
                 last_train_loss = loss

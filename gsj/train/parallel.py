@@ -70,6 +70,8 @@ def distributed_settings(value, where: str = "config key distributed") -> dict |
                           or (key != "process_id" and kw[key] == 0)):
             raise GsjError(f"{where}: {key}={kw[key]!r} must be a {'non-negative' if key == 'process_id' else 'positive'}"
                            " integer")
+    if "num_processes" in kw:
+        check_num_processes(kw["num_processes"], where)
     if "num_processes" in kw and "process_id" in kw and kw["process_id"] >= kw["num_processes"]:
         raise GsjError(f"{where}: process_id={kw['process_id']} must be < num_processes={kw['num_processes']}")
     address = kw.get("coordinator_address")
@@ -79,6 +81,26 @@ def distributed_settings(value, where: str = "config key distributed") -> dict |
             raise GsjError(f"{where}: coordinator_address={address!r}: expected HOST:PORT (process 0's host and a "
                            "free port, e.g. 127.0.0.1:12345)")
     return kw
+
+
+# jax.distributed.initialize on process 0 registers every process with its coordinator up front:
+# ~250 bytes each (measured, jax 0.10: 248 MB for 10**6), allocated while the call holds the
+# interpreter lock, so no Python thread (the watchdog) runs until it is done (10**7: 3 s; 10**9:
+# 250 GB, the machine swaps). A count is refused first when that state cannot fit, and beyond
+# MAX_PROCESSES (more hosts than any JAX cluster; 10**6 registers in well under a second).
+COORDINATOR_BYTES_PER_PROCESS = 256
+MAX_PROCESSES = 1 << 20
+
+
+def check_num_processes(n: int, where: str = "config key distributed") -> None:
+    """GsjError when ``n`` processes cannot be registered by a coordinator on this machine."""
+    from gsj.errors import require_memory
+    require_memory(COORDINATOR_BYTES_PER_PROCESS * int(n),
+                   f"{where}: num_processes={n}: the coordinator's state for every process",
+                   "give the number of processes you start")
+    if int(n) > MAX_PROCESSES:
+        raise GsjError(f"{where}: num_processes={n} is more than {MAX_PROCESSES:,}, more hosts than any JAX "
+                       "cluster; give the number of processes you start")
 
 
 def check_process_batch(global_batch: int, num_processes: int, where: str = "config.batch_size") -> None:

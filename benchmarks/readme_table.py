@@ -1,11 +1,12 @@
-"""The README's benchmark table and RESULTS.md's latest-run block, rendered from one results.json.
+"""RESULTS.md's latest-run block (and the summary table ``make bench`` prints), rendered from one results.json.
 
     .venv/bin/python benchmarks/readme_table.py [benchmarks/results.json] [--write]
 
 ``make bench`` (``run_all.py --write-docs``) calls :func:`write_docs` after its run: the text
-between ``<!-- bench-table:begin -->`` and ``<!-- bench-table:end -->`` in README.md and in
-benchmarks/RESULTS.md is replaced (each file written to a temporary name, then renamed), nothing
-else in either file changes. Without --write it prints the README block. No figure is typed
+between ``<!-- bench-table:begin -->`` and ``<!-- bench-table:end -->`` in benchmarks/RESULTS.md
+is replaced (written to a temporary name, then renamed), nothing else in it changes. The README
+does not repeat the table (it links to RESULTS.md; issue 26), so no other file is touched.
+Without --write it prints the summary (the run line and the table). No figure is typed
 by hand: every number comes from results.json. A benchmark that failed or skipped gets its
 row too (every run reported).
 
@@ -223,7 +224,8 @@ def run_line(results: dict) -> str:
             f"{sizes} GFLOP/s at the start).")
 
 
-def readme_block(results: dict) -> str:
+def summary_block(results: dict) -> str:
+    """The run line and the table: what ``make bench`` prints at the end, and the head of RESULTS.md's block."""
     return "\n".join([run_line(results), ""] + table(results)) + "\n"
 
 
@@ -265,7 +267,7 @@ def write_block(path: Path, block: str) -> None:
 
 
 def write_docs(results: dict, repo: Path) -> None:
-    write_block(repo / "README.md", readme_block(results))
+    """Rewrites RESULTS.md's block; the only file ``make bench`` writes besides results.json."""
     write_block(repo / "benchmarks" / "RESULTS.md", results_block(results))
 
 
@@ -277,7 +279,7 @@ def main(argv: list[str]) -> int:
         if "--write" in argv:
             write_docs(results, Path(__file__).resolve().parents[1])
         else:
-            print(readme_block(results), end="")
+            print(summary_block(results), end="")
     except (OSError, ValueError, KeyError) as e:
         print(f"readme_table: {path}: {e}", file=sys.stderr)
         return 2

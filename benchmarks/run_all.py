@@ -11,7 +11,7 @@
 3. Writes benchmarks/results.json: ``{"run": {...}, "benchmarks": [...]}`` with every
    benchmark, a failed or timed-out one included (its exit status and stderr tail), and
    prints the table. With --write-docs (``make bench``) and no NAME, it rewrites the table
-   blocks of README.md and benchmarks/RESULTS.md from that file (``readme_table.write_docs``).
+   block of benchmarks/RESULTS.md from that file (``readme_table.write_docs``; the README links there).
 Exit status 1 if any benchmark failed.
 """
 
@@ -93,7 +93,7 @@ def run_one(script: Path, args: list[str], timeout: float, env: dict) -> dict:
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
-    ap.add_argument("--write-docs", action="store_true", help="rewrite the README / RESULTS.md tables")
+    ap.add_argument("--write-docs", action="store_true", help="rewrite the benchmarks/RESULTS.md block")
     ap.add_argument("--quick", action="store_true", help="small sizes (QUICK_ARGS), to check each benchmark")
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per benchmark")
     opts = ap.parse_args(argv)
@@ -130,14 +130,14 @@ def main(argv: list[str]) -> int:
     tmp.write_text(json.dumps(out, indent=2, sort_keys=True) + "\n")
     os.replace(tmp, path)
     print()
-    print(readme_table.readme_block(out), end="")
+    print(readme_table.summary_block(out), end="")
     print(f"\nwrote {path.relative_to(HERE.parent)}")
     if opts.write_docs:
         if names or opts.quick:
             print("--write-docs: not with a subset or --quick (the tables come from one full run)", file=sys.stderr)
         else:
             readme_table.write_docs(out, HERE.parent)
-            print("rewrote the benchmark tables of README.md and benchmarks/RESULTS.md")
+            print("rewrote the benchmark block of benchmarks/RESULTS.md")
     failed = [r["benchmark"] for r in results if "failed" in r]
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)

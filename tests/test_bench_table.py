@@ -1,8 +1,9 @@
-"""benchmarks/readme_table.py: the README / RESULTS.md benchmark tables rendered from results.json.
+"""benchmarks/readme_table.py: RESULTS.md's benchmark block rendered from results.json.
 
 Known answers: a small made-up results.json and the exact table rows it must give (numbers
 formatted by hand: 3 significant digits, thousands separators from 1,000), a failed and a
-skipped benchmark still get a row, and only the text between the markers is rewritten.
+skipped benchmark still get a row, and only the text between RESULTS.md's markers is rewritten:
+the README (which links to RESULTS.md rather than repeating the table, issue 26) is never touched.
 """
 
 from __future__ import annotations
@@ -90,17 +91,43 @@ def test_results_block_lists_every_figure_and_the_failure():
     assert "  - failed: exit 1" in block and "  - stderr (last line): `ValueError: x`" in block
 
 
-def test_write_docs_rewrites_only_between_markers(tmp_path):
+def test_results_block_known_answer_head():
+    # the block starts with the run line and the table, then the per-benchmark details
+    block = rt.results_block(RESULTS)
+    assert block.startswith(rt.run_line(RESULTS) + "\n\n" + "\n".join(rt.table(RESULTS)) + "\n\n"
+                            "Every figure of that run (results.json):\n\n- `sweep.py` (args: `defaults`, n/a s)\n")
+    assert rt.summary_block(RESULTS) == rt.run_line(RESULTS) + "\n\n" + "\n".join(rt.table(RESULTS)) + "\n"
+
+
+def test_write_docs_rewrites_only_results_between_markers(tmp_path):
     (tmp_path / "benchmarks").mkdir()
-    readme = "intro\n<!-- bench-table:begin -->\nold table\n<!-- bench-table:end -->\nrest\n"
-    (tmp_path / "README.md").write_text(readme)
-    (tmp_path / "benchmarks" / "RESULTS.md").write_text("# R\n" + readme)
+    marked = "intro\n<!-- bench-table:begin -->\nold table\n<!-- bench-table:end -->\nrest\n"
+    (tmp_path / "README.md").write_text(marked)          # even with markers, the README is not written
+    (tmp_path / "benchmarks" / "RESULTS.md").write_text("# R\n" + marked)
     rt.write_docs(RESULTS, tmp_path)
-    assert (tmp_path / "README.md").read_text() == \
-        "intro\n<!-- bench-table:begin -->\n" + rt.readme_block(RESULTS) + "<!-- bench-table:end -->\nrest\n"
+    assert (tmp_path / "README.md").read_text() == marked
     assert (tmp_path / "benchmarks" / "RESULTS.md").read_text() == \
         "# R\nintro\n<!-- bench-table:begin -->\n" + rt.results_block(RESULTS) + "<!-- bench-table:end -->\nrest\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["README.md", "benchmarks"]   # no temp file left
+    assert sorted(p.name for p in (tmp_path / "benchmarks").iterdir()) == ["RESULTS.md"]
+
+
+def test_write_docs_needs_no_readme(tmp_path):
+    (tmp_path / "benchmarks").mkdir()
+    (tmp_path / "benchmarks" / "RESULTS.md").write_text("<!-- bench-table:begin -->\n<!-- bench-table:end -->\n")
+    rt.write_docs(RESULTS, tmp_path)
+    assert (tmp_path / "benchmarks" / "RESULTS.md").read_text() == \
+        "<!-- bench-table:begin -->\n" + rt.results_block(RESULTS) + "<!-- bench-table:end -->\n"
+    assert not (tmp_path / "README.md").exists()
+
+
+def test_repository_block_in_results_md_only():
+    # the repository's own files: RESULTS.md has exactly one block; the README has none (it links to RESULTS.md)
+    results_md = (REPO / "benchmarks" / "RESULTS.md").read_text()
+    assert results_md.count(rt.BEGIN) == 1 and results_md.count(rt.END) == 1
+    assert results_md.index(rt.BEGIN) < results_md.index(rt.END)
+    readme = (REPO / "README.md").read_text()
+    assert rt.BEGIN not in readme and "benchmarks/RESULTS.md" in readme
 
 
 def test_missing_markers_refused_and_file_untouched(tmp_path):

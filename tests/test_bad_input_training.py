@@ -338,3 +338,42 @@ def test_a_run_that_failed_before_any_checkpoint_says_the_workdir_is_free(tmp_pa
         assert ck.kept(m) == "no checkpoint was written, so the same --workdir takes the corrected command"
     finally:
         m.close()
+
+
+# ----------------------------------------------------------------------------- timeouts
+
+_HOLDS_THE_GIL = r"""
+import ctypes, sys
+import jax
+from gsj.train import parallel as par
+# a C call that keeps the interpreter lock (as JAX's coordinator registering 10**9 processes did)
+jax.distributed.initialize = lambda **k: ctypes.PyDLL(None).sleep(int(sys.argv[1]))
+par.maybe_initialize_distributed({"coordinator_address": "127.0.0.1:1", "num_processes": 2, "process_id": 1,
+                                  "initialization_timeout": 1})
+print("returned", flush=True)
+"""
+
+
+def test_watchdog_ends_the_process_while_a_c_call_holds_the_interpreter_lock(tmp_path):
+    """The in-process timer is a Python thread: starved while the call holds the GIL. The backstop
+    child prints the line and kills the process BACKSTOP_GRACE_S after the deadline."""
+    import os
+    import subprocess
+    import time
+
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    t = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", _HOLDS_THE_GIL, "120"], capture_output=True, text=True, env=env,
+                       timeout=60, cwd=tmp_path)
+    took = time.monotonic() - t
+    assert r.returncode == -9, (r.returncode, r.stderr[-2000:])
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert lines[-1].startswith("gsj: error: the JAX coordinator at 127.0.0.1:1 (process 0) did not answer "
+                                "within 1 s") and lines[-1].endswith("(the process did not respond; killed)")
+    assert "returned" not in r.stdout and took < 40
+    # a call that gives the lock back: the in-process timer, exit 2, the backstop silent
+    r = subprocess.run([sys.executable, "-c", _HOLDS_THE_GIL, "3"], capture_output=True, text=True, env=env,
+                       timeout=60, cwd=tmp_path)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and "killed" not in r.stderr, r.stderr[-2000:]
+    assert lines[-1].startswith("gsj: error: the JAX coordinator") and "returned" not in r.stdout

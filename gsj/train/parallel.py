@@ -110,26 +110,79 @@ def check_process_batch(global_batch: int, num_processes: int, where: str = "con
                        f"batch_size / num_processes rows); use a multiple of {num_processes}")
 
 
-def _watchdog(seconds: float, message: str) -> threading.Timer:
+# The backstop: a tiny child process that waits on a pipe from this one. A byte or EOF (this
+# process cancelled the watchdog, or ended) lets it go quietly; silence past the deadline makes it
+# print the line and SIGKILL this process. It runs when this process cannot: a C++ call holding
+# the interpreter lock (JAX's coordinator registering a huge num_processes) starves every Python
+# thread, the in-process timer included.
+_BACKSTOP = r"""
+import os, select, signal, sys
+if select.select([sys.stdin.fileno()], [], [], float(sys.argv[1]))[0]:
+    sys.exit(0)
+os.write(2, sys.argv[3].encode("utf-8", "replace") + b" (the process did not respond; killed)\n")
+try:
+    os.kill(int(sys.argv[2]), signal.SIGKILL)
+except OSError:
+    pass
+"""
+BACKSTOP_GRACE_S = 5.0
+
+
+class _Watchdog:
+    """``_watchdog``'s result: ``cancel()`` stops the timer and the backstop."""
+
+    def __init__(self, timer: threading.Timer, backstop):
+        self.timer, self.backstop = timer, backstop
+
+    def cancel(self) -> None:
+        self.timer.cancel()
+        if self.backstop is not None:
+            import subprocess
+            try:
+                self.backstop.stdin.close()   # EOF: the backstop exits without a word
+                self.backstop.wait(timeout=5)
+            except (OSError, subprocess.TimeoutExpired):
+                pass
+            self.backstop = None
+
+
+def _prog() -> str:
+    try:  # the CLI's own prefix ("gsj train: error: ..."), when a gsj command runs
+        from gsj.cli import COMMANDS
+        return f"gsj {sys.argv[1]}" if len(sys.argv) > 1 and sys.argv[1] in COMMANDS else "gsj"
+    except ImportError:
+        return "gsj"
+
+
+def _watchdog(seconds: float, message: str, *, backstop_grace: float | None = BACKSTOP_GRACE_S) -> _Watchdog:
     """A timer that prints ``message`` as one line and exits 2 unless cancelled in time.
 
     jax.distributed.initialize blocks in C++ and, at its own deadline, kills the process with
-    a fatal log and a stack trace; no Python exception can be caught. This fires first.
+    a fatal log and a stack trace; no Python exception can be caught. This fires first. While
+    that C++ call holds the interpreter lock no Python thread runs, so ``backstop_grace``
+    seconds after the deadline a child process (``_BACKSTOP``) prints the line and kills this
+    one (exit status 137, not 2: the in-process timer could not run); None: no backstop.
     """
+    line = f"{_prog()}: error: {message}"
+
     def fire():
-        try:  # the CLI's own prefix ("gsj train: error: ..."), when a gsj command runs
-            from gsj.cli import COMMANDS
-            prog = f"gsj {sys.argv[1]}" if len(sys.argv) > 1 and sys.argv[1] in COMMANDS else "gsj"
-        except ImportError:
-            prog = "gsj"
         sys.stdout.flush()
-        sys.stderr.write(f"{prog}: error: {message}\n")
+        sys.stderr.write(line + "\n")
         sys.stderr.flush()
         os._exit(2)
     timer = threading.Timer(seconds, fire)
     timer.daemon = True
+    backstop = None
+    if backstop_grace is not None:
+        import subprocess
+        try:
+            backstop = subprocess.Popen(
+                [sys.executable, "-S", "-c", _BACKSTOP, str(float(seconds) + float(backstop_grace)), str(os.getpid()),
+                 line], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, close_fds=True)
+        except OSError:   # no process to spare: the in-process timer alone
+            backstop = None
     timer.start()
-    return timer
+    return _Watchdog(timer, backstop)
 
 
 def maybe_initialize_distributed(cfg_distributed, *, global_batch: int | None = None,

@@ -44,8 +44,12 @@ def run(args: argparse.Namespace) -> int:
     if args.plot and not str(args.plot).endswith(".png"):
         raise GsjError(f"--plot {args.plot}: the plot is a PNG; give a path ending in .png")
     cfg = config_from_args(args)
-    view = load_view(args.data_root, args.scene, args.camera, args.view)
+    from gsj.estimators.base import check_estimator_config, estimator_config
+
+    ecfg = estimator_config(cfg)  # an estimator's config (not another command's), before reading the view
+    check_estimator_config(ecfg, ecfg.get("name", "antipodal"), source=f"--config {args.config}")
     est = make_estimator(None, cfg)
+    view = load_view(args.data_root, args.scene, args.camera, args.view)
     seed = int(cfg.get("seed", 0)) if args.seed is None else args.seed
     t0 = time.perf_counter()
     g = est(view, np.random.default_rng(seed))

@@ -47,9 +47,10 @@ def run(args: argparse.Namespace) -> int:
         views = ", ".join(f"{n} {c} views" for c, n in s["views"].items())
         print(f"world ok: {s['root']}: {s['scenes']} scenes, {views}, {s['models']} models")
         return 0
-    from gsj.world.generate import generate_world
+    from gsj.world.generate import generate_world, validate_config
 
     cfg = config_from_args(args)
+    validate_config(cfg, source=f"--config {args.config}")  # names the file given
     s = generate_world(cfg, args.out, resume=args.resume, progress=not args.no_progress)
     print(f"world: {s['scenes']} scenes x {s['views']} views x {len(s['cameras'])} cameras "
           f"({s['width']}x{s['height']}), {s['models']} models -> {s['root']} "

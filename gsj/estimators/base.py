@@ -58,21 +58,40 @@ def default_config(preset: str | None = None):
     return configlib.load_config(f"{path}:{preset}" if preset else str(path))
 
 
+_SECTIONS = {"antipodal": "antipodal", "file": "file"}  # the section each built-in reads in full
+
+
+def check_estimator_config(ecfg, name: str, source: str = "estimator config") -> None:
+    """GsjError unless ``ecfg`` has every key the built-in estimator ``name`` reads (those of its
+    section in configs/estimator.py): a config of another command (a supervisor config given as
+    the estimator's) is refused in one line naming it, before any view is read."""
+    from gsj.world.checks import require_config_keys
+
+    section = _SECTIONS.get(name)
+    if section is None:
+        return
+    reference = default_config()[section]
+    require_config_keys(ecfg, [f"{section}.{k}" for k in reference.keys()], source, f"the {name} estimator",
+                        "give configs/estimator.py[:preset] (or a prep config, whose estimator section is one)")
+
+
 def make_estimator(name: str | None = None, cfg=None) -> Estimator:
     """Builds the estimator ``name`` (None: ``cfg.name``, else 'antipodal') from its config.
 
     cfg: the estimator ConfigDict (configs/estimator.py), a parent with ``cfg.estimator``, or
-    None for the defaults. Unknown name -> GsjError listing the known ones.
+    None for the defaults. Unknown name -> GsjError listing the known ones; a config lacking
+    the keys of the estimator's section (``check_estimator_config``) -> GsjError naming it.
     """
     ecfg = estimator_config(cfg)
     if ecfg is None:
         ecfg = default_config()
     if name is None:
         name = ecfg.get("name", "antipodal") if hasattr(ecfg, "get") else "antipodal"
-    if name not in _REGISTRY and name in _BUILTIN:
+    if isinstance(name, str) and name not in _REGISTRY and name in _BUILTIN:
         import importlib
         importlib.import_module(_BUILTIN[name])
-    if name not in _REGISTRY:
+    if not isinstance(name, str) or name not in _REGISTRY:
         raise GsjError(f"unknown estimator {name!r} (config key estimator.name); "
                        f"known: {', '.join(available_estimators())}")
+    check_estimator_config(ecfg, name)
     return _REGISTRY[name](ecfg)

@@ -20,6 +20,7 @@ import numpy as np
 from gsj import atomic
 from gsj.errors import GsjError
 from gsj.geometry import is_rotation, make_transform, project
+from gsj.world.graspnet import MAX_OBJECT_ID
 
 GRASP_ARRAY_LEN = 17
 SCORE, WIDTH, HEIGHT, DEPTH = 0, 1, 2, 3
@@ -108,7 +109,8 @@ def validate_grasps(g, source: str = "grasps", *, max_width: float | None = 0.1,
 
     Refused: wrong rank/width, non-numeric dtype, NaN/inf anywhere, rotations that are not
     orthonormal with det +1 (within atol), widths < 0 or > max_width (None: no upper check),
-    depths < 0, heights <= 0, and N = 0 unless allow_empty.
+    object ids (column 16) that are not integers in -1..MAX_OBJECT_ID, depths < 0,
+    heights <= 0, and N = 0 unless allow_empty.
     """
     a = np.asarray(g)
     if a.dtype == object or not np.issubdtype(a.dtype, np.number):
@@ -137,6 +139,13 @@ def validate_grasps(g, source: str = "grasps", *, max_width: float | None = 0.1,
         raise GsjError(f"{source}: {int(bad_w.sum())} grasps have widths outside the gripper "
                        f"[0, {max_width}] m (row {i}: {float(w[i]):.4f}); clip them with "
                        "GripperModel.clip_widths or fix the estimator")
+    oid = a[:, OBJECT_ID].astype(np.float64)
+    bad_id = (oid != np.round(oid)) | (oid < -1) | (oid > MAX_OBJECT_ID)
+    if bad_id.any():
+        i = int(np.flatnonzero(bad_id)[0])
+        raise GsjError(f"{source}: {int(bad_id.sum())} grasps have an object id (column 16) that is not an "
+                       f"integer in -1..{MAX_OBJECT_ID:,} (row {i}: {float(oid[i]):g}); column 16 is the 0-based "
+                       "model id, or -1 for unknown")
     if (a[:, DEPTH] < 0).any():
         raise GsjError(f"{source}: negative grasp depths (column 3); depths are metres >= 0")
     if (a[:, HEIGHT] <= 0).any():

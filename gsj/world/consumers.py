@@ -13,9 +13,11 @@ The file lists are the ones the consumers open, read from their public source:
                1280x720 as its ``CameraInfo(1280.0, 720.0, ...)`` assumes; cam0_wrt_table and
                camera_poses for ``remove_outlier``). Its ``tolerance/%03d_tolerance.npy`` files
                are made by its own ``gen_tolerance_label.py`` from grasp_label, so are not checked.
-  gsj          gsj's reader (``gsj.world.graspnet.load_view`` / ``load_meshes``): per view depth,
-               label, meta, the camera's camera_poses and cam0_wrt_table, and the models a scene
-               names; any number of views and any image size.
+  gsj          gsj's reader (``gsj.world.graspnet.load_view`` / ``load_meshes``): for every view
+               present (a file of it in any per-view folder) its depth, label and meta (and, in a
+               generated world, depth_clean), the camera's camera_poses and cam0_wrt_table, and
+               the models a scene names; any number of views (but one at least per scene and
+               camera) and any image size.
 
 The check runs over the scenes present (their numbers decide the splits a tool can load:
 0-99 train, 100-189 test) and lists, per kind of file, how many are missing and the first one.
@@ -37,13 +39,32 @@ SPLITS = {"train": range(0, 100), "test_seen": range(100, 130), "test_similar": 
 
 
 def _scene_object_ids(root: Path, scene: int) -> list[int]:
-    path = graspnet.scene_dir(root, scene) / "object_id_list.txt"
-    if not path.is_file():
+    """The scene's model ids ([] without object_id_list.txt: that file is then listed missing)."""
+    if not (graspnet.scene_dir(root, scene) / "object_id_list.txt").is_file():
         return []
-    try:
-        return [int(x) for x in path.read_text().split()]
-    except ValueError:
-        raise GsjError(f"{path}: not a list of integer object ids, one a line") from None
+    return graspnet.read_object_ids(root, scene).tolist()
+
+
+#: per view, the files gsj's reader opens (``load_view``): (folder, extension); a generated world's
+#: views add depth_clean (``gsj cgn-train``'s clean-depth targets read it)
+GSJ_VIEW_KINDS = (("depth", ".png"), ("label", ".png"), ("meta", ".mat"))
+GSJ_GENERATED_VIEW_KINDS = GSJ_VIEW_KINDS + (("depth_clean", ".png"),)
+_VIEW_DIRS = ("rgb", "depth", "label", "meta", "annotations", "depth_clean", "rect")
+
+
+def present_views(root, scene: int, camera: str) -> list[int]:
+    """Every view number of a scene and camera that any of its per-view folders (rgb, depth,
+    label, meta, annotations, depth_clean, rect) holds a file of."""
+    import os
+    import re
+
+    cdir = graspnet.camera_dir(root, scene, camera)
+    views = set()
+    for sub in _VIEW_DIRS:
+        d = cdir / sub
+        if d.is_dir():
+            views |= {int(n[:4]) for n in os.listdir(d) if re.fullmatch(r"\d{4}\.[a-z]+", n)}
+    return sorted(views)
 
 
 def required_files(root, consumer: str, cameras=graspnet.CAMERAS) -> dict[str, list[Path]]:
@@ -63,12 +84,16 @@ def required_files(root, consumer: str, cameras=graspnet.CAMERAS) -> dict[str, l
         for i in ids:
             path = graspnet.model_path(root, i)  # nontextured_simplified.ply in a generated world
             add(f"models/%03d/{path.name}", path)
+        kinds = GSJ_GENERATED_VIEW_KINDS if (root / "world.json").is_file() else GSJ_VIEW_KINDS
         for s in scenes:
             add("object_id_list.txt", graspnet.scene_dir(root, s) / "object_id_list.txt")
             for cam in cameras:
                 cdir = graspnet.camera_dir(root, s, cam)
                 add(f"{cam}/camera_poses.npy", cdir / "camera_poses.npy")
                 add(f"{cam}/cam0_wrt_table.npy", cdir / "cam0_wrt_table.npy")
+                for v in present_views(root, s, cam):  # each view gsj would read: all its files
+                    for kind, ext in kinds:
+                        add(f"{cam}/{kind}/%04d{ext}", cdir / kind / f"{v:04d}{ext}")
         return need
 
     obj_range = range(NUM_MODELS)
@@ -151,6 +176,12 @@ def check_consumer(root, consumer: str, cameras=graspnet.CAMERAS) -> dict:
                                         "1280x720 (generate with configs/world.py:graspnet or "
                                         "--config.resolution=1.0)")
                     break
+    if consumer == "gsj":
+        for cam in cameras:
+            empty = [s for s in scenes if not present_views(root, s, cam)]
+            if empty:
+                problems.append(f"{graspnet.camera_dir(root, empty[0], cam)}: no {cam} views ({len(empty)} such "
+                                f"scene(s)): gsj reads the views a scene has, so it has none to read there")
     if consumer == "graspnetapi":
         coarse = coarse_models(root)
         if coarse:

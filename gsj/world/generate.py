@@ -74,8 +74,48 @@ def _require(ok: bool, key: str, value, need: str) -> None:
         raise GsjError(f"config key {key}={value!r}: {need}")
 
 
-def validate_config(cfg) -> None:
-    """Checks every world config value before anything is written (GsjError naming the key)."""
+#: the keys every world config has (configs/world.py); a config lacking them is another command's
+WORLD_KEYS = ("seed", "num_scenes", "first_scene", "num_views", "resolution", "cameras", "image_width",
+              "image_height", "intrinsics", "num_models", "families", "max_grasp_extent_m", "min_objects",
+              "max_objects", "placement_radius_m", "max_tries", "overlap_volume_m3", "table_size_m",
+              "view_distance_m", "view_elevation_deg", "view_azimuth_span_deg", "view_target_jitter_m",
+              "realsense_mount_offset_m", "realsense", "kinect")
+#: documented maxima of the counts that cost time (a model takes 0.01-1 s to make and write; a
+#: placement try one exact boolean intersection per placed neighbour)
+MAX_MODELS = 10_000
+MAX_TRIES = 10_000
+#: peak memory of one view (render, sensor model, encode) per pixel, measured 190-250 B at
+#: resolution 0.5-2 (experiments in gsj world's tests); the bound takes 256
+VIEW_BYTES_PER_PIXEL = 256
+_SIZE_DEFAULTS = dict(resolution=0.5, image_width=1280, image_height=720)  # configs/world.py:quick
+
+
+def _view_bytes(v) -> float:
+    h = int(round(int(v["image_height"]) * float(v["resolution"])))
+    w = int(round(int(v["image_width"]) * float(v["resolution"])))
+    return float(h) * float(w) * VIEW_BYTES_PER_PIXEL
+
+
+def validate_config(cfg, source: str = "config") -> None:
+    """Checks every world config value before anything is written (GsjError naming the key):
+    the config is a world config, values in range, counts within what this machine holds."""
+    from gsj.world import checks
+
+    checks.require_config_keys(cfg, WORLD_KEYS, source, "gsj world",
+                               "give configs/world.py[:preset] (gsj world --config configs/world.py:quick)")
+    for key in ("image_width", "image_height"):
+        _require(int(cfg[key]) >= 1, key, cfg[key], "must be >= 1 pixels (GraspNet: 1280 x 720)")
+    h, w = image_size(cfg)
+    size = {k: cfg[k] for k in _SIZE_DEFAULTS}
+    key = checks.culprit(_view_bytes, size, _SIZE_DEFAULTS)
+    checks.require_memory(_view_bytes(size), key, cfg[key], f"rendering one {w}x{h} view",
+                          "lower resolution (1.0 = 1280x720) or image_width / image_height")
+    _require(int(cfg.max_tries) <= MAX_TRIES, "max_tries", cfg.max_tries,
+             f"at most {MAX_TRIES:,} (placement tries per object; default 60)")
+    _require(int(cfg.num_models) <= MAX_MODELS, "num_models", cfg.num_models,
+             f"at most {MAX_MODELS:,} (GraspNet-1Billion has 88; each model takes up to a second to make)")
+    _require(int(cfg.get("pybullet_max_models", 0)) >= 0, "pybullet_max_models", cfg.get("pybullet_max_models"),
+             "must be >= 0")
     for c in cfg.cameras:
         _require(c in graspnet.CAMERAS, "cameras", tuple(cfg.cameras), f"unknown camera {c!r} "
                  f"(known: {', '.join(graspnet.CAMERAS)})")
@@ -113,6 +153,11 @@ def validate_config(cfg) -> None:
                     _require(float(v) <= 1, f"{cam}.{key}", v, "is a probability: must be in [0, 1]")
         _require(float(sc.min_depth_m) < float(sc.max_depth_m), f"{cam}.min_depth_m", sc.min_depth_m,
                  "must be below max_depth_m")
+        side = max(image_size(cfg))
+        for key in ("edge_band_px", "blob_sigma_px"):  # filter widths: beyond the image they only cost time
+            if key in sc:
+                _require(float(sc[key]) <= side, f"{cam}.{key}", sc[key],
+                         f"at most the image's larger side ({side} px at this resolution)")
 
 
 def _versions() -> dict:

@@ -292,6 +292,23 @@ def _load_npy(path: Path, what: str, shape_tail: tuple[int, ...]) -> np.ndarray:
     return np.asarray(arr, dtype=np.float64)
 
 
+#: the largest object id a meta file, object_id_list.txt or a grasp array may name (ids index
+#: models/%03d; GraspNet-1Billion has 88, a generated world at most ``generate.MAX_MODELS``)
+MAX_OBJECT_ID = 1_000_000
+
+
+def _mat_number_array(mat: dict, key: str, path: Path) -> np.ndarray:
+    """A .mat field as a real float64 array; GsjError naming the file and key for text, cells,
+    structs, complex or boolean values (what scipy.io reads from a malformed file)."""
+    value = np.asarray(mat[key])
+    if value.dtype.kind not in "iuf":
+        kind = {"U": "text", "S": "text", "O": "a cell array or struct", "c": "complex numbers",
+                "b": "booleans", "V": "a struct"}.get(value.dtype.kind, f"dtype {value.dtype}")
+        raise GsjError(f"{path}: meta file's '{key}' holds {kind}, not real numbers; rewrite the file "
+                       "(gsj world) or fix the dataset copy")
+    return value.astype(np.float64)
+
+
 def read_meta(path) -> dict:
     """meta .mat -> dict(object_ids (n,) int64 0-based, poses (n,4,4) T_cam_obj, K (3,3) or None,
     factor_depth float); GsjError naming the file on anything missing or malformed."""
@@ -306,10 +323,12 @@ def read_meta(path) -> dict:
         if key not in mat:
             raise GsjError(f"{path}: meta file has no '{key}' (expected cls_indexes, poses (3,4,n), "
                            "intrinsic_matrix, factor_depth as in GraspNet-1Billion)")
-    cls = np.asarray(mat["cls_indexes"]).reshape(-1)
-    if cls.size and (not np.all(np.isfinite(cls)) or np.any(cls < 1) or np.any(cls != np.round(cls))):
-        raise GsjError(f"{path}: cls_indexes must be positive integers (object id + 1), got {cls.tolist()}")
-    poses = np.asarray(mat["poses"], dtype=np.float64)
+    cls = _mat_number_array(mat, "cls_indexes", path).reshape(-1)
+    if cls.size and (not np.all(np.isfinite(cls)) or np.any(cls < 1) or np.any(cls != np.round(cls))
+                     or np.any(cls > MAX_OBJECT_ID + 1)):
+        raise GsjError(f"{path}: cls_indexes must be positive integers (object id + 1, at most "
+                       f"{MAX_OBJECT_ID + 1:,}), got {cls.tolist()[:8]}")
+    poses = _mat_number_array(mat, "poses", path)
     n = cls.size
     if poses.ndim == 2 and n == 1:
         poses = poses[:, :, None]
@@ -320,13 +339,46 @@ def read_meta(path) -> dict:
     T[:, 3, 3] = 1.0
     K = None
     if "intrinsic_matrix" in mat:
-        K = np.asarray(mat["intrinsic_matrix"], dtype=np.float64)
+        K = _mat_number_array(mat, "intrinsic_matrix", path)
         if K.shape != (3, 3):
             raise GsjError(f"{path}: intrinsic_matrix must be 3x3, got {K.shape}")
-    factor = float(np.asarray(mat.get("factor_depth", FACTOR_DEPTH)).reshape(-1)[0])
-    if not factor > 0:
-        raise GsjError(f"{path}: factor_depth must be positive, got {factor}")
+        if not (np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0):
+            raise GsjError(f"{path}: intrinsic_matrix must be finite with positive focal lengths "
+                           f"(K[0, 0], K[1, 1]), got {K.tolist()}")
+    factor = FACTOR_DEPTH
+    if "factor_depth" in mat:
+        f = _mat_number_array(mat, "factor_depth", path).reshape(-1)
+        if f.size != 1:
+            raise GsjError(f"{path}: factor_depth must be one number (depth units per metre; "
+                           f"GraspNet: 1000), got {f.size} values")
+        factor = float(f[0])
+    if not (np.isfinite(factor) and factor > 0):
+        raise GsjError(f"{path}: factor_depth must be finite and positive, got {factor}")
     return dict(object_ids=cls.astype(np.int64) - 1, poses=T, K=K, factor_depth=factor)
+
+
+def read_object_ids(root, scene: int) -> np.ndarray:
+    """(n,) int64 model ids of scenes/scene_%04d/object_id_list.txt (0-based, one a line);
+    GsjError naming the file and line for a missing file or a token that is not an integer id."""
+    path = scene_dir(root, scene) / "object_id_list.txt"
+    if not path.is_file():
+        raise GsjError(f"{path}: object_id_list.txt is missing (one 0-based model id a line)")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise GsjError(f"{path}: not a text file of object ids (one 0-based model id a line)") from None
+    ids = []
+    for line_no, line in enumerate(text.splitlines(), 1):
+        for token in line.split():
+            try:
+                value = int(token)
+            except ValueError:
+                value = None
+            if value is None or not 0 <= value <= MAX_OBJECT_ID:
+                raise GsjError(f"{path}: line {line_no}: {token!r} is not an object id (an integer in "
+                               f"0..{MAX_OBJECT_ID:,}, one 0-based model id a line); fix the file")
+            ids.append(value)
+    return np.array(ids, dtype=np.int64)
 
 
 def read_annotation(path) -> tuple[np.ndarray, np.ndarray]:

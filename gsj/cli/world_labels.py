@@ -21,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from gsj.world.labels import label_world
 
-    s = label_world(args.root, config_from_args(args), resume=args.resume, beam_options=args.beam_option)
+    s = label_world(args.root, config_from_args(args), resume=args.resume, beam_options=args.beam_option,
+                    source=f"--config {args.config}")
     rate = s["grasps"] / s["object_seconds"] if s["object_seconds"] > 0 else float("nan")
     crate = s["collision_grasps"] / s["scene_seconds"] if s["scene_seconds"] > 0 else float("nan")
     print(f"world labels: {s['objects']} objects ({s['points']:,} grasp points, {s['grasps'] / 1e6:.1f} M grasps, "

@@ -80,6 +80,9 @@ def resolve_config(cfg=None) -> ml_collections.ConfigDict:
 
 
 MODES = ("exact", "graspnetapi")
+#: the table slab's points (``scene_points.table_points``) are held as float64 (24 B each) in every
+#: evaluation; graspnetAPI's default slab has 93,750
+MAX_TABLE_POINTS = 20_000_000
 
 
 def _check_values(c) -> None:
@@ -88,6 +91,11 @@ def _check_values(c) -> None:
     for k in ("voxel_size", "samples_per_voxel", "table_size", "table_thickness", "table_grid"):
         if not c[k] > 0:
             raise GsjError(f"labels config: {k}={c[k]} must be > 0")
+    n_table = int(c.table_size / c.table_grid) ** 2 * int(c.table_thickness / c.table_grid)
+    if c.with_table and n_table > MAX_TABLE_POINTS:
+        raise GsjError(f"labels config: table_grid={c.table_grid} makes {n_table:,} table points for a "
+                       f"{c.table_size} m x {c.table_thickness} m slab, more than {MAX_TABLE_POINTS:,} "
+                       f"({MAX_TABLE_POINTS * 24 / 1e9:.1f} GB); graspnetAPI uses 0.008 (93,750 points)")
     if c.empty_thresh < 0:
         raise GsjError(f"labels config: empty_thresh={c.empty_thresh} must be >= 0")
     for k in ("height", "finger_width", "max_width"):

@@ -275,6 +275,9 @@ def test_cgn_num_points_the_machine_cannot_hold_is_refused_before_allocating(tmp
                             "--workdir", tmp_path / "w"], capsys)
     one_line(rc, lines, "--config.data.num_points=100000000", "more than the", "of memory available",
              "lower --config.data.num_points")
+    rc, lines, _ = run_cli(["cgn-train", "--config", f"{CGN}:tiny", "--config.data.workers=100000",
+                            "--workdir", tmp_path / "w"], capsys)
+    one_line(rc, lines, "--config.data.workers=100000", "input threads")
     assert not (tmp_path / "w").exists()
 
 
@@ -286,6 +289,15 @@ def test_supervisor_detector_and_eval_sizes_are_bounded(sup_workdir, tmp_path, c
     rc, lines, _ = run_cli(["detector-train", "--config", f"{DET}:tiny", "--config.data.image_size=1000000",
                             "--workdir", tmp_path / "d"], capsys)
     one_line(rc, lines, "--config.data.image_size=1000000", "memory available")
+    # the records' own size and counts (rects.json), before the split is padded to max_boxes and loaded
+    rects = tmp_path / "rects"
+    rects.mkdir()
+    (rects / "rects.json").write_text(json.dumps({"crop_size": 96, "splits": {"train": 6, "test": 6}}))
+    for flag, key in (("--config.data.max_boxes=1000000000", "max_boxes"), ("--config.eval.max_top_n=1000000000",
+                      "max_top_n"), ("--config.eval.batch_size=1000000000", "eval.batch_size")):
+        rc, lines, _ = run_cli(["detector-train", "--config", f"{DET}:tiny", f"--config.data.records_dir={rects}",
+                                flag, "--workdir", tmp_path / "d"], capsys)
+        one_line(rc, lines, flag, "images of 96 px", "memory available", key)
     assert not (tmp_path / "s").exists() and not (tmp_path / "d").exists()
     wd = _copy(sup_workdir, tmp_path / "e")
     rc, lines, _ = run_cli(["eval", "--workdir", wd, "--batch-size", "1000000000", "--split", "test"], capsys)

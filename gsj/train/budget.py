@@ -123,8 +123,19 @@ def cgn_step_bytes(cfg) -> tuple[int, int]:
     return host, device
 
 
+# Input threads: each holds a batch and a thread stack; beyond a few per core they only wait (the
+# measured gain: 1.59x for 2 threads on 2 cores, benchmarks/cgn_targets.py).
+MAX_INPUT_WORKERS = 256
+
+
 def check_cgn(cfg) -> None:
-    """GsjError when the cgn-train config cannot fit (host batches, one device step)."""
+    """GsjError when the cgn-train config cannot fit (host batches, one device step, input threads)."""
+    workers = int(cfg.data.get("workers", 1))
+    if workers > MAX_INPUT_WORKERS:
+        from gsj.errors import GsjError
+        raise GsjError(f"--config.data.workers={workers}: more than {MAX_INPUT_WORKERS} input threads (each holds "
+                       "a batch and a thread stack; a few per core is all they use); lower --config.data.workers "
+                       "(cgn_paper: 4)")
     host, device = cgn_step_bytes(cfg)
     keys = ("batch_size", "data.num_points", "data.max_grasps", "data.workers")
     _require(host, f"{_sizes(cfg, keys)}: holding the input batches in flight",
@@ -138,30 +149,55 @@ def check_cgn(cfg) -> None:
 
 # ----------------------------------------------------------------------------- detector
 
-def detector_step_bytes(cfg, image_size: int, num_images: int = 0) -> tuple[int, int]:
-    """(host bytes of the loaded split at ``image_size``, device bytes of one training step), lower bounds.
+def detector_step_bytes(cfg, image_size: int, num_images: int = 0, num_eval_images: int = 0) -> tuple[int, int]:
+    """(host bytes, device bytes) of detector-train at ``image_size``, lower bounds.
 
-    Host: every image of the split resized (RGB uint8 + f32 depth). Device: ZF's first
-    convolution (96 x width channels at half resolution, forward and backward) and the IoU of
-    every anchor with every box slot, per image of the batch.
+    Host: every training and evaluation image resized (RGB uint8 + f32 depth) with its
+    data.max_boxes box slots, and eval.max_top_n kept boxes per evaluation image. Device: ZF's
+    first convolution (96 x width channels at half resolution, forward and backward) and the IoU
+    of every anchor with every box slot, per image of the batch (and of the eval batch); the head
+    convolution's weights with their gradient and two Adam moments.
     """
     s, b = int(image_size), int(cfg.batch_size)
+    width = float(cfg.model.width)
+    c = lambda n: max(int(round(n * width)), 4)  # noqa: E731  (gsj.models.zf.ZFDetector._c)
     anchors = (max(s // 16, 1) ** 2) * max(1, len(tuple(cfg.anchors.ratios)) * len(tuple(cfg.anchors.scales)))
-    c1 = max(1, int(math.ceil(96 * float(cfg.model.width))))
-    host = int(num_images) * s * s * (3 + F32)
-    device = b * F32 * (2 * (s // 2) ** 2 * c1 + anchors * int(cfg.data.max_boxes))
+    boxes = int(cfg.data.max_boxes)
+    per_image = s * s * (3 + F32) + boxes * 4 * F32
+    host = int(num_images) * per_image + int(num_eval_images) * (per_image + int(cfg.eval.max_top_n) * 5 * F32)
+    conv1 = 2 * (s // 2) ** 2 * c(96)
+    device = (b * F32 * (conv1 + anchors * boxes) + int(cfg.eval.batch_size) * F32 * conv1 // 2
+              + 4 * F32 * 9 * c(256) * c(int(cfg.model.head_channels)))
     return host, device
 
 
-def check_detector(cfg, image_size: int, num_images: int = 0) -> None:
-    host, device = detector_step_bytes(cfg, image_size, num_images)
-    what = f"--config.data.image_size={cfg.data.image_size} (images of {image_size} px)"
-    if num_images:
-        _require(host, f"{what}: the {num_images} training images resized", "lower --config.data.image_size "
-                 "(0 keeps the records' crop size)", device=False)
-    _require(device, f"{what}, --config.batch_size={cfg.batch_size}, --config.data.max_boxes={cfg.data.max_boxes}: "
-             "one training step", "lower --config.data.image_size, --config.batch_size or --config.data.max_boxes",
-             device=True)
+def detector_records_info(cfg) -> tuple[int, int, int] | None:
+    """(crop size, training images, evaluation images) from the rect records' ``rects.json``; None if unread."""
+    import json
+    from pathlib import Path
+
+    if not cfg.data.get("records_dir"):
+        return None
+    try:
+        meta = json.loads((Path(cfg.data.records_dir) / "rects.json").read_text())
+        splits = meta.get("splits", {})
+        return (int(meta["crop_size"]), int(splits.get(cfg.data.train_split, 0)),
+                int(splits.get(cfg.data.eval_split, 0)))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None   # the loader reports unreadable records
+
+
+def check_detector(cfg, image_size: int, num_images: int = 0, num_eval_images: int = 0) -> None:
+    host, device = detector_step_bytes(cfg, image_size, num_images, num_eval_images)
+    what = (f"--config.data.image_size={cfg.data.image_size} (images of {image_size} px), "
+            f"--config.data.max_boxes={cfg.data.max_boxes}")
+    if num_images or num_eval_images:
+        _require(host, f"{what}, --config.eval.max_top_n={cfg.eval.max_top_n}: the {num_images} training and "
+                 f"{num_eval_images} evaluation images in memory", "lower --config.data.image_size (0 keeps the "
+                 "records' crop size), --config.data.max_boxes or --config.eval.max_top_n", device=False)
+    _require(device, f"{what}, --config.batch_size={cfg.batch_size}, --config.eval.batch_size={cfg.eval.batch_size}, "
+             f"--config.model.width={cfg.model.width}, --config.model.head_channels={cfg.model.head_channels}: "
+             "one training step", "lower one of them", device=True)
 
 
 def detector_image_size(cfg, stored: int) -> int:
@@ -173,7 +209,8 @@ def detector_image_size(cfg, stored: int) -> int:
 
 SUPERVISOR_KNOBS = "--config.batch_size, --config.data.crop_size or --config.data.num_points"
 CGN_KNOBS = "--config.batch_size, --config.data.num_points, --config.data.max_grasps or --config.data.workers"
-DETECTOR_KNOBS = "--config.batch_size, --config.data.image_size or --config.eval.batch_size"
+DETECTOR_KNOBS = ("--config.batch_size, --config.data.image_size, --config.data.max_boxes, --config.eval.batch_size "
+                  "or --config.eval.max_top_n")
 EVAL_KNOBS = "--batch-size"
 
 __all__ = ["check_supervisor", "check_cgn", "check_detector", "memory_message", "format_bytes"]

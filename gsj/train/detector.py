@@ -453,7 +453,11 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
         par.check_batch_size(int(cfg.batch_size), mesh.devices.size)
     is_main = jax.process_index() == 0
     from gsj.train import budget
-    if int(cfg.data.image_size) > 0:   # the split is resized to it when loaded: refused before that
+    info = budget.detector_records_info(cfg) if train_data is None else None
+    if info is not None:   # the splits are padded and resized when loaded: refused before that
+        budget.check_detector(cfg, budget.detector_image_size(cfg, info[0]), info[1],
+                              info[2] if eval_data is None else 0)
+    elif int(cfg.data.image_size) > 0:
         budget.check_detector(cfg, int(cfg.data.image_size))
     train = train_data if train_data is not None else load_detector_split(cfg, cfg.data.train_split)
     evald = eval_data if eval_data is not None else (

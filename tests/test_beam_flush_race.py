@@ -88,7 +88,7 @@ def _cfg():
 def test_prep_loses_records_with_beams_time_flush_and_not_with_gsjs_runner(monkeypatch, tmp_path):
     from apache_beam.runners.portability.fn_api_runner import worker_handlers
 
-    from gsj.records import builder
+    from gsj import beamlib
     from gsj.records.prep import run_prep
 
     ref = tmp_path / "ref"
@@ -99,7 +99,7 @@ def test_prep_loses_records_with_beams_time_flush_and_not_with_gsjs_runner(monke
     #    bad shards are removed and prep.json says so.
     out = tmp_path / "lossy"
     with _lossy_beam(monkeypatch) as made:
-        monkeypatch.setattr(builder, "no_time_flush", contextlib.nullcontext)
+        monkeypatch.setattr(beamlib, "no_time_flush", contextlib.nullcontext)
         with pytest.raises(GsjError, match=r"split \w+ holds \d+ records, the caches give \d+.*rerun the same command"):
             run_prep(_cfg(), out, progress=False)
         assert made  # time-flushed streams were in use
@@ -205,3 +205,18 @@ def test_demo_plan_retries_exactly_the_prep_stages(tmp_path):
     stages = plan(configlib.load_config("configs/demo.py"), tmp_path)
     assert {s.name for s in stages if s.retry_if is records_lost} == {s.name for s in stages if s.name.startswith("prep-")}
     assert any(s.name.startswith("prep-") for s in stages)
+
+
+@pytest.mark.xdist_group("beam_race")
+def test_world_labels_pipelines_run_on_gsjs_runner_without_time_flush(monkeypatch, tmp_path):
+    """world-labels' units go through the same FnApiDirectRunner: every unit runs (none lost) with
+    Beam's time flush at 5 ms and a slow receiver, and no time-flushed stream is made."""
+    from gsj.world import labels
+
+    marks = tmp_path / "done"
+    marks.mkdir()
+    with _lossy_beam(monkeypatch) as made:  # the unit function is pickled to the workers: it leaves files
+        labels._run_beam(lambda u: (marks / str(u)).write_text("") or u, "object", tmp_path, list(range(200)),
+                         ["--direct_running_mode=multi_threading", "--direct_num_workers=2"])
+        assert made == []
+    assert sorted(int(p.name) for p in marks.iterdir()) == list(range(200))

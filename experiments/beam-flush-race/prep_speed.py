@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from gsj import configlib  # noqa: E402
 from gsj.errors import GsjError  # noqa: E402
-from gsj.records import builder  # noqa: E402
+from gsj import beamlib  # noqa: E402
 from gsj.records.prep import run_prep  # noqa: E402
 
 
@@ -36,9 +36,9 @@ def _cfg():
 
 
 def one(out: Path, fix: bool) -> tuple[float, bool]:
-    real = builder.no_time_flush
+    real = beamlib.no_time_flush
     if not fix:
-        builder.no_time_flush = contextlib.nullcontext  # the runner as it was before the fix
+        beamlib.no_time_flush = contextlib.nullcontext  # the runner as it was before the fix
     t0 = time.perf_counter()
     try:
         run_prep(_cfg(), out, progress=False)
@@ -46,7 +46,7 @@ def one(out: Path, fix: bool) -> tuple[float, bool]:
     except GsjError:
         ok = False
     finally:
-        builder.no_time_flush = real
+        beamlib.no_time_flush = real
     return time.perf_counter() - t0, ok
 
 

@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import functools
 import json
-import threading
 
 import tensorflow_datasets as tfds
 from tensorflow_datasets.core import writer as tfds_writer
 from tensorflow_datasets.proto import tf_example_pb2
 
+# The local runner, the time-flush fix and the options check live in gsj.beamlib (world-labels
+# runs its pipelines the same way); the names stay importable from here.
+from gsj.beamlib import DASK_RUNNER_NAMES, FnApiDirectRunner, check_beam_options, no_time_flush  # noqa: F401
 from gsj.errors import GsjError
 from gsj.records import pipeline, schema
 
@@ -156,120 +158,4 @@ def local_runner(options):
                        "names, e.g. FlinkRunner, SparkRunner, PortableRunner") from e
 
 
-DASK_RUNNER_NAMES = ("DaskRunner", "apache_beam.runners.dask.dask_runner.DaskRunner",
-                     "gsj.records.dask_runner.GsjDaskRunner")
 
-
-def _runner_base():
-    from apache_beam.runners.runner import PipelineRunner
-    return PipelineRunner
-
-
-class FnApiDirectRunner(_runner_base()):
-    """Beam's DirectRunner for a batch pipeline, without its Prism detour, with no time-based flushing.
-
-    Beam's ``DirectRunner`` first tries the Prism runner, which downloads a binary from GitHub
-    (a download at run time; offline it fails and leaves ``beam-temp*`` / ``tmp*`` directories in
-    TMPDIR), then falls back to the FnApiRunner. This runs the FnApiRunner the way the
-    DirectRunner does (pipeline options handed to the workers: direct_running_mode,
-    direct_num_workers, the harness log level).
-
-    It runs with Beam's time-based flushing of data-plane streams off (``no_time_flush``): in
-    Beam 2.78 that flush loses elements under load (experiments/beam-flush-race/README.md).
-    """
-
-    def run_pipeline(self, pipeline, options):
-        from apache_beam.portability.api import beam_provision_api_pb2
-        from apache_beam.runners.portability.fn_api_runner import fn_runner
-        from apache_beam.runners.portability.portable_runner import JobServiceHandle
-        refuse_time_flush_experiment(options)
-        encoded = JobServiceHandle.encode_pipeline_options(options.get_all_options())
-        info = fn_runner.ExtendedProvisionInfo(beam_provision_api_pb2.ProvisionInfo(pipeline_options=encoded))
-        with no_time_flush():
-            # run_pipeline waits for the result: every stream of the run is made (and closed) inside.
-            return fn_runner.FnApiRunner(provision_info=info).run_pipeline(pipeline, options)
-
-
-# ----------------------------------------------------------------------------- Beam's flush race
-#
-# Beam 2.78's FnApiRunner (multi_threading and multi_processing modes) sends each stage's input to
-# a worker through data_plane.TimeBasedBufferingClosableOutputStream, which a timer thread flushes
-# every worker_handlers.DATA_BUFFER_TIME_LIMIT_MS (1000 ms) as ``callback(self.get()); self._clear()``
-# while the sending thread calls write() with no lock: whatever is written while the callback runs
-# (it blocks when the worker drains slowly, i.e. on a busy machine) is cleared unsent. Whole
-# elements vanish: TFDS's shard writer received 6,928 of 9,214 training records in one demo.
-#
-# Where the setting lives: the runner side's streams take the module global when the FnApiRunner
-# builds its gRPC servers (worker_handlers.GrpcServer -> BeamFnDataServicer(DATA_BUFFER_TIME_LIMIT_MS));
-# multi_threading's in-process workers take ``config.get('data_buffer_time_limit_ms') or`` the same
-# global; multi_processing's worker processes take ``--experiments=data_buffer_time_limit_ms=N``
-# (sdk_worker_main; default 0, off). With the global at 0 and no such experiment, every stream is
-# SizeBasedBufferingClosableOutputStream, flushed only by its own writing thread.
-
-_TIME_FLUSH_LOCK = threading.Lock()
-
-
-class no_time_flush:
-    """Context manager: Beam's ``worker_handlers.DATA_BUFFER_TIME_LIMIT_MS`` at 0 inside, restored after.
-
-    One run at a time holds it (a lock), so two runs in one process cannot restore each other's value.
-    """
-
-    def __enter__(self):
-        from apache_beam.runners.portability.fn_api_runner import worker_handlers
-        _TIME_FLUSH_LOCK.acquire()
-        self._module, self._saved = worker_handlers, worker_handlers.DATA_BUFFER_TIME_LIMIT_MS
-        worker_handlers.DATA_BUFFER_TIME_LIMIT_MS = 0
-        return self
-
-    def __exit__(self, *exc):
-        self._module.DATA_BUFFER_TIME_LIMIT_MS = self._saved
-        _TIME_FLUSH_LOCK.release()
-        return False
-
-
-def refuse_time_flush_experiment(options) -> None:
-    """GsjError for ``--experiments=data_buffer_time_limit_ms=N`` with N > 0 (it turns the lossy
-    time-based flush back on in the workers)."""
-    from apache_beam.options.pipeline_options import DebugOptions
-    for exp in options.view_as(DebugOptions).experiments or []:
-        name, _, value = str(exp).partition("=")
-        if name == "data_buffer_time_limit_ms" and value.strip() not in ("", "0"):
-            raise GsjError(f"--beam-option=--experiments={exp}: gsj runs Beam's FnApiRunner with time-based "
-                           "flushing off (in Beam 2.78 it loses records under load; see the README's gsj prep "
-                           "section); drop this experiment")
-
-
-def check_beam_options(flags: list[str], where: str = "--beam-option") -> None:
-    """GsjError for a Beam flag that no registered PipelineOptions class knows (Beam itself drops it
-    with a log line: a misspelt ``--direct_num_wokers=4`` would run with the default), and for the
-    time-flush experiment (``refuse_time_flush_experiment``). Runner-specific options are known once
-    their runner's module is imported (the Dask runner's: ``gsj[dask]``)."""
-    import difflib
-
-    from apache_beam.options.pipeline_options import PipelineOptions, _BeamArgumentParser
-    try:  # DaskOptions registers itself on import; absent without the dask extra
-        import apache_beam.runners.dask.dask_runner  # noqa: F401
-    except ImportError:
-        pass
-    class Parser(_BeamArgumentParser):
-        def error(self, message):  # a bad value for a known flag: one line, not usage + exit
-            raise GsjError(f"{where}: {message}; check the flag's value")
-
-    parser = Parser(allow_abbrev=False)
-    subset = {}
-    for cls in PipelineOptions.__subclasses__():
-        subset.setdefault(str(cls), cls)
-    for cls in subset.values():
-        cls._add_argparse_args(parser)  # as PipelineOptions.get_all_options builds its parser
-    _, unknown = parser.parse_known_args(list(flags))
-    unknown = [a for a in unknown if a.startswith("-")]
-    if unknown:
-        known = [o for action in parser._actions for o in action.option_strings]
-        hints = []
-        for arg in unknown:
-            close = difflib.get_close_matches(arg.split("=", 1)[0], known, n=1)
-            hints.append(arg + (f" (did you mean {close[0]}?)" if close else ""))
-        raise GsjError(f"{where}: Beam knows no option {', '.join(hints)}; see Beam's pipeline options "
-                       "(python -m apache_beam.examples.wordcount --help lists them) or drop it")
-    refuse_time_flush_experiment(PipelineOptions(flags=list(flags)))

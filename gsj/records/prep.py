@@ -315,7 +315,7 @@ def _check_written(out: Path, meta: dict, data_dir: Path, counts: dict[str, tupl
     atomic.write_json(out / PREP_MARKER, {**meta, "status": RECORDS_LOST,
                                           "records_lost": {k: dict(written=w, cached=c) for k, (w, c) in bad.items()}})
     what = "; ".join(f"split {k} holds {w} records, the caches give {c}" for k, (w, c) in bad.items())
-    raise GsjError(f"{data_dir}: {what} (records lost between Beam stages: README, gsj prep); the view caches "
+    raise GsjError(f"{data_dir}: {what} (records lost between Beam stages: docs/prep.md); the view caches "
                    f"in {out / 'cache'} are complete and the bad shards were removed: rerun the same command to "
                    "rebuild the shards from the caches (nothing is recomputed)")
 

@@ -240,40 +240,6 @@ def _quiet_beam_import() -> None:
         root.addFilter(_apitools_line)
 
 
-def check_beam_options(flags) -> dict:
-    """Parses ``--beam-option`` flags as Beam would, before anything is written: GsjError for a
-    value Beam cannot parse, an unknown runner, or an option no Beam options class (of the runner
-    named) knows, i.e. misspelt (Beam itself drops those with a log line). Returns the parsed
-    options as a dict."""
-    _quiet_beam_import()
-    from apache_beam.options import pipeline_options as po
-
-    flags = [str(f) for f in flags]
-
-    class Parser(po._BeamArgumentParser):  # Beam's own parser, its errors raised as one line
-        def error(self, message):
-            raise GsjError(f"--beam-option: {message} (given: {' '.join(flags)})")
-
-    def parse():
-        parser = Parser(allow_abbrev=False)
-        for cls in {str(c): c for c in po.PipelineOptions.__subclasses__()}.values():
-            cls._add_argparse_args(parser)
-        return parser.parse_known_args(flags)
-
-    known, unknown = parse()
-    if getattr(known, "runner", None):
-        from apache_beam.runners.runner import create_runner
-        try:
-            create_runner(known.runner)  # imports the runner's module, so its own options are known
-        except (ValueError, ImportError) as e:
-            raise GsjError(f"--beam-option --runner={known.runner}: {str(e).splitlines()[0]}") from None
-        known, unknown = parse()
-    if unknown:
-        raise GsjError(f"--beam-option {unknown[0]}: not an option Beam knows (misspelt?); e.g. "
-                       "--beam-option=--direct_num_workers=2 --beam-option=--direct_running_mode=multi_processing")
-    return vars(known)
-
-
 def _parallel_units(options: dict) -> int:
     """How many units Beam's DirectRunner runs at once with these options."""
     import os
@@ -340,8 +306,10 @@ def _run_beam(fn, kind: str, root, units: list, beam_options) -> None:
     import logging
 
     _quiet_beam_import()
-    import apache_beam as beam
+    import apache_beam as beam  # lazily: Beam's import costs seconds, and only the labelling needs it
     from apache_beam.options.pipeline_options import PipelineOptions
+
+    from gsj.beamlib import DIRECT_RUNNER_NAMES, FnApiDirectRunner, check_beam_options
 
     beam_logger = logging.getLogger("apache_beam")
     level = beam_logger.level
@@ -350,12 +318,15 @@ def _run_beam(fn, kind: str, root, units: list, beam_options) -> None:
     beam_logger.setLevel(logging.CRITICAL)
     quiet = [] if any(str(f).startswith("--default_sdk_harness_log_level") for f in beam_options) \
         else ["--default_sdk_harness_log_level=CRITICAL"]
-    subprocesses = check_beam_options(beam_options).get("direct_running_mode") == "multi_processing"
+    parsed = check_beam_options(beam_options)
+    subprocesses = parsed.get("direct_running_mode") == "multi_processing"
     failure = None
     try:
         with _worker_stderr(subprocesses) as worker_log:
             try:
-                with beam.Pipeline(options=PipelineOptions(quiet + list(beam_options))) as p:
+                options = PipelineOptions(quiet + list(beam_options))
+                runner = FnApiDirectRunner() if parsed.get("runner") in DIRECT_RUNNER_NAMES else None
+                with beam.Pipeline(runner=runner, options=options) as p:
                     _ = (p | "units" >> beam.Create(units, reshuffle=False)
                          | "label" >> beam.Map(functools.partial(_unit, fn, kind, str(root))))
             except Exception as e:
@@ -450,6 +421,8 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=(), source: str
                                "configs/world_labels.py:quick)")
     cfg = json.loads(configlib.config_to_json(cfg))
     _check_values(cfg)
+    _quiet_beam_import()
+    from gsj.beamlib import check_beam_options  # lazily, as in _run_beam
     options = check_beam_options(beam_options)
     _check_labels_dir(root, cfg, resume)
     scenes = graspnet.scene_ids(root)

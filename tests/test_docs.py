@@ -113,4 +113,9 @@ def test_readme_is_a_map_and_errors_page_has_its_heading():
     assert readme.count("\n") <= 300
     assert "<!-- bench-table:begin -->" not in readme      # the bench table lives in RESULTS.md only
     assert readme.count("<!-- demo -->") == 1 and readme.count("<!-- demo:end -->") == 1
-    assert (REPO / "docs" / "errors.md").read_text().rstrip().splitlines()[-1] == "## Guarded classes of bad input"
+    errors = (REPO / "docs" / "errors.md").read_text()
+    guarded = errors.split("## Guarded classes of bad input", 1)[1]
+    rows = [line.split("|")[1].strip(" *") for line in guarded.splitlines() if line.startswith("| **")]
+    # issue 25's classes, each with a row
+    assert set(rows) >= {"Data loss, exit 0", "A failed run blocks its own fix", "Tracebacks", "No upper bounds",
+                         "Timeouts not honoured", "Garbage accepted silently", "Leftovers"}

@@ -1,5 +1,5 @@
 # make demo / make test / make bench: each creates .venv and installs on first use.
-# make bench runs every benchmark once and regenerates the README / benchmarks/RESULTS.md tables.
+# make bench runs every benchmark once and regenerates the benchmarks/RESULTS.md table.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin

@@ -4,7 +4,7 @@
     gsj demo --out /tmp/mini --config configs/demo.py:mini   # a miniature run (the tests use it)
     gsj demo --out runs/demo_cgn --config configs/demo.py:cgn  # the paper's setting: a trained Contact-GraspNet
 
-It runs, in-process, exactly the commands the README documents, one stage after another:
+It runs, in-process, exactly the commands docs/ documents, one stage after another:
 world -> prep (per camera) -> train (validating on the val scenes) -> eval (val + test) -> sweep
 (per camera: tau_p chosen on val, reported on test) -> filter (gsj filter on one held-out view of the
 first camera, with its overlay PNG) -> rect-prep -> detector-train ->
@@ -66,13 +66,13 @@ def get_config(preset=None):
         c.detector_config = "configs/detector.py:tiny"
     elif preset == "cgn":
         # Contact-GraspNet trained here (configs/cgn_train.py:quick from scratch: on the validation
-        # scene 5, top-50 good 0.4-2.4% against fine-tuning the imported weights' 0-1.0%, README;
+        # scene 5, top-50 good 0.4-2.4% against fine-tuning the imported weights' 0-1.0%, experiments/cgn-recipe/README.md;
         # nothing to import) instead of
         # the antipodal estimator, on the quick world (8 scenes x 5 views: train 0-4, val 5, test
-        # 6-7) with the tiny labels (25 mm grasp points, as measured in the README); no detector.
+        # 6-7) with the tiny labels (25 mm grasp points, as measured in docs/cgn.md); no detector.
         # The world's dense model PLYs (dexnet_models): labelled on the quick preset's coarse ones,
         # 38-51% of the label grasps are good by gsj's ground truth, on the dense ones 97-99%
-        # (benchmarks/RESULTS.md, "targets round trip"); the README's quality table is on those.
+        # (benchmarks/RESULTS.md, "targets round trip"); the quality table of docs/cgn.md is on those.
         c.world_overrides = ("--config.dexnet_models=true",)
         c.world_labels = "configs/world_labels.py:tiny"
         c.prep = "configs/prep_cgn.py:quick"

@@ -1,6 +1,6 @@
 """The demo's Contact-GraspNet presets (configs/demo.py:cgn, cgn_mini): their stage plan.
 
-The end-to-end cgn_mini run is recorded in the README; here: cgn-train sees only the training
+The end-to-end cgn_mini run is mentioned in docs/cgn.md; here: cgn-train sees only the training
 scenes of prep's split rule (never the scenes the supervisor is tested on), prep and filter get
 the trained checkpoint, and the other presets' plans have no CGN stage.
 """

@@ -44,7 +44,7 @@ from gsj import configlib  # noqa: E402
 from gsj.errors import GsjError  # noqa: E402
 from gsj.estimators import make_estimator  # noqa: E402
 from gsj.labels.evaluate import evaluate_view_grasps  # noqa: E402
-from gsj.world import graspnet  # noqa: E402
+from gsj import graspnet  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TOP = 50

@@ -230,7 +230,7 @@ def cluster_mode(py: str, requested: str = "auto") -> str:
 def make_clouds(tmp: Path, max_points: int, seed: int = 0) -> dict:
     """name -> (N, 3) float32 centred clouds (deterministic)."""
     from gsj import configlib
-    from gsj.world import graspnet
+    from gsj import graspnet
     from gsj.world.generate import generate_world
 
     rng = np.random.default_rng(seed)

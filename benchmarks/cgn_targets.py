@@ -71,7 +71,7 @@ def main() -> None:
 
     from gsj.estimators.contact_graspnet import targets
     from gsj.estimators.contact_graspnet.model import CgnConfig, ContactGraspNet, group_points
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(args.root) if args.root else make_world(Path(tmp))

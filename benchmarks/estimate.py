@@ -35,7 +35,7 @@ from _common import emit  # noqa: E402
 from gsj import configlib, geometry  # noqa: E402
 from gsj.estimators import default_config, make_estimator  # noqa: E402
 from gsj.labels.evaluate import evaluate_view_grasps  # noqa: E402
-from gsj.world import graspnet  # noqa: E402
+from gsj import graspnet  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

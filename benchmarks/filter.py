@@ -48,7 +48,7 @@ def make_view(tmp: Path):
     from gsj.cli import main
     from gsj.estimators.base import default_config, make_estimator
     from gsj.grasps.nms import nms_grasps
-    from gsj.world.graspnet import load_view
+    from gsj.graspnet import load_view
 
     root = tmp / "world"
     rc = main(["world", "--config", str(ROOT / "configs/world.py:tiny"), "--out", str(root), "--config.num_scenes=1",

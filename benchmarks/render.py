@@ -30,7 +30,8 @@ from _common import emit, timeit  # noqa: E402
 ROUNDS = 9
 
 from gsj import configlib, geometry  # noqa: E402
-from gsj.world import generate, graspnet, objects, render  # noqa: E402
+from gsj import graspnet  # noqa: E402
+from gsj.world import generate, objects, render  # noqa: E402
 
 
 def main(argv=None) -> None:

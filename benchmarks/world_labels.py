@@ -11,7 +11,7 @@ models: box, cylinder, ellipsoid):
   (assignment, collision, empty and force closure: what gsj evaluate-grasps runs) on --sample
   grid grasps of the same objects, in a camera view of the same scene; ratio = dense / per-view.
   The dense path's labels agree with the per-view labeller's (``*_agreement`` figures).
-- figures.tiny_world_labels_s: ``gsj.world.labels.label_world`` on that 1-scene world, wall clock
+- figures.tiny_world_labels_s: ``gsj.labelling.world_labels.label_world`` on that 1-scene world, wall clock
   (Beam DirectRunner included);
 - projections: seconds for configs/world.py:quick (labels preset quick) and :graspnet (labels
   preset graspnet) from the grasp points their models get (sampled here) and the rates above.
@@ -38,9 +38,11 @@ from gsj.grasps.gripper import GripperModel  # noqa: E402
 from gsj.labels import dense  # noqa: E402
 from gsj.labels.evaluate import cached_model_points, evaluate_view_grasps  # noqa: E402
 from gsj.labels.scene_points import table_points  # noqa: E402
-from gsj.world import graspnet, objects  # noqa: E402
+from gsj import graspnet  # noqa: E402
+from gsj.world import objects  # noqa: E402
 from gsj.world.generate import generate_world  # noqa: E402
-from gsj.world.labels import label_world, scene_objects_in_table  # noqa: E402
+from gsj.graspnet import scene_objects_in_table  # noqa: E402
+from gsj.labelling.world_labels import label_world  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -27,7 +27,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from _common import REPS, emit, median  # noqa: E402
 
 from gsj import configlib  # noqa: E402
-from gsj.world import dexnet, graspnet, objects  # noqa: E402
+from gsj import graspnet  # noqa: E402
+from gsj.world import dexnet, objects  # noqa: E402
 
 
 def _timed(fn):

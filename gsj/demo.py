@@ -1,6 +1,7 @@
 """The main job end to end: the documented commands run in order, resumable, then REPORT.md.
 
-This is the one orchestrating module; it sits above the command layer and drives the
+This is the one orchestrating module; it sits above the command layer (the one layer above
+``gsj.cli``: it is also the ``gsj demo`` command, ``add_arguments`` / ``run`` at the end) and drives the
 commands through ``gsj.cli.main`` with exactly the arguments a user would type (so the
 demo exercises the README). It holds no numeric code: the report is assembled from what the
 commands wrote (``sweep/sweep.json`` + ``sweep/SUMMARY.md`` of each supervisor workdir, and
@@ -15,6 +16,7 @@ stages are cheap and are redone from scratch.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import shutil
@@ -23,7 +25,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from gsj import atomic, configlib
+from gsj import atomic, cli, configlib
+from gsj.cli.common import add_config_argument, config_from_args
 from gsj.errors import GsjError, require
 
 REPO_ROOT = configlib.REPO_ROOT
@@ -143,8 +146,6 @@ def _marker(out: Path, stage: Stage) -> Path:
 
 def run_stage(out: Path, stage: Stage, index: int, total: int, log=print) -> float:
     """Runs one stage unless its done-marker exists; returns the seconds it took (0 if skipped)."""
-    from gsj.cli import main as cli_main  # the command layer, imported when a stage runs
-
     marker = _marker(out, stage)
     if marker.is_file():
         log(f"[{index}/{total}] {stage.name}: done before, skipped ({marker})")
@@ -157,11 +158,11 @@ def run_stage(out: Path, stage: Stage, index: int, total: int, log=print) -> flo
             shutil.rmtree(stage.output)
     log(f"[{index}/{total}] {stage.name}: gsj {' '.join(argv)}")
     t0 = time.perf_counter()
-    rc = _run_cli(cli_main, argv)
+    rc = _run_cli(cli.main, argv)
     why = stage.retry_if(stage.output) if rc != 0 and stage.retry_if is not None else None
     if why:
         log(f"[{index}/{total}] {stage.name}: {why}; retrying the stage once (finished work is kept)")
-        rc = _run_cli(cli_main, argv)
+        rc = _run_cli(cli.main, argv)
     seconds = time.perf_counter() - t0
     if rc != 0:
         raise GsjError(f"demo stage {stage.name!r} failed (exit {rc}): gsj {' '.join(argv)}; fix the cause "
@@ -386,6 +387,20 @@ def run_demo(cfg, out, log=print) -> str:
     text = write_report(out, cfg)
     log(f"demo: finished in {time.perf_counter() - t0:.1f} s this run; report: {out / 'REPORT.md'}")
     return text
+
+
+# ------------------------------------------------------------------ the `gsj demo` command
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_argument(parser, str(REPO_ROOT / "configs" / "demo.py") + ":default")
+    parser.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
+
+
+def run(args: argparse.Namespace) -> int:
+    text = run_demo(config_from_args(args), args.out)
+    print()
+    print(text)
+    return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

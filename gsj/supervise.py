@@ -296,7 +296,7 @@ def load(workdir, *, step: int | None = None, records_dir=None, tau_p: float | N
 class SensorView:
     """What a robot has of one view: depth (metres), K, and the label image only when read.
 
-    Quacks like ``gsj.world.graspnet.View`` for the estimators (depth_m, label, K, scene,
+    Quacks like ``gsj.graspnet.View`` for the estimators (depth_m, label, K, scene,
     camera, view); ``label`` reads its PNG on first use, so an estimator that never needs
     it never reads it. No poses, models or ground truth.
     """
@@ -316,7 +316,7 @@ class SensorView:
             require(self._label_path is not None,
                     "this estimator needs the view's label (segmentation) image, which a bare capture lacks: "
                     "give --grasps G.npy, or a --data-root view with its label/%04d.png")
-            from gsj.world.graspnet import read_png
+            from gsj.graspnet import read_png
             lab = read_png(self._label_path, what="label image")
             require(lab.ndim == 2 and lab.shape == self.shape,
                     f"{self._label_path}: label image must be one {self.shape[1]}x{self.shape[0]} channel, "
@@ -327,7 +327,7 @@ class SensorView:
 
 def read_depth_png(path, depth_scale: float = 1000.0) -> np.ndarray:
     """A uint16 depth PNG -> (H, W) float32 metres (value / depth_scale, 0 = no reading)."""
-    from gsj.world.graspnet import read_png
+    from gsj.graspnet import read_png
     scale = check_depth_scale(depth_scale)
     img = read_png(path, what="depth image")
     require(img.ndim == 2 and img.dtype == np.uint16,
@@ -363,7 +363,7 @@ def read_view(root, scene: int, camera: str, view: int, depth_scale: float = 100
 
     depth_scale: depth units per metre (GraspNet's factor_depth, 1000); meta/*.mat is not read.
     """
-    from gsj.world import graspnet
+    from gsj import graspnet
     root = Path(root)
     require((root / "scenes").is_dir(), f"data root {root} has no 'scenes' directory: not a GraspNet-1Billion layout")
     require(camera in graspnet.CAMERAS, f"camera {camera!r} is not one of {', '.join(graspnet.CAMERAS)}")
@@ -461,7 +461,7 @@ def _root_views(root, scene: int, camera: str) -> set[int]:
     """Views of one scene in a data root that have a depth image."""
     import re
 
-    from gsj.world import graspnet
+    from gsj import graspnet
     d = graspnet.camera_dir(root, scene, camera) / "depth"
     return {int(f.name[:4]) for f in d.iterdir() if re.fullmatch(r"\d{4}\.png", f.name)} if d.is_dir() else set()
 

@@ -27,7 +27,7 @@ import scipy.io
 
 from gsj.cli import main
 from gsj.errors import GsjError
-from gsj.world import graspnet
+from gsj import graspnet
 from world_fixtures import REPO, tiny_world
 
 pytestmark = pytest.mark.xdist_group("tiny_world")
@@ -120,7 +120,7 @@ def test_labels_not_ours_are_never_replaced(world, capsys):
 # ------------------------------------------------------------------------------- tracebacks
 def test_world_labels_disk_error_in_a_unit_is_one_line(world, capsys, monkeypatch):
     # a unit's write fails (what a full disk does) inside Beam's in-process runner
-    from gsj.world import labels as world_labels
+    from gsj.labelling import world_labels
 
     real = world_labels.atomic.write_bytes
 
@@ -268,7 +268,7 @@ def test_world_labels_counts_are_bounded_before_allocating(world, capsys, overri
 
 def test_the_shipped_label_presets_fit_a_small_machine(world_root):
     # the bound must not refuse real work: GraspNet's grid at 5 mm on the tiny world's models
-    from gsj.world.labels import unit_memory
+    from gsj.labelling.world_labels import unit_memory
 
     meshes = graspnet.load_meshes(world_root, range(6))
     areas = {i: float(m.area) for i, m in meshes.items()}

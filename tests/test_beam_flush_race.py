@@ -211,7 +211,7 @@ def test_demo_plan_retries_exactly_the_prep_stages(tmp_path):
 def test_world_labels_pipelines_run_on_gsjs_runner_without_time_flush(monkeypatch, tmp_path):
     """world-labels' units go through the same FnApiDirectRunner: every unit runs (none lost) with
     Beam's time flush at 5 ms and a slow receiver, and no time-flushed stream is made."""
-    from gsj.world import labels
+    from gsj.labelling import world_labels as labels
 
     marks = tmp_path / "done"
     marks.mkdir()

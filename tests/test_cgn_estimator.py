@@ -115,7 +115,7 @@ def _config(cache, **overrides):
 
 
 def test_estimator_grasps_follow_the_network_outputs(imported, world_root):
-    from gsj.world.graspnet import load_view, observed_points
+    from gsj.graspnet import load_view, observed_points
     _, cache = imported
     view = load_view(world_root, 0, "kinect", 0)
     est = make_estimator(None, _config(cache, nms="false", objects_only="false", max_per_view=0))
@@ -152,7 +152,7 @@ def test_estimator_grasps_follow_the_network_outputs(imported, world_root):
 
 def test_estimator_defaults_objects_only_nms_and_determinism(imported, world_root):
     from gsj.grasps.nms import nms_grasps
-    from gsj.world.graspnet import load_view
+    from gsj.graspnet import load_view
     _, cache = imported
     view = load_view(world_root, 1, "kinect", 1)
     est = make_estimator("contact_graspnet", _config(cache, max_per_view=20))
@@ -177,7 +177,7 @@ def test_estimate_cli_with_cgn_and_missing_weights(imported, world_root, tmp_pat
 
 
 def test_estimator_frames_too_few_points_and_bad_settings(imported, world_root):
-    from gsj.world.graspnet import load_view
+    from gsj.graspnet import load_view
     _, cache = imported
     view = load_view(world_root, 0, "kinect", 1)
     g_cam = make_estimator(None, _config(cache, frame="camera"))(view, np.random.default_rng(1))

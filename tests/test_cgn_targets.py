@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from gsj.errors import GsjError
 from gsj.estimators.contact_graspnet import targets
-from gsj.world import graspnet
+from gsj import graspnet
 
 # the labelled box world is built once per worker: keep its tests on one worker
 pytestmark = pytest.mark.xdist_group("cgn_targets")
@@ -25,7 +25,7 @@ def box_world(tmp_path_factory):
     """1 scene x 2 views x 2 cameras of one generated box, labelled on the full 300 x 12 x 4 grid."""
     from gsj import configlib
     from gsj.world.generate import generate_world
-    from gsj.world.labels import label_world
+    from gsj.labelling.world_labels import label_world
     from world_fixtures import REPO, tiny_config
 
     cfg = tiny_config(num_scenes=1, num_models=1, min_objects=1, max_objects=1)
@@ -45,7 +45,7 @@ def _hand_world(box_world, tmp_path):
     1 view (approach -x in the model frame), 2 angles (closing along -y, then +z), 4 depths."""
     import trimesh
 
-    from gsj.world.labels import collision_label_path, encode_npz, grasp_label_path
+    from gsj.graspnet import collision_label_path, encode_npz, grasp_label_path
 
     root = tmp_path / "w"
     shutil.copytree(box_world, root)
@@ -171,7 +171,7 @@ def _slab(c, d, half):
 
 
 def test_every_good_grid_grasp_of_a_box_has_its_slab_contacts(box_world):
-    from gsj.world.labels import read_grasp_label
+    from gsj.graspnet import read_grasp_label
 
     mesh = graspnet.load_meshes(box_world, [0])[0]
     half = mesh.extents / 2
@@ -339,7 +339,7 @@ def test_missing_labels_of_an_object_or_a_scene_name_the_object_and_the_file(box
     (root / "collision_label" / "scene_0000" / "collision_labels.npz").unlink()
     with pytest.raises(GsjError, match=r"collision_labels\.npz: collision labels of scene 0 are missing"):
         targets.gt_grasps(root, 0, "kinect", 0)
-    from gsj.world.labels import encode_npz  # a collision array of another grid: named, not broadcast
+    from gsj.graspnet import encode_npz  # a collision array of another grid: named, not broadcast
 
     (root / "collision_label" / "scene_0000" / "collision_labels.npz").write_bytes(
         encode_npz({"arr_0": np.zeros((1, 300, 12, 4), bool)}))

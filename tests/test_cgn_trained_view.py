@@ -2,7 +2,7 @@
 
 The imported checkpoint is the hand-built wheel of tests/test_cgn_estimator.py (the small
 network, random weights, through `gsj cgn-import`); the world is one generated box, labelled on
-GraspNet's full grid (`gsj.world.labels.label_world`, the `tiny` labels). Trained (the `tiny`
+GraspNet's full grid (`gsj.labelling.world_labels.label_world`, the `tiny` labels). Trained (the `tiny`
 preset, from scratch) for 400 steps on three views of the scene, the estimator with the trained
 checkpoint (export, loading, the trained placement) is judged on those views (the mean of each
 view's top-10) by gsj's ground truth (force closure at mu <= 0.4 without collision): this tests the
@@ -22,7 +22,7 @@ from gsj.estimators.contact_graspnet import convert
 from gsj.estimators.contact_graspnet.estimator import ContactGraspNetEstimator, default_settings
 from gsj.labels import evaluate_view_grasps
 from gsj.train import cgn
-from gsj.world import graspnet
+from gsj import graspnet
 from world_fixtures import REPO, tiny_config
 
 from test_cgn_estimator import write_wheel
@@ -35,7 +35,7 @@ TRAIN_VIEWS = [(0, "realsense", 0), (0, "realsense", 1), (0, "kinect", 0)]
 @pytest.fixture(scope="module")
 def box_world(tmp_path_factory):
     from gsj.world.generate import generate_world
-    from gsj.world.labels import label_world
+    from gsj.labelling.world_labels import label_world
 
     # a 20 cm table: the box is 7-14% of each view's points (on the tiny preset's 1 m table,
     # 0.5%: about one of the 96 centres)

@@ -19,7 +19,7 @@ from gsj.estimators import available_estimators, default_config, make_estimator
 from gsj.grasps import array as ga
 from gsj.labels.evaluate import evaluate_view_grasps
 from gsj.labels.overconfidence import label_overconfidence
-from gsj.world.graspnet import View
+from gsj.graspnet import View
 from gsj.world.render import SceneRenderer
 from gsj.world.sensors import kinect_depth
 

@@ -11,7 +11,7 @@ from world_fixtures import tiny_world
 from gsj.cli import main
 from gsj.grasps.array import load_grasps, save_grasps
 from gsj.labels.evaluate import evaluate_view_grasps
-from gsj.world import graspnet
+from gsj import graspnet
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "estimator.py"
 FAST = ["--config", f"{CONFIG}:fast"]

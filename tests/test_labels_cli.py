@@ -8,7 +8,7 @@ from gsj.geometry import backproject, invert
 from gsj.grasps import make_grasps, save_grasps
 from gsj.labels import evaluate_view_grasps
 from gsj.labels.evaluate import table_from_view
-from gsj.world.graspnet import list_views, load_meshes, load_view
+from gsj.graspnet import list_views, load_meshes, load_view
 
 from world_fixtures import tiny_world
 

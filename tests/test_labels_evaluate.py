@@ -27,7 +27,7 @@ CYL_AT = np.array([0.15, 0.0])   # cylinder axis position on the table
 
 @dataclass
 class FakeView:
-    """The duck-typed fields of gsj.world.graspnet.View that the evaluator reads."""
+    """The duck-typed fields of gsj.graspnet.View that the evaluator reads."""
     object_ids: np.ndarray
     poses: np.ndarray
     camera_pose: np.ndarray

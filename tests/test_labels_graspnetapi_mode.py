@@ -185,7 +185,8 @@ def test_generated_world_cloud_comes_from_nontextured_ply(tmp_path_factory, tmp_
     import shutil
 
     from gsj import atomic
-    from gsj.world import dexnet, graspnet
+    from gsj import graspnet
+    from gsj.world import dexnet
     from world_fixtures import tiny_world
 
     root = tmp_path / "w"
@@ -209,7 +210,7 @@ def test_generated_world_cloud_comes_from_nontextured_ply(tmp_path_factory, tmp_
 def test_evaluate_grasps_cli_selects_the_mode(tmp_path_factory, tmp_path, capsys):
     from gsj.cli import main
     from gsj.grasps import save_grasps
-    from gsj.world import graspnet
+    from gsj import graspnet
     from world_fixtures import tiny_world
 
     root = tiny_world(tmp_path_factory)

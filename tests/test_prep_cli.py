@@ -73,7 +73,7 @@ def world_root(tmp_path_factory):
 
 def test_prep_on_generated_world_and_dataset_report(world_root, tmp_path, capsys):
     from gsj import geometry
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     out = tmp_path / "kinect"
     rc = main(["prep", "--config", f"{PREP_CONFIG}:tiny", f"--config.data_root={world_root}",

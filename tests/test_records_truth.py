@@ -15,7 +15,7 @@ from world_fixtures import tiny_world
 from gsj.labels.evaluate import evaluate_view_grasps
 from gsj.records import read_raw_arrays
 from gsj.records.prep import run_prep
-from gsj.world import graspnet
+from gsj import graspnet
 
 pytestmark = pytest.mark.xdist_group("tiny_world")
 

@@ -16,7 +16,7 @@ import pytest
 
 from gsj.labels import dense
 from gsj.rects import graspnet as rg
-from gsj.world import graspnet
+from gsj import graspnet
 from world_fixtures import REPO, tiny_world
 
 pytestmark = pytest.mark.xdist_group("rects_graspnet")
@@ -252,7 +252,7 @@ def _write_fake_labels(root, seed=0, n_points=6):
     """Random dense labels for every model of a world and collision labels for every scene, with
     the markers and labels.json of a finished 'gsj world-labels' run of configs/world_labels.py:tiny."""
     from gsj import atomic, configlib
-    from gsj.world import labels as wl
+    from gsj.labelling import world_labels as wl
 
     rng = np.random.default_rng(seed)
     ids = sorted({int(i) for s in graspnet.scene_ids(root)
@@ -266,13 +266,13 @@ def _write_fake_labels(root, seed=0, n_points=6):
         offsets[..., 2] = rng.uniform(0.01, 0.1, offsets.shape[:4])
         grid = np.float32([-1, *dense.FRICTION_GRID])
         scores = grid[rng.integers(0, len(grid), offsets.shape[:4])]
-        atomic.write_bytes(wl.grasp_label_path(root, oid), wl.encode_npz(dict(points=points, offsets=offsets, scores=scores)))
+        atomic.write_bytes(graspnet.grasp_label_path(root, oid), graspnet.encode_npz(dict(points=points, offsets=offsets, scores=scores)))
         atomic.write_json(wl.object_marker(root, oid), dict(points=n_points, grasps=int(scores.size), seconds=1.0))
         store[oid] = scores.shape
     for s in graspnet.scene_ids(root):
-        order, _ = wl.scene_objects_in_table(root, s)
+        order, _ = graspnet.scene_objects_in_table(root, s)
         arrs = {f"arr_{i}": rng.random(store[int(o)]) < 0.3 for i, o in enumerate(order.tolist())}
-        atomic.write_bytes(wl.collision_label_path(root, s), wl.encode_npz(arrs))
+        atomic.write_bytes(graspnet.collision_label_path(root, s), graspnet.encode_npz(arrs))
         atomic.write_json(wl.scene_marker(root, s), dict(objects=len(order), grasps=1, seconds=1.0))
     cfg = json.loads(configlib.config_to_json(configlib.load_config(LABELS_CONFIG)))
     atomic.write_json(root / "grasp_label" / wl.LABELS_JSON, dict(config=cfg, format="GraspNet-1Billion"))
@@ -281,7 +281,7 @@ def _write_fake_labels(root, seed=0, n_points=6):
 @pytest.fixture(scope="module")
 def fake_world(tmp_path_factory):
     """The tiny world (2 scenes x 2 views x 2 cameras) with hand-made labels and its rect files."""
-    from gsj.world.rect_labels import label_scene_rects
+    from gsj.labelling.rect_labels import label_scene_rects
 
     root = tmp_path_factory.mktemp("rect_world") / "world"
     shutil.copytree(tiny_world(tmp_path_factory), root)
@@ -337,7 +337,7 @@ def _rect_bytes(root):
 
 
 def test_world_labels_writes_rects_and_a_killed_run_resumes_to_the_same_bytes(fake_world, tmp_path):
-    from gsj.world.rect_labels import rect_marker
+    from gsj.labelling.rect_labels import rect_marker
 
     ref = _rect_bytes(fake_world)
     assert len(ref) == 2 * 2 * 2

@@ -14,7 +14,8 @@ import pytest
 import trimesh
 
 from gsj.errors import GsjError
-from gsj.world import consumers, dexnet, graspnet, objects
+from gsj import graspnet
+from gsj.world import consumers, dexnet, objects
 from gsj.world.generate import generate_world
 
 from world_fixtures import tiny_config

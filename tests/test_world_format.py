@@ -14,7 +14,7 @@ import trimesh
 from gsj import geometry
 from gsj.cli import main
 from gsj.errors import GsjError
-from gsj.world import graspnet
+from gsj import graspnet
 
 from world_fixtures import tiny_world
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from gsj.cli import main
-from gsj.world import generate, graspnet
+from gsj import graspnet
+from gsj.world import generate
 
 from world_fixtures import WORLD_CONFIG, tiny_world
 

@@ -6,11 +6,13 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gsj.world import consumers, graspnet
+from gsj import graspnet
+from gsj.world import consumers
 from world_fixtures import tiny_world
 
 # the labelled world is built once per worker: keep its tests on one worker
@@ -224,7 +226,7 @@ def labelled_world(tmp_path_factory):
     from gsj import configlib
     from world_fixtures import REPO, tiny_config
     from gsj.world.generate import generate_world
-    from gsj.world.labels import label_world
+    from gsj.labelling.world_labels import label_world
 
     root = tmp_path_factory.mktemp("labelled") / "world"
     generate_world(tiny_config(num_scenes=1, num_models=3, min_objects=3, max_objects=3), root, progress=False)
@@ -239,7 +241,7 @@ def _load_grasp_like_graspnetapi(root, scene, ann_id, camera, fric_coef_thresh=0
     step for step (file names, dtype casts, masks, the grasp frame and the 17-float layout)."""
     import os
 
-    from gsj.world.graspnet import read_annotation
+    from gsj.graspnet import read_annotation
 
     camera_poses = np.load(os.path.join(root, 'scenes', 'scene_%04d' % scene, camera, 'camera_poses.npy'))
     camera_pose = camera_poses[ann_id]
@@ -352,7 +354,7 @@ def _label_cli(root, *extra, env=None):
     e = dict(os.environ, **(env or {}))
     return subprocess.run([sys.executable, "-m", "gsj.cli", "world-labels", "--root", str(root), "--config",
                            LABELS_CONFIG, "--config.num_views=20", *extra], capture_output=True, text=True,
-                          env=e, cwd=str(graspnet.Path(__file__).resolve().parents[1]))
+                          env=e, cwd=str(Path(__file__).resolve().parents[1]))
 
 
 def _label_bytes(root):

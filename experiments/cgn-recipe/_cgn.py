@@ -33,7 +33,7 @@ def with_depth(view, depth: str):
     import dataclasses
 
     from gsj.errors import GsjError
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     if depth == "noisy":
         return view
@@ -49,7 +49,7 @@ def centres(est, view, seed: int, gt: dict | None = None) -> dict:
     (3,) their mean, out (the network's outputs), on_obj (M,) bool centres on an object, and with
     ``gt`` (``targets.view_gt_grasps``) labels: ``targets.point_targets`` at the FPS centres."""
     from gsj.estimators.contact_graspnet import targets
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     pts_cam, ids = graspnet.observed_points(view, per_object=True)
     p, p_ids, _ = est.cloud(view, pts_cam, ids, np.random.default_rng(seed))

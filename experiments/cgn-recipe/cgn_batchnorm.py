@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     from gsj.errors import GsjError
     from gsj.estimators.contact_graspnet import targets
     from gsj.labels.evaluate import evaluate_view_grasps
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     from _cgn import centres, trained_estimator, with_depth
     from cgn_train_quality import top_good

@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     from gsj.estimators.contact_graspnet.estimator import place_grasps
     from gsj.grasps.array import make_grasps
     from gsj.labels.evaluate import evaluate_view_grasps
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     from _cgn import centres, trained_estimator, with_depth
 

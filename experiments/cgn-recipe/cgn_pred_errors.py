@@ -57,7 +57,7 @@ def main(argv=None) -> int:
 
     from gsj.errors import GsjError
     from gsj.estimators.contact_graspnet import targets
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data-root", required=True)

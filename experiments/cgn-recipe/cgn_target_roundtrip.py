@@ -35,7 +35,7 @@ def main(argv=None) -> None:
     from gsj.estimators.contact_graspnet.estimator import place_grasps
     from gsj.grasps.array import make_grasps
     from gsj.labels import evaluate_view_grasps
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data-root", required=True)

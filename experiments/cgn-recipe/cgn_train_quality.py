@@ -61,7 +61,7 @@ from gsj import configlib  # noqa: E402
 from gsj.errors import GsjError  # noqa: E402
 from gsj.estimators import make_estimator  # noqa: E402
 from gsj.labels.evaluate import evaluate_view_grasps  # noqa: E402
-from gsj.world import graspnet  # noqa: E402
+from gsj import graspnet  # noqa: E402
 
 from estimate import overconfidence  # noqa: E402  (the overconfidence table of benchmarks/estimate.py)
 

@@ -111,7 +111,7 @@ def time_prep_stages(prep_cfg: dict, root: Path, camera: str, views, timer: CpuT
     from gsj.grasps.nms import nms_grasps
     from gsj.labels.evaluate import evaluate_view_grasps
     from gsj.records import builder, crops, pipeline, schema
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     cfg = dict(prep_cfg, camera=camera)
     features = schema.features(cfg["num_points"], cfg["crop_size"])

@@ -60,7 +60,8 @@ def make_world(root: str, *, num_objects: int = 5, seed: int = 0, max_edge_m: fl
     import trimesh
 
     from gsj import atomic, configlib
-    from gsj.world import dexnet, graspnet
+    from gsj import graspnet
+    from gsj.world import dexnet
     from gsj.world.generate import generate_world
 
     cfg = configlib.load_config(os.path.join(REPO, "configs", "world.py") + ":tiny")
@@ -86,7 +87,7 @@ def make_world(root: str, *, num_objects: int = 5, seed: int = 0, max_edge_m: fl
 def make_grasps(root: str, views, per_view: int, seed: int) -> list[np.ndarray]:
     """Antipodal grasps on each (scene, camera, view)'s observed depth, ``per_view`` of them."""
     from gsj.estimators import default_config, make_estimator
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     cfg = default_config("dense")   # many candidates per object, light NMS: a few hundred per view
     cfg.antipodal.num_seeds = 256
@@ -133,7 +134,7 @@ def run_gsj(root: str, views, grasps, mode: str) -> dict:
     (its cache emptied: no cached model points, no BVH), timed as (mesh loading, evaluation)."""
     from gsj.labels.config import default_config
     from gsj.labels.evaluate import evaluate_view_grasps
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     cfg = default_config()
     cfg.mode = mode

@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from gsj.errors import GsjError
     from gsj.estimators import make_estimator
     from gsj.grasps.array import grasp_object_ids, save_grasps
-    from gsj.world.graspnet import load_view
+    from gsj.graspnet import load_view
 
     if not str(args.out).endswith(".npy"):
         raise GsjError(f"--out {args.out}: the grasp array is written as .npy; give a path ending in .npy")

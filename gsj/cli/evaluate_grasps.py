@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from gsj.grasps import load_grasps
     from gsj.labels.config import default_config, resolve_config
     from gsj.labels.evaluate import evaluate_view_grasps
-    from gsj.world.graspnet import load_meshes, load_view
+    from gsj.graspnet import load_meshes, load_view
 
     overrides = getattr(args, "config_overrides", {}) or {}
     if args.config:

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
         import sys
 
         from gsj.world.consumers import check_consumer, format_report
-        from gsj.world.graspnet import CAMERAS
+        from gsj.graspnet import CAMERAS
 
         lacking = False
         for consumer in args.consumer:
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
                 print(line, file=sys.stderr if bad else sys.stdout)
         return 2 if lacking else 0
     if args.check:
-        from gsj.world.graspnet import CAMERAS, check_root
+        from gsj.graspnet import CAMERAS, check_root
 
         s = check_root(args.check, tuple(args.camera or CAMERAS), progress=not args.no_progress)
         views = ", ".join(f"{n} {c} views" for c, n in s["views"].items())

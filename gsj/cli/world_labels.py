@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gsj.world.labels import label_world
+    from gsj.labelling.world_labels import label_world
 
     s = label_world(args.root, config_from_args(args), resume=args.resume, beam_options=args.beam_option,
                     source=f"--config {args.config}")

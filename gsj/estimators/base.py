@@ -1,6 +1,6 @@
 """The estimator interface and the registry of estimators by name.
 
-An estimator is a callable ``est(view, rng) -> (N, 17) float32``: one view (``gsj.world.graspnet.View``:
+An estimator is a callable ``est(view, rng) -> (N, 17) float32``: one view (``gsj.graspnet.View``:
 observed ``depth_m``, ``label``, ``K``, ids) and a ``numpy.random.Generator`` in, grasps in the
 graspnetAPI layout out (camera frame, scores in [0, 1], object id from the segmentation).
 ``make_estimator(name, cfg)`` builds one from the estimator config (``configs/estimator.py``) or

@@ -20,7 +20,7 @@ import numpy as np
 from gsj import atomic
 from gsj.errors import GsjError
 from gsj.geometry import is_rotation, make_transform, project
-from gsj.world.graspnet import MAX_OBJECT_ID
+from gsj.graspnet import MAX_OBJECT_ID
 
 GRASP_ARRAY_LEN = 17
 SCORE, WIDTH, HEIGHT, DEPTH = 0, 1, 2, 3

@@ -177,7 +177,7 @@ def empty_result(n: int = 0, *, return_contacts: bool = False) -> dict:
 def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: bool = False) -> dict:
     """Ground truth of grasps (N, 17) (camera frame of ``view``) on that view's GT scene.
 
-    view: a ``gsj.world.graspnet.View`` or any object with ``object_ids`` (n,), ``poses``
+    view: a ``gsj.graspnet.View`` or any object with ``object_ids`` (n,), ``poses``
     (n, 4, 4) T_cam_obj, ``camera_pose`` (4, 4), ``cam0_wrt_table`` (4, 4) (and optionally
     root/scene/camera/view for messages). meshes: {model id: trimesh.Trimesh} in metres,
     model frame, holding every id of the view. cfg: overrides of
@@ -203,7 +203,7 @@ def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: boo
     for oid in ids.tolist():
         if oid not in meshes:
             raise GsjError(f"{name}: no mesh for object {oid}; pass meshes for all scene objects "
-                           f"(gsj.world.graspnet.load_meshes(root, view.object_ids))")
+                           f"(gsj.graspnet.load_meshes(root, view.object_ids))")
         check_mesh(meshes[oid], oid)
     if n == 0:
         return empty_result(0, return_contacts=return_contacts)

@@ -62,7 +62,7 @@ def vertex_model_points(mesh, voxel_size: float = 0.008) -> np.ndarray:
     (every vertex record, as Open3D's read_point_cloud reads them) through
     ``open3d_voxel_downsample``. Those are ``mesh.metadata["graspnetapi_vertices"]`` where the
     loader put them there (a generated world, whose gsj mesh is nontextured_simplified.ply; see
-    ``gsj.world.graspnet.load_meshes``), else the mesh's own vertices."""
+    ``gsj.graspnet.load_meshes``), else the mesh's own vertices."""
     v = mesh.metadata.get("graspnetapi_vertices") if hasattr(mesh, "metadata") else None
     return open3d_voxel_downsample(np.asarray(mesh.vertices if v is None else v), voxel_size)
 

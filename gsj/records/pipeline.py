@@ -67,7 +67,7 @@ def load_context(cfg: dict, scene: int, view: int) -> _Context:
         v = synthetic.synthetic_view(scene, cfg["camera"], view, height=s["height"], width=s["width"],
                                      seed=cfg["seed"], noise_m=s.get("noise_m", 0.0))
         return _Context(v.depth_m, v.K, v)
-    from gsj.world import graspnet
+    from gsj import graspnet
     v = graspnet.load_view(cfg["data_root"], scene, cfg["camera"], view)
     return _Context(v.depth_m, v.K, v)
 
@@ -84,7 +84,7 @@ def _estimate_and_evaluate(cfg: dict, ctx: _Context, scene: int, view: int) -> d
     from gsj.estimators import base as estimators
     from gsj.grasps.nms import nms_grasps
     from gsj.labels.evaluate import evaluate_view_grasps
-    from gsj.world import graspnet
+    from gsj import graspnet
     est = estimators.make_estimator(None, ml_collections.ConfigDict(cfg["estimator"]))
     g = np.asarray(est(ctx.view, rng), dtype=np.float32).reshape(-1, 17)
     num_estimated = len(g)

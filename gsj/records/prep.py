@@ -40,7 +40,7 @@ def select_views(cfg: dict) -> list[tuple[int, int]]:
     elif cfg["source"] == "graspnet":
         require(bool(cfg["data_root"]), "config key data_root is empty: pass --config.data_root=DIR "
                 "(a GraspNet-1Billion copy or a directory written by `gsj world`)")
-        from gsj.world import graspnet
+        from gsj import graspnet
         views = graspnet.list_views(cfg["data_root"], cfg["camera"])
         require(bool(views), f"data root {cfg['data_root']}: no {cfg['camera']} views found "
                 f"(expected scenes/scene_%04d/{cfg['camera']}/{{depth,label,meta}}/%04d.*)")

@@ -24,7 +24,7 @@ import numpy as np
 from gsj import atomic
 from gsj.errors import GsjError, require
 from gsj.records import rect_records as rr
-from gsj.world import graspnet
+from gsj import graspnet
 
 _CAMERAS = ("kinect", "realsense")
 

@@ -10,8 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from gsj.rects.iou import angle_difference, rects_to_boxes
-from gsj.rects.readers import wrap_angle
+from gsj.rects.iou import angle_difference, rects_to_boxes, wrap_angle
 
 
 def crop_matrix(centre_xy, angle_rad: float, out_centre_xy, scale: float = 1.0) -> np.ndarray:

@@ -30,6 +30,7 @@ import numpy as np
 
 from gsj.grasps.array import grasps_to_rects, make_grasps
 from gsj.labels.dense import grid_rotations
+from gsj.rects.iou import wrap_angle
 
 MIN_COS = 0.99           # graspnetAPI GraspGroup.to_rect_grasp_group: rotations[:, 2, 0] > 0.99
 MAX_FRICTION = 1.0       # exam_generate_rectangle_grasp.py: loadGrasp(..., fric_coef_thresh=1.0)
@@ -79,8 +80,6 @@ def rect_grasps_to_rects(r: np.ndarray) -> np.ndarray:
     centre) along the closing axis and +- height / 2 across it: w = 2 |open - centre|, h = height,
     theta = the angle of open - centre from the image +x axis towards +y (gsj.rects.iou), mod pi.
     """
-    from gsj.rects.readers import wrap_angle
-
     r = np.asarray(r, np.float64).reshape(-1, 7)
     d = r[:, 2:4] - r[:, 0:2]
     theta = wrap_angle(np.arctan2(d[:, 1], d[:, 0]))

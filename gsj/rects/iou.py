@@ -108,6 +108,11 @@ def rotated_iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return rotated_iou(np.asarray(a)[:, None, :], np.asarray(b)[None, :, :])
 
 
+def wrap_angle(theta):
+    """Grasp angle modulo pi into [-pi/2, pi/2)."""
+    return np.mod(np.asarray(theta) + np.pi / 2, np.pi) - np.pi / 2
+
+
 def angle_difference(theta_a, theta_b):
     """Smallest difference of two grasp angles modulo pi (a rectangle is symmetric) in [0, pi/2]."""
     d = np.mod(np.asarray(theta_a) - np.asarray(theta_b), np.pi)

@@ -32,7 +32,11 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from gsj import graspnet
 from gsj.errors import GsjError, require
+from gsj.grasps.array import validate_rect_grasps
+from gsj.rects.graspnet import rect_grasps_to_rects
+from gsj.rects.iou import wrap_angle
 
 
 @dataclasses.dataclass
@@ -46,11 +50,6 @@ class RectSample:
     label: int = 1                    # patches: 1 positive, 0 negative
     scores: np.ndarray | None = None  # (K,) per rectangle, where the format has one (GraspNet)
     group: int | None = None          # images of one group (a GraspNet scene) share a split
-
-
-def wrap_angle(theta):
-    """Grasp angle modulo pi into [-pi/2, pi/2)."""
-    return np.mod(np.asarray(theta) + np.pi / 2, np.pi) - np.pi / 2
 
 
 def _read_rgb(path: Path) -> np.ndarray:
@@ -239,10 +238,6 @@ def read_patches(root, *, split: str | None = None, rect_width_frac: float = 0.5
 def read_graspnet_rects(root, camera: str = "kinect", *, max_scenes: int = -1) -> Iterator[RectSample]:
     """Every view of ``camera`` with a ``rect/%04d.npy`` under ``root/scenes``: its RGB, depth and
     all its rectangles (with scores and group = scene number)."""
-    from gsj.grasps.array import validate_rect_grasps
-    from gsj.rects.graspnet import rect_grasps_to_rects
-    from gsj.world import graspnet
-
     root = Path(root)
     require(root.is_dir(), f"--config.data_root={root}: not a directory")
     require(camera in graspnet.CAMERAS, f"--config.graspnet_camera={camera!r}: use kinect or realsense")

@@ -29,7 +29,7 @@ from gsj.labels.collision import points_in_gripper
 from gsj.labels.force_closure import grasp_contacts, ladder_from_min_friction, min_friction_from_contacts
 from gsj.labels.scene_points import sample_model_points, table_points
 from gsj.rects.augment import flip_lr, rotate_180, rotate_crop, vertical_boxes
-from gsj.rects.iou import boxes_to_rects, rects_to_boxes
+from gsj.rects.iou import angle_difference, boxes_to_rects, rects_to_boxes
 
 
 @dataclasses.dataclass
@@ -198,7 +198,6 @@ def crops_around_rects(rng: np.random.Generator, rgb, depth_m, rects, *, size: i
 def dedupe_rects(rects: np.ndarray, min_dist_px: float, min_angle_deg: float) -> np.ndarray:
     """Greedy near-duplicate removal: a rectangle is dropped when an earlier kept one has its
     centre within ``min_dist_px`` and its angle within ``min_angle_deg`` (mod 180). (K, 5) -> (K', 5)."""
-    from gsj.rects.iou import angle_difference
     r = np.asarray(rects, np.float32).reshape(-1, 5)
     if len(r) == 0:
         return r

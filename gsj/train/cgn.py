@@ -208,7 +208,7 @@ def world_sources(cfg, log=print) -> tuple[WorldViews, WorldViews | None]:
     """(train views, validation views or None) of ``cfg.data``; a scene whose labels are missing
     is skipped with a one-line warning (``targets.gt_grasps`` names the object and the file)."""
     from gsj.estimators.contact_graspnet import targets
-    from gsj.world import graspnet as gf
+    from gsj import graspnet as gf
 
     d = cfg.data
     if not d.data_root:

@@ -18,7 +18,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from gsj.errors import GsjError
+from gsj.commands import COMMANDS
+from gsj.errors import GsjError, require_memory
 
 DATA_AXIS = "data"
 
@@ -94,7 +95,6 @@ MAX_PROCESSES = 1 << 20
 
 def check_num_processes(n: int, where: str = "config key distributed") -> None:
     """GsjError when ``n`` processes cannot be registered by a coordinator on this machine."""
-    from gsj.errors import require_memory
     require_memory(COORDINATOR_BYTES_PER_PROCESS * int(n),
                    f"{where}: num_processes={n}: the coordinator's state for every process",
                    "give the number of processes you start")
@@ -147,11 +147,8 @@ class _Watchdog:
 
 
 def _prog() -> str:
-    try:  # the CLI's own prefix ("gsj train: error: ..."), when a gsj command runs
-        from gsj.cli import COMMANDS
-        return f"gsj {sys.argv[1]}" if len(sys.argv) > 1 and sys.argv[1] in COMMANDS else "gsj"
-    except ImportError:
-        return "gsj"
+    """The CLI's own prefix ("gsj train: error: ..."), when a gsj command runs."""
+    return f"gsj {sys.argv[1]}" if len(sys.argv) > 1 and sys.argv[1] in COMMANDS else "gsj"
 
 
 def _watchdog(seconds: float, message: str, *, backstop_grace: float | None = BACKSTOP_GRACE_S) -> _Watchdog:

@@ -13,7 +13,7 @@ The file lists are the ones the consumers open, read from their public source:
                1280x720 as its ``CameraInfo(1280.0, 720.0, ...)`` assumes; cam0_wrt_table and
                camera_poses for ``remove_outlier``). Its ``tolerance/%03d_tolerance.npy`` files
                are made by its own ``gen_tolerance_label.py`` from grasp_label, so are not checked.
-  gsj          gsj's reader (``gsj.world.graspnet.load_view`` / ``load_meshes``): for every view
+  gsj          gsj's reader (``gsj.graspnet.load_view`` / ``load_meshes``): for every view
                present (a file of it in any per-view folder) its depth, label and meta (and, in a
                generated world, depth_clean), the camera's camera_poses and cam0_wrt_table, and
                the models a scene names; any number of views (but one at least per scene and
@@ -28,7 +28,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from gsj.errors import GsjError
-from gsj.world import graspnet
+from gsj import graspnet
 
 CONSUMERS = ("graspnetapi", "baseline", "gsj")
 NUM_MODELS = 88          # GraspNet-1Billion's object count: both tools loop over range(88)

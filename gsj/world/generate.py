@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gsj import atomic, configlib, geometry
+from gsj import atomic, configlib, geometry, graspnet
 from gsj.errors import GsjError
-from gsj.world import dexnet, graspnet, objects, render, scenes, sensors
+from gsj.world import dexnet, objects, render, scenes, sensors
 
 LAYOUT_VERSION = 1
 WORLD_JSON = "world.json"

@@ -116,7 +116,7 @@ class ContactGraspNetEstimator:
         return {k: np.asarray(v) for k, v in out.items()}
 
     def __call__(self, view, rng: np.random.Generator) -> np.ndarray:
-        from gsj.world.graspnet import observed_points
+        from gsj.graspnet import observed_points
         from gsj.grasps.array import SCORE, make_grasps
         from gsj.grasps.nms import nms_grasps
 

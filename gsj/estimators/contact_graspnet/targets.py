@@ -127,7 +127,7 @@ def _npz(path: Path, keys, what: str) -> dict:
 
 
 def _label_files(root: Path, scene: int, object_ids) -> tuple[list[Path], Path]:
-    from gsj.world.labels import collision_label_path, grasp_label_path
+    from gsj.graspnet import collision_label_path, grasp_label_path
 
     grasp = [grasp_label_path(root, oid) for oid in object_ids]
     for oid, p in zip(object_ids, grasp):
@@ -277,8 +277,8 @@ def cgn_poses(contacts, baseline, approach, width, gripper_depth=GRIPPER_DEPTH) 
 
 def view_gt_grasps(view, *, mu: float = 0.4, gripper_depth: float = GRIPPER_DEPTH, max_grasps=None,
                    seed=0) -> dict:
-    """``gt_grasps`` of an already loaded ``gsj.world.graspnet.View`` (see there)."""
-    from gsj.world import graspnet
+    """``gt_grasps`` of an already loaded ``gsj.graspnet.View`` (see there)."""
+    from gsj import graspnet
 
     root = Path(view.root)
     if max_grasps is not None and int(max_grasps) < 0:
@@ -347,7 +347,7 @@ def gt_grasps(root, scene, camera, view, *, mu: float = 0.4, gripper_depth: floa
     replacement, seeded by ``seed``); None = every good grasp of the scene (can be millions).
     Labels missing for an object of the scene -> GsjError naming the object and the file.
     """
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     return view_gt_grasps(graspnet.load_view(root, scene, camera, view), mu=mu, gripper_depth=gripper_depth,
                           max_grasps=max_grasps, seed=seed)
@@ -459,7 +459,7 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     gt_approach (max_grasps, 3) padded with zeros, point_object (num_points,) int32 (label - 1,
     -1 = table or background), T_table_cam (4, 4) float32.
     """
-    from gsj.world import graspnet
+    from gsj import graspnet
 
     d = default_target_config()
     num_points = int(_get(cfg, "num_points", d.num_points))

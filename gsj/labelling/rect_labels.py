@@ -15,15 +15,10 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
-from gsj import atomic
+from gsj import atomic, graspnet
 from gsj.errors import GsjError
-from gsj.world import graspnet
-
-
-def rect_path(root, scene: int, camera: str, view: int) -> Path:
-    return graspnet.camera_dir(root, scene, camera) / "rect" / f"{int(view):04d}.npy"
+from gsj.graspnet import rect_path
+from gsj.rects.graspnet import view_rect_grasps
 
 
 def rect_marker(root, scene: int) -> Path:
@@ -47,23 +42,16 @@ def rects_done(root, scene: int) -> bool:
 
 def label_scene_rects(root, cfg: dict, scene: int) -> dict:
     """Every view's rect/%04d.npy of one scene, then its marker; returns counts and seconds."""
-    from gsj.rects.graspnet import view_rect_grasps
-    from gsj.world.labels import collision_label_path, read_grasp_label, scene_objects_in_table
-
     t0 = time.perf_counter()
-    ids, _ = scene_objects_in_table(root, scene)          # the order of collision_labels.npz's arr_i
-    path = collision_label_path(root, scene)
-    if not path.is_file():
-        raise GsjError(f"{path}: collision labels of scene {scene} are missing (run 'gsj world-labels')")
-    with np.load(path, allow_pickle=False) as f:
-        collision = {int(oid): f[f"arr_{i}"] for i, oid in enumerate(ids.tolist())}
-    labels = {int(oid): read_grasp_label(root, oid) for oid in ids.tolist()}
+    ids, _ = graspnet.scene_objects_in_table(root, scene)  # the order of collision_labels.npz's arr_i
+    collision = graspnet.read_collision_labels(root, scene, ids)
+    labels = {int(oid): graspnet.read_grasp_label(root, oid) for oid in ids.tolist()}
     max_friction = float(cfg.get("rect_max_friction", 1.0))
     n_views = n_rects = 0
     K_of = {}
     for camera, view in scene_views(root, scene):
         if camera not in K_of:
-            K_of[camera] = graspnet._load_npy(graspnet.camera_dir(root, scene, camera) / "camK.npy",
+            K_of[camera] = graspnet.load_npy(graspnet.camera_dir(root, scene, camera) / "camK.npy",
                                               "camera intrinsics", (3, 3)).reshape(3, 3)
         obj_ids, T_cam_obj = graspnet.read_annotation(graspnet.annotation_path(root, scene, camera, view))
         objects = []

@@ -6,7 +6,7 @@
   collision_label/scene_%04d/collision_labels.npz   per scene: arr_i (Np_i, 300, 12, 4) bool
                                                     of the scene's i-th object (object_id_list order)
   scenes/scene_%04d/<camera>/rect/%04d.npy          per view: GraspNet's planar rectangle labels
-                                                    (M, 7) float32 (gsj.world.rect_labels; config
+                                                    (M, 7) float32 (gsj.labelling.rect_labels; config
                                                     key rect_labels)
 
 Two Beam pipelines (the DirectRunner by default, like ``gsj prep``): one unit per object, then
@@ -29,29 +29,34 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import io
 import json
+import logging
+import os
+import re
 import sys
+import tempfile
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from gsj import atomic, configlib
-from gsj.errors import GsjError
-from gsj.world import graspnet
+from gsj import atomic, configlib, graspnet
+from gsj.errors import GsjError, failure_message, os_error_in_text, os_error_message
+from gsj.graspnet import collision_label_path, encode_npz, grasp_label_path, read_grasp_label, scene_objects_in_table
+from gsj.grasps.gripper import gripper_from_config
+from gsj.labelling import rect_labels
+from gsj.labels import dense
+from gsj.labels.config import resolve_config
+from gsj.labels.evaluate import model_points
+from gsj.labels.scene_points import table_points
 from gsj.testhooks import kill_after
+from gsj.world import checks, consumers, generate
 
 LABELS_JSON = "labels.json"
 
 
-def grasp_label_path(root, object_id: int) -> Path:
-    return Path(root) / "grasp_label" / f"{int(object_id):03d}_labels.npz"
 
 
-def collision_label_path(root, scene: int) -> Path:
-    return Path(root) / "collision_label" / f"scene_{int(scene):04d}" / "collision_labels.npz"
 
 
 def object_marker(root, object_id: int) -> Path:
@@ -62,21 +67,9 @@ def scene_marker(root, scene: int) -> Path:
     return Path(root) / "collision_label" / ".gsj_done" / f"scene_{int(scene):04d}.json"
 
 
-def encode_npz(arrays: dict[str, np.ndarray]) -> bytes:
-    """np.savez_compressed's format with a fixed timestamp (deterministic bytes), no pickle."""
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
-        for name, arr in arrays.items():
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            with zf.open(info, "w", force_zip64=True) as f:
-                np.lib.format.write_array(f, np.ascontiguousarray(arr), allow_pickle=False)
-    return buf.getvalue()
 
 
 def _gripper(cfg):
-    from gsj.grasps.gripper import gripper_from_config
-    from gsj.labels.config import resolve_config
 
     scene = resolve_config(cfg["scene"])
     return scene, gripper_from_config(scene.gripper)
@@ -92,7 +85,6 @@ def _mesh(root, object_id: int):
 
 def label_object(root, cfg: dict, object_id: int) -> dict:
     """Labels one model and writes grasp_label/%03d_labels.npz and its marker; returns counts."""
-    from gsj.labels import dense
 
     t0 = time.perf_counter()
     scene, gripper = _gripper(cfg)
@@ -112,30 +104,12 @@ def label_object(root, cfg: dict, object_id: int) -> dict:
     return dict(kind="object", id=int(object_id), points=int(len(points)), grasps=n, seconds=seconds)
 
 
-def read_grasp_label(root, object_id: int):
-    """(points (Np, 3), offsets (Np, V, A, D, 3), scores (Np, V, A, D)) of one model."""
-    path = grasp_label_path(root, object_id)
-    if not path.is_file():
-        raise GsjError(f"{path}: grasp labels of object {int(object_id)} are missing (run 'gsj world-labels')")
-    with np.load(path, allow_pickle=False) as f:
-        return f["points"], f["offsets"], f["scores"]
 
 
-def scene_objects_in_table(root, scene: int):
-    """(object ids (n,), T_table_obj (n, 4, 4)) of a scene from its first view (either camera)."""
-    for camera in graspnet.CAMERAS:
-        views = graspnet.view_ids(root, scene, camera) if graspnet.camera_dir(root, scene, camera).is_dir() else []
-        if views:
-            v = graspnet.load_view(root, scene, camera, views[0])
-            return v.object_ids, v.T_table_cam @ v.poses
-    raise GsjError(f"{graspnet.scene_dir(root, scene)}: scene {scene} has no view to read its object poses from")
 
 
 def label_scene(root, cfg: dict, scene: int) -> dict:
     """Collision labels of one scene -> collision_label/scene_%04d/collision_labels.npz + marker."""
-    from gsj.labels import dense
-    from gsj.labels.evaluate import model_points
-    from gsj.labels.scene_points import table_points
 
     t0 = time.perf_counter()
     c, gripper = _gripper(cfg)
@@ -164,8 +138,6 @@ def _ours_only(root: Path) -> bool:
     """True when grasp_label/ and collision_label/ hold nothing but what a run that never
     finished a unit leaves: labels.json, temporaries of killed writes, empty folders (no done
     marker, no label file). Such a run may be replaced by a new one."""
-    import os
-    import re
 
     stale = re.compile(r"^\..+\.(tmp|old)-\d+$")
     for d in (root / "grasp_label", root / "collision_label"):
@@ -213,7 +185,6 @@ MEMORY_FIX = ("lower chunk_grasps (--config.chunk_grasps=N), num_views, num_angl
 def _unit(fn, kind, root, unit):
     """Runs one unit; a full disk or running out of memory becomes a one-line GsjError here, in
     the worker (Beam hands other exceptions to the caller as text)."""
-    from gsj.errors import failure_message
 
     what = _UNIT_WHAT[kind].format(unit)
     try:
@@ -233,7 +204,6 @@ def _apitools_line(record) -> bool:
 
 def _quiet_beam_import() -> None:
     """Beam's import logs "apitools not found ..." on the root logger (a GCP extra gsj does not use)."""
-    import logging
 
     root = logging.getLogger()
     if _apitools_line not in root.filters:
@@ -242,7 +212,6 @@ def _quiet_beam_import() -> None:
 
 def _parallel_units(options: dict) -> int:
     """How many units Beam's DirectRunner runs at once with these options."""
-    import os
 
     runner = str(options.get("runner") or "DirectRunner")
     if runner not in ("DirectRunner", "FnApiRunner", "SwitchingDirectRunner") or \
@@ -256,7 +225,6 @@ def _beam_failure(e: BaseException) -> GsjError | None:
     """A worker's failure as Beam hands it over (in-process: the same type with
     " [while running ...]" appended, or a RuntimeError of its text; multi-processing: a
     RuntimeError holding the remote traceback) -> one GsjError line, or None for a bug."""
-    from gsj.errors import os_error_in_text, os_error_message
 
     text = str(e)
     if isinstance(e, GsjError) or "GsjError: " in text:
@@ -276,9 +244,6 @@ def _worker_stderr(capture: bool):
     descriptor 2): start-up INFO lines, and every failing unit's traceback, printed
     unconditionally by ``sdk_worker``. With capture, fd 2 goes to a temporary file for the run;
     yields a function returning what was written there."""
-    import os
-    import sys
-    import tempfile
 
     if not capture:
         yield lambda: ""
@@ -303,13 +268,10 @@ def _run_beam(fn, kind: str, root, units: list, beam_options) -> None:
     """Runs fn on every unit in a Beam pipeline (each unit writes its own files and marker)."""
     if not units:
         return
-    import logging
-
     _quiet_beam_import()
     import apache_beam as beam  # lazily: Beam's import costs seconds, and only the labelling needs it
     from apache_beam.options.pipeline_options import PipelineOptions
-
-    from gsj.beamlib import DIRECT_RUNNER_NAMES, FnApiDirectRunner, check_beam_options
+    from gsj.beamlib import DIRECT_RUNNER_NAMES, FnApiDirectRunner, check_beam_options  # imports apache_beam
 
     beam_logger = logging.getLogger("apache_beam")
     level = beam_logger.level
@@ -381,7 +343,6 @@ def unit_memory(v: dict, areas: dict, scenes: dict) -> float:
 def _check_memory(cfg: dict, meshes: dict, scene_ids: dict, workers: int) -> None:
     """Refuses, naming the key, counts whose largest unit (times the units Beam runs at once)
     would not fit in the memory available now."""
-    from gsj.world import checks
 
     values = dict(num_views=int(cfg["num_views"]), num_angles=int(cfg["num_angles"]),
                   num_depths=len(cfg["depths_m"]), grasp_point_spacing_m=float(cfg["grasp_point_spacing_m"]),
@@ -408,8 +369,6 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=(), source: str
     options, every scene's object ids and model, the memory of the largest unit), so a bad
     setting leaves the world as it was; a run that failed before finishing any unit is
     replaced by the next one, with or without --resume."""
-    from gsj.world import checks
-    from gsj.world.generate import remove_stale_temporaries
 
     t0 = time.perf_counter()
     root = Path(root)
@@ -422,7 +381,7 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=(), source: str
     cfg = json.loads(configlib.config_to_json(cfg))
     _check_values(cfg)
     _quiet_beam_import()
-    from gsj.beamlib import check_beam_options  # lazily, as in _run_beam
+    from gsj.beamlib import check_beam_options  # lazily, as in _run_beam: gsj.beamlib imports apache_beam
     options = check_beam_options(beam_options)
     _check_labels_dir(root, cfg, resume)
     scenes = graspnet.scene_ids(root)
@@ -430,9 +389,7 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=(), source: str
     ids = sorted({int(i) for v in scene_objects.values() for i in v})
     meshes = {oid: _mesh(root, oid) for oid in ids}  # refuse before anything is written: one line naming the model
     if cfg["scene"].get("mode") == "graspnetapi":
-        from gsj.world.consumers import coarse_models
-
-        coarse = coarse_models(root)
+        coarse = consumers.coarse_models(root)
         if coarse:
             raise GsjError(f"{coarse[0]}; labels mode graspnetapi takes these vertices as the object's "
                            f"cloud ({len(coarse)} such model(s)); or label with --config.scene.mode=exact")
@@ -440,14 +397,13 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=(), source: str
     # checked: from here on the run writes
     for d in ("grasp_label", "collision_label"):
         if (root / d).is_dir():
-            remove_stale_temporaries(root / d)
+            generate.remove_stale_temporaries(root / d)
     atomic.write_json(root / "grasp_label" / LABELS_JSON, dict(config=cfg, format="GraspNet-1Billion"))
     todo_obj = [i for i in ids if not (object_marker(root, i).is_file() and grasp_label_path(root, i).is_file())]
     todo_scn = [s for s in scenes if not (scene_marker(root, s).is_file() and collision_label_path(root, s).is_file())]
     _run_beam(functools.partial(label_object, str(root), cfg), "object", root, todo_obj, beam_options)
     _run_beam(functools.partial(label_scene, str(root), cfg), "scene", root, todo_scn, beam_options)
-    # third stage: GraspNet's planar rect/%04d.npy of every view (gsj.world.rect_labels)
-    from gsj.world import rect_labels
+    # third stage: GraspNet's planar rect/%04d.npy of every view (gsj.labelling.rect_labels)
 
     todo_rect = [s for s in scenes if not rect_labels.rects_done(root, s)] if cfg.get("rect_labels", True) else []
     _run_beam(functools.partial(rect_labels.label_scene_rects, str(root), cfg), "rect", root, todo_rect, beam_options)
@@ -478,6 +434,5 @@ def _check_values(cfg: dict) -> None:
     need(isinstance(cfg.get("rect_labels", True), bool), "rect_labels", "must be True or False")
     need(0 < float(cfg.get("rect_max_friction", 1.0)) <= 10, "rect_max_friction",
          "must be a friction coefficient in (0, 10] (GraspNet's rect labels: 1.0)")
-    from gsj.labels.config import resolve_config
 
     resolve_config(cfg["scene"])

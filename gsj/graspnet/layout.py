@@ -280,7 +280,7 @@ def _read_depth(path, what: str) -> np.ndarray:
     return img
 
 
-def _load_npy(path: Path, what: str, shape_tail: tuple[int, ...]) -> np.ndarray:
+def load_npy(path: Path, what: str, shape_tail: tuple[int, ...]) -> np.ndarray:
     if not path.is_file():
         raise GsjError(f"{path}: {what} is missing")
     try:
@@ -464,13 +464,13 @@ def load_view(root, scene: int, camera: str, view: int) -> View:
                            f"{depth.shape[1]}x{depth.shape[0]}")
     K = meta["K"]
     if K is None:
-        K = _load_npy(cdir / "camK.npy", "camera intrinsics", (3, 3))
+        K = load_npy(cdir / "camK.npy", "camera intrinsics", (3, 3))
     poses_path = cdir / "camera_poses.npy"
-    cam_poses = _load_npy(poses_path, "camera poses", (4, 4))
+    cam_poses = load_npy(poses_path, "camera poses", (4, 4))
     if cam_poses.ndim != 3 or view >= len(cam_poses):
         raise GsjError(f"{poses_path}: has {len(cam_poses) if cam_poses.ndim == 3 else 0} camera poses, "
                        f"view {view} needs at least {view + 1}")
-    cam0 = _load_npy(cdir / "cam0_wrt_table.npy", "table alignment (cam0_wrt_table)", (4, 4))
+    cam0 = load_npy(cdir / "cam0_wrt_table.npy", "table alignment (cam0_wrt_table)", (4, 4))
     factor = meta["factor_depth"]
     return View(
         root=root, scene=scene, camera=camera, view=view,

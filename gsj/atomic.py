@@ -17,6 +17,8 @@ from typing import Iterator
 
 import numpy as np
 
+from gsj.errors import GsjError
+
 
 def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -196,8 +198,6 @@ def check_io_paths(inputs, outputs) -> None:
     output inside an input folder, two outputs on the same path or one inside another's
     folder, and a file output that is an existing directory.
     """
-    from gsj.errors import GsjError
-
     ins = [(label, Path(p), _resolved(p)) for label, p in inputs if p is not None and str(p) != ""]
     outs = [(label, Path(p), _resolved(p), kind) for label, p, kind in outputs if p is not None and str(p) != ""]
     for i, (lo, po, ro, kind) in enumerate(outs):
@@ -264,7 +264,6 @@ def check_replaceable_dir(path: str | os.PathLike, marker: str, *, what: str, co
     """
     import json
 
-    from gsj.errors import GsjError
     path = Path(path)
     if not path.exists() and not path.is_symlink():
         return

@@ -32,8 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gsj import geometry
+from gsj import atomic, estimators, geometry
 from gsj.errors import GsjError, require
+from gsj.eval.predict import latest_checkpoint_step
+from gsj.records import pipeline
+from gsj.records import crops as crops_lib
 
 PAPER_TAU_P = 0.5
 CROP_KEYS = ("radius_m", "num_points", "crop_size", "seed")
@@ -205,8 +208,6 @@ class Supervisor:
         Returns crops.view_crops' dict (points, mask, choose, depth, count, centre_uv, in_front)
         plus grasp (N, 17) float32 and supervised (N,) bool (prep's ``kept`` rule).
         """
-        from gsj.records import crops as crops_lib
-        from gsj.records import pipeline
         g = np.asarray(grasps, np.float32).reshape(-1, 17)
         context = crops_lib.view_context(depth_m, K)
         c = crops_lib.view_crops(context, g, radius_m=self.crop["radius_m"], num_points=self.crop["num_points"],
@@ -275,7 +276,6 @@ def load(workdir, *, step: int | None = None, records_dir=None, tau_p: float | N
     require(str(cfg.data.source) == "records",
             f"{workdir} was trained on data.source={cfg.data.source!r}, not on gsj prep records: its inputs have no "
             "crop settings of a real view; train on records to filter views")
-    from gsj.eval.predict import latest_checkpoint_step
     require(latest_checkpoint_step(workdir) is not None,
             f"{workdir / 'checkpoints'} holds no checkpoint: not a trained supervisor (run gsj train --workdir {workdir})")
     rdir = Path(str(records_dir or cfg.data.records_dir))
@@ -382,10 +382,8 @@ def estimate_as_prep(sup: Supervisor, view: SensorView, estimator_cfg) -> tuple[
 
     Returns (grasps (N, 17) float32 in descending score order, number estimated before NMS).
     """
-    from gsj.estimators import make_estimator
     from gsj.grasps.nms import nms_grasps
-    from gsj.records import pipeline
-    est = make_estimator(None, estimator_cfg)
+    est = estimators.make_estimator(None, estimator_cfg)
     if view.scene >= 0 and view.view >= 0:
         seed = pipeline.view_seed(int(sup.prep["seed"]), view.scene, view.camera or sup.camera, view.view)
     else:
@@ -403,7 +401,6 @@ def estimate_as_prep(sup: Supervisor, view: SensorView, estimator_cfg) -> tuple[
 def save_scores(path, p: np.ndarray, kept: np.ndarray, tau_p: float, *, grasps: np.ndarray | None = None) -> None:
     """Writes p per input grasp (npz, atomic): p_overconfident (N,) float32 (NaN: not supervised),
     kept (N,) bool, supervised (N,) bool, tau_p 0-d float32 [, grasp (N, 17)]."""
-    from gsj import atomic
     arrays = dict(p_overconfident=np.asarray(p, np.float32), kept=np.asarray(kept, bool),
                   supervised=~np.isnan(np.asarray(p, np.float32)), tau_p=np.float32(tau_p))
     if grasps is not None:
@@ -434,7 +431,6 @@ def check_dump_outputs(dump_dir, data_root, out_dir, scores_dir=None, *, inputs=
     """GsjError before anything is written when filter_dump's outputs are not safe to write:
     out_dir / scores_dir overlapping the dump, the data root's scenes, ``inputs`` ((label, path)
     pairs) or each other; or an existing folder holding anything gsj filter did not write there."""
-    from gsj import atomic
     ins = [("--dump", dump_dir), ("--data-root", None if data_root is None else Path(data_root) / "scenes"), *inputs]
     atomic.check_io_paths(ins, [("--out", out_dir, "dir"), ("--scores", scores_dir, "dir")])
     for d, what in ((out_dir, "--out"), (scores_dir, "--scores")):
@@ -478,7 +474,6 @@ def filter_dump(sup: Supervisor, dump_dir, data_root, camera: str, out_dir, *, s
 
     from tqdm import tqdm
 
-    from gsj import atomic
     from gsj.grasps.array import load_grasps, save_grasps
     dump_dir, out_dir = Path(dump_dir), Path(out_dir)
     scores_dir = Path(scores_dir) if scores_dir else None

@@ -14,6 +14,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from gsj.errors import GsjError
+from gsj.world.checks import require_config_keys
 
 
 class Estimator(Protocol):
@@ -65,8 +66,6 @@ def check_estimator_config(ecfg, name: str, source: str = "estimator config") ->
     """GsjError unless ``ecfg`` has every key the built-in estimator ``name`` reads (those of its
     section in configs/estimator.py): a config of another command (a supervisor config given as
     the estimator's) is refused in one line naming it, before any view is read."""
-    from gsj.world.checks import require_config_keys
-
     section = _SECTIONS.get(name)
     if section is None:
         return

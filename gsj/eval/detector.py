@@ -34,9 +34,10 @@ import numpy as np
 
 from gsj import atomic
 from gsj.errors import require
+from gsj.eval import hog_svm as hs
 from gsj.rects.augment import crop_matrix, transform_rects
 from gsj.rects.iou import boxes_to_rects, rectangle_metric, rotated_iou_matrix
-from gsj.train.detector import Detector, best_iou, load_detector, load_detector_split, top_n_accuracy
+from gsj.train.detector import best_iou, Detector, load_detector, load_detector_split, top_n_accuracy
 
 EVAL_KEYS = {
     "setting": "anchor setting of this workdir, e.g. '1 scale x 3 ratios'",
@@ -276,7 +277,6 @@ def evaluate_workdir(workdir, *, split: str = "test", compare=(), num_angles: in
                    r["rect_metric_top3"], f"{r['fps_batch1']:.1f} FPS (batch 1), {r['fps_best']:.1f} (batch {r['best_batch']})"
                    if fps else "n/a"] for r in rows]
     if hog:
-        from gsj.eval import hog_svm as hs
         train = load_detector_split(cfg, cfg.data.train_split)
         model = hs.train_hog_svm(train["rgb"], train["boxes"], train["num_boxes"], seed=seed)
         hd = hs.detect_hog_svm(model, data["rgb"], top_n=top_n, nms_iou=float(cfg.eval.nms_iou))

@@ -18,6 +18,7 @@ import numpy as np
 
 from gsj import atomic
 from gsj.errors import GsjError, require
+from gsj.train.data import make_loader, pad_batch
 
 PER_GRASP = {
     "p_overconfident": np.float32, "est_score": np.float32, "min_friction": np.float32,
@@ -187,12 +188,9 @@ def prediction_batches(cfg, split: str, *, batch_size: int, records_dir: str | N
     every batch has ``batch_size`` rows (padding rows have valid=False), so a jitted model
     compiles once.
     """
-    from gsj.train.data import pad_batch
-
     require(int(batch_size) > 0, f"batch size must be positive, got {batch_size}")
     source = cfg.data.source
     if source == "synthetic":
-        from gsj.train.data import make_loader
         it = make_loader(cfg, split, batch_size=batch_size, shuffle=False, seed=0, num_epochs=1,
                          drop_remainder=False, process_index=process_index, process_count=process_count)
     elif source == "records":

@@ -53,9 +53,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gsj import atomic
+from gsj import atomic, records
 from gsj.errors import GsjError, require
-from gsj.eval import plots, sweep, tables
+from gsj.eval import calibration, plots, sweep, tables
+from gsj.eval import ap as ap_lib
+from gsj.eval.predict import prediction_batches
 
 SWEEP_MARKER = "sweep.json"
 REPORT_MARKER = "report.json"
@@ -159,9 +161,6 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
     of the reported split (GraspNet AP counts views without grasps as 0; default: the views
     with grasps). Returns the sweep summary (see ``sweep_summary``) plus "ap" and "calibration".
     """
-    from gsj.eval import ap as ap_lib
-    from gsj.eval import calibration
-
     out_dir = Path(out_dir)
     check_sweep_out(out_dir)
     atomic.remove_stale_temporaries(out_dir)
@@ -312,10 +311,8 @@ def raw_split_arrays(cfg, split: str, records_dir: str | None = None) -> dict:
     Records: ``gsj.records.read_raw_arrays``; the synthetic source: read from its batches.
     """
     if cfg.data.source == "records":
-        from gsj import records
         raw = records.read_raw_arrays(records_dir or cfg.data.records_dir, split)
         return {k: np.asarray(raw[k]) for k in RAW_KEYS if k in raw}
-    from gsj.eval.predict import prediction_batches
     parts = {k: [] for k in RAW_KEYS}
     for b in prediction_batches(cfg, split, batch_size=64):
         v = np.asarray(b["valid"], bool)
@@ -335,7 +332,6 @@ def rows_of_split(cfg, split: str, select, *, records_dir: str | None = None, ba
     the grasp's position in the split), or an index array. Reading stops once max_rows rows
     (or every index) are found. Returns a dict of stacked arrays (CROP_KEYS + "index").
     """
-    from gsj.eval.predict import prediction_batches
     wanted = None
     if not callable(select):
         wanted = np.unique(np.asarray(select, np.int64))

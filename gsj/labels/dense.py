@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from gsj.labels.force_closure import ladder_from_min_friction, min_friction_from_contacts
+from gsj.labels.scene_points import sample_model_points
 
 FRICTION_GRID = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 NUM_VIEWS, NUM_ANGLES, NUM_DEPTHS = 300, 12, 4
@@ -87,7 +88,6 @@ def sample_grasp_points(mesh, spacing_m: float, seed: int = 0) -> np.ndarray:
     ``spacing_m`` voxel (the sample nearest each occupied voxel's mean), so they lie on the mesh."""
     from scipy.spatial import cKDTree
 
-    from gsj.labels.scene_points import sample_model_points
 
     mean = sample_model_points(mesh, spacing_m, samples_per_voxel=8.0, seed=seed)
     # voxel means of a curved surface lie slightly inside it: snap each to the surface

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gsj.grasps.array import DEPTH, grasp_rotations, grasp_translations, WIDTH
+
 MU_LIST = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
 
 
@@ -73,7 +75,6 @@ def jaw_rays(grasps: np.ndarray):
     grasps (N, 17) -> (origins1, dir1, origins2, dir2, widths) each (N, 3) / (N,), metres,
     grasp array's frame. Jaw 1 starts at c - (w/2) y moving +y; jaw 2 at c + (w/2) y moving -y.
     """
-    from gsj.grasps.array import DEPTH, WIDTH, grasp_rotations, grasp_translations
     R = grasp_rotations(grasps)
     t = grasp_translations(grasps)
     w = grasps[:, WIDTH].astype(np.float64)

@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gsj.models.anchors import feature_size
+
 INPUT_CHANNELS = {"rgb": 3, "depth": 1, "rgd": 3}
 
 
@@ -105,7 +107,6 @@ class ZFDetector(nn.Module):
 def forward_flops(image_size: int, in_channels: int, num_anchors: int, width: float = 1.0,
                   head_channels: int = 256) -> float:
     """Multiply-add FLOPs (2 per MAC) of one forward pass on a square image (convs only)."""
-    from gsj.models.anchors import feature_size
     c = lambda n: max(int(round(n * width)), 4)
     s1 = (image_size + 6 - 7) // 2 + 1
     p1 = -(-(s1 + 2 - 3) // 2) + 1

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from gsj import atomic
-from gsj.errors import GsjError, failure_message
+from gsj.errors import failure_message, GsjError
+from gsj.estimators import base as estimators
 from gsj.records import crops, schema, synthetic
 from gsj.testhooks import kill_after
 
@@ -81,7 +82,6 @@ def _estimate_and_evaluate(cfg: dict, ctx: _Context, scene: int, view: int) -> d
         return res
     import ml_collections
 
-    from gsj.estimators import base as estimators
     from gsj.grasps.nms import nms_grasps
     from gsj.labels.evaluate import evaluate_view_grasps
     from gsj import graspnet

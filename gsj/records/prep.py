@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gsj import atomic
-from gsj.errors import GsjError, require
+from gsj.errors import GsjError, os_error_in_text, os_error_message, require
 from gsj.records import pipeline, schema
 
 PREP_MARKER = "prep.json"
@@ -252,7 +252,6 @@ def run_prep(cfg, out, *, beam_options: list[str] | tuple = (), progress: bool =
                 text = text.split("GsjError:", 1)[-1].strip().splitlines()[0]
             raise GsjError(text.split(" [while running", 1)[0].strip()) from e
         # A worker's OSError outside view_examples (TFDS writing a shard) arrives as text only.
-        from gsj.errors import os_error_in_text, os_error_message
         os_error = os_error_in_text(text)
         if os_error is not None:
             raise GsjError(os_error_message(os_error, (f"--out {out}",))) from e

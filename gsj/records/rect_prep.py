@@ -21,10 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from gsj import atomic
+from gsj import atomic, graspnet
 from gsj.errors import GsjError, require
+from gsj.grasps.gripper import GripperModel
 from gsj.records import rect_records as rr
-from gsj import graspnet
+from gsj.rects import readers
+from gsj.rects import synthetic as syn
+from gsj.rects.synthetic import crops_around_rects, dedupe_rects
 
 _CAMERAS = ("kinect", "realsense")
 
@@ -66,8 +69,6 @@ def load_world_scene(root: Path, scene: int):
 
 def synthetic_images(cfg, root: Path, rng: np.random.Generator, stats: dict):
     """Yields (group, rgb, depth_m, positive rects (K,5)) per scene of a world."""
-    from gsj.grasps.gripper import GripperModel
-    from gsj.rects import synthetic as syn
     from gsj.world.render import SceneRenderer
     gripper = GripperModel(**{k: float(v) for k, v in cfg.gripper.items()})
     scenes = world_scene_ids(root)
@@ -95,7 +96,6 @@ def synthetic_images(cfg, root: Path, rng: np.random.Generator, stats: dict):
 
 def reader_images(cfg, root: Path, stats: dict):
     """Yields (group, rgb, depth_m, rects) per image of a Cornell / Jacquard / patch copy."""
-    from gsj.rects import readers
     if cfg.source == "cornell":
         it = readers.read_cornell(root)
     elif cfg.source == "jacquard":
@@ -123,7 +123,6 @@ def reader_images(cfg, root: Path, stats: dict):
             # GraspNet's files hold every grasp up to friction 1.0 (score = 1.1 - friction):
             # positives as the synthetic source, friction <= friction_threshold, near-duplicates
             # merged (the 4 depths of a grid grasp draw one rectangle)
-            from gsj.rects.synthetic import dedupe_rects
             rects = rects[np.float32(1.1) - s.scores <= np.float32(cfg.friction_threshold) + 1e-6]
             stats["positive_grasps"] += len(rects)
             rects = dedupe_rects(np.unique(rects, axis=0), cfg.dedupe_dist_px, cfg.dedupe_angle_deg)
@@ -134,7 +133,6 @@ def reader_images(cfg, root: Path, stats: dict):
 
 def run_rect_prep(cfg, out) -> dict:
     """Writes the records directory ``out`` (atomically); returns the summary (also in rects.json)."""
-    from gsj.rects.synthetic import crops_around_rects
     require(cfg.source in ("synthetic", "cornell", "jacquard", "patches", "graspnet_rect"),
             f"--config.source={cfg.source!r}: use synthetic, cornell, jacquard, patches or graspnet_rect")
     from gsj.configlib import RECT_RULES, check_settings

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gsj.errors import GsjError, require
+from gsj.errors import GsjError, os_error_in_text, require
 
 RECT_SCHEMA_VERSION = 1
 META_NAME = "rects.json"
@@ -65,7 +65,6 @@ def write_rect_records(records_dir, split: str, records) -> int:
         finally:
             writer.close()
     except RuntimeError as e:  # ArrayRecord reports a failed write() as RuntimeError text
-        from gsj.errors import os_error_in_text
         os_error = os_error_in_text(str(e), path)
         if os_error is None:
             raise

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gsj.errors import require
+
 SCHEMA_VERSION = 1
 # Raw per-grasp numbers kept beside the shards (``raw_<split>.npz``, record order) so reports
 # and eligibility filters never decode crops.
@@ -31,7 +33,6 @@ def record_key(scene: np.ndarray, view: np.ndarray, grasp_index: np.ndarray) -> 
 
 def check_key_ranges(scene: int, view: int, num_grasps: int) -> None:
     """Raises GsjError when ids do not fit the integer record key."""
-    from gsj.errors import require
     require(0 <= scene < 100_000 and 0 <= view < _VIEW_FACTOR,
             f"scene {scene} / view {view}: record keys need 0 <= scene < 100000 and 0 <= view < {_VIEW_FACTOR}")
     require(num_grasps <= _GRASP_FACTOR,

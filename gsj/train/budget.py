@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from gsj.errors import available_memory_bytes, format_bytes, memory_message, require_memory
+from gsj.errors import available_memory_bytes, format_bytes, GsjError, memory_message, require_memory
 
 F32 = 4
 
@@ -132,7 +132,6 @@ def check_cgn(cfg) -> None:
     """GsjError when the cgn-train config cannot fit (host batches, one device step, input threads)."""
     workers = int(cfg.data.get("workers", 1))
     if workers > MAX_INPUT_WORKERS:
-        from gsj.errors import GsjError
         raise GsjError(f"--config.data.workers={workers}: more than {MAX_INPUT_WORKERS} input threads (each holds "
                        "a batch and a thread stack; a few per core is all they use); lower --config.data.workers "
                        "(cgn_paper: 4)")

@@ -42,14 +42,17 @@ import numpy as np
 
 from gsj import configlib
 from gsj.errors import GsjError
-from gsj.estimators.contact_graspnet import convert
+from gsj.estimators.contact_graspnet import convert, targets
 from gsj.estimators.contact_graspnet import losses as cl
 from gsj.estimators.contact_graspnet.estimator import BATCH_NORMS
 from gsj.estimators.contact_graspnet.model import CgnConfig, ContactGraspNet, group_points
+from gsj.estimators.contact_graspnet.targets import LABEL_CHOICES
+from gsj.train import budget, loop
 from gsj.train import checkpoints as ck
-from gsj.train import loop
 from gsj.train import metrics as tmetrics
 from gsj.train import parallel as par
+from gsj.train import workdir as wd
+from gsj.train.workdir import require_family
 
 INITS = ("imported", "scratch")
 SELF_LOOPS = ("cgn", "centre")
@@ -103,7 +106,6 @@ def check_same_size(have: CgnConfig, want: CgnConfig, where: str, what_to_do: st
 
 def check_config(cfg) -> None:
     """Bad settings -> GsjError before anything is written."""
-    from gsj.train.workdir import require_family
     require_family(cfg, "cgn")
     configlib.check_settings(cfg, TRAIN_RULES, "the cgn-train config")
     if cfg.init not in INITS:
@@ -112,7 +114,6 @@ def check_config(cfg) -> None:
         raise GsjError(f"--config.data.depth={cfg.data.depth!r}: choose one of {', '.join(DEPTHS)}")
     if cfg.loss.adds_gt not in cl.ADDS_GT:
         raise GsjError(f"--config.loss.adds_gt={cfg.loss.adds_gt!r}: choose one of {', '.join(cl.ADDS_GT)}")
-    from gsj.estimators.contact_graspnet.targets import LABEL_CHOICES
 
     if cfg.data.get("label_choice", "nearest") not in LABEL_CHOICES:
         raise GsjError(f"--config.data.label_choice={cfg.data.label_choice!r}: choose one of "
@@ -183,7 +184,6 @@ class WorldViews:
         return len(self.keys)
 
     def example(self, i: int, rng: np.random.Generator) -> dict:
-        from gsj.estimators.contact_graspnet import targets
         s, c, v = self.keys[i]
         ex = targets.view_example(self.cfg.data.data_root, s, c, v, self.cfg.data, rng)
         return centre_example(ex, rng)
@@ -207,7 +207,6 @@ def training_scenes(d, all_scenes) -> tuple[list[int], list[int], list[int]]:
 def world_sources(cfg, log=print) -> tuple[WorldViews, WorldViews | None]:
     """(train views, validation views or None) of ``cfg.data``; a scene whose labels are missing
     is skipped with a one-line warning (``targets.gt_grasps`` names the object and the file)."""
-    from gsj.estimators.contact_graspnet import targets
     from gsj import graspnet as gf
 
     d = cfg.data
@@ -464,7 +463,6 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     """
     workdir = Path(workdir)
     check_config(cfg)
-    from gsj.train import budget
     budget.check_cgn(cfg)   # sizes the machine cannot hold (data.num_points=1e8): refused before allocating
     imported = load_imported(cfg, log)   # of another size: refused before anything is read or written
     # --- devices
@@ -478,7 +476,6 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     log(f"devices: {par_.describe()}; global batch {cfg.batch_size}")
 
     # --- workdir, config, data (a workdir that never made a checkpoint is replaced: gsj.train.workdir)
-    from gsj.train import workdir as wd
     wd.check(workdir, cfg, "cgn", loop.RESUMABLE_KEYS)
     train_src, val_src = sources if sources is not None else make_sources(cfg, log)
     if len(train_src) == 0:

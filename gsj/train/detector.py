@@ -32,12 +32,15 @@ import numpy as np
 import optax
 
 from gsj import atomic, configlib
+from gsj.configlib import DETECTOR_RULES, check_settings
 from gsj.errors import GsjError, require
 from gsj.models import anchors as an
-from gsj.models.zf import INPUT_CHANNELS, ZFDetector, prepare_input
+from gsj.models.zf import INPUT_CHANNELS, prepare_input, ZFDetector
 from gsj.records.rect_records import load_rect_split
+from gsj.train import budget
 from gsj.train import checkpoints as ck
 from gsj.train import parallel as par
+from gsj.train import workdir as wd
 from gsj.train.metrics import MetricWriter, truncate_metrics
 
 
@@ -394,7 +397,6 @@ def load_detector(workdir, step: int | None = None) -> Detector:
     workdir = Path(workdir)
     cfg_path = workdir / "config.json"
     require(cfg_path.exists(), f"{cfg_path}: missing; is {workdir} a 'gsj detector-train' workdir?")
-    from gsj.train import workdir as wd
     cfg = configlib.config_from_json(json.dumps(wd.stored_config(workdir)))
     family = wd.config_family(cfg)
     require(family == "detector", f"{workdir} is " + (f"a {wd.FAMILIES[family][0]} workdir" if family else
@@ -439,8 +441,6 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
     train_data / eval_data: loaded splits (as ``load_detector_split``) instead of the records.
     """
     workdir = Path(workdir)
-    from gsj.configlib import DETECTOR_RULES, check_settings
-    from gsj.train import workdir as wd
     wd.require_family(cfg, "detector")
     check_settings(cfg, DETECTOR_RULES, "the detector config")  # before anything is written
     in_channels(cfg)
@@ -452,7 +452,6 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
     if mesh is not None:
         par.check_batch_size(int(cfg.batch_size), mesh.devices.size)
     is_main = jax.process_index() == 0
-    from gsj.train import budget
     info = budget.detector_records_info(cfg) if train_data is None else None
     if info is not None:   # the splits are padded and resized when loaded: refused before that
         budget.check_detector(cfg, budget.detector_image_size(cfg, info[0]), info[1],

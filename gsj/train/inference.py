@@ -11,9 +11,10 @@ import numpy as np
 from gsj import configlib
 from gsj.errors import GsjError
 from gsj.models import supervisor as sup
+from gsj.train import loop
 from gsj.train import checkpoints as ck
 from gsj.train import data as tdata
-from gsj.train import loop
+from gsj.train.workdir import require_workdir_family
 
 
 def load_config(workdir):
@@ -26,7 +27,6 @@ def load_config(workdir):
         cfg = configlib.config_from_json(path.read_text())
     except (UnicodeDecodeError, ValueError) as e:
         raise GsjError(f"{path}: not valid JSON ({e})") from e
-    from gsj.train.workdir import require_workdir_family
     require_workdir_family(workdir, "supervisor")   # a cgn-train / detector workdir: one line
     return cfg
 

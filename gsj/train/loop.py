@@ -25,9 +25,9 @@ import optax
 from gsj.atomic import write_text
 from gsj.errors import GsjError
 from gsj.models import supervisor as sup
+from gsj.train import budget, losses
 from gsj.train import checkpoints as ck
 from gsj.train import data as tdata
-from gsj.train import losses
 from gsj.train import metrics as tmetrics
 from gsj.train import parallel as par
 
@@ -370,7 +370,6 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     par_ = Parallel(cfg.parallel)
     par.check_process_batch(int(cfg.batch_size), jax.process_count())
     par.check_batch_size(int(cfg.batch_size), par_.n_devices)
-    from gsj.train import budget
     budget.check_supervisor(cfg)  # sizes the machine cannot hold: refused before anything is allocated
     per_process_batch = int(cfg.batch_size) // jax.process_count()
     is_main = jax.process_index() == 0

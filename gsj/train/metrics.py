@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gsj.atomic import write_text
+
 
 def _to_float(value) -> float:
     arr = np.asarray(value)
@@ -98,6 +100,5 @@ def truncate_metrics(workdir, after_step: int, filename: str = "metrics.jsonl") 
     path = Path(workdir) / filename
     if not path.exists():
         return
-    from gsj.atomic import write_text
     kept = [r for r in read_metrics(workdir, filename) if r["step"] <= after_step]
     write_text(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in kept))

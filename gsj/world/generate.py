@@ -21,7 +21,7 @@ import numpy as np
 
 from gsj import atomic, configlib, geometry, graspnet
 from gsj.errors import GsjError
-from gsj.world import dexnet, objects, render, scenes, sensors
+from gsj.world import checks, dexnet, objects, render, scenes, sensors
 
 LAYOUT_VERSION = 1
 WORLD_JSON = "world.json"
@@ -99,8 +99,6 @@ def _view_bytes(v) -> float:
 def validate_config(cfg, source: str = "config") -> None:
     """Checks every world config value before anything is written (GsjError naming the key):
     the config is a world config, values in range, counts within what this machine holds."""
-    from gsj.world import checks
-
     checks.require_config_keys(cfg, WORLD_KEYS, source, "gsj world",
                                "give configs/world.py[:preset] (gsj world --config configs/world.py:quick)")
     for key in ("image_width", "image_height"):

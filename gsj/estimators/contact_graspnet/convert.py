@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gsj import atomic
 from gsj.errors import GsjError
 from gsj.estimators.contact_graspnet.unpickler import DEFAULT_MAX_BYTES, load_torch_zip, state_dict_arrays
 
@@ -243,7 +244,6 @@ def save_weights(cache_dir, variables: dict, meta: dict) -> dict:
     ``meta['model']`` is the network's ``CgnConfig.to_dict()`` (``load_weights`` rebuilds it)."""
     import orbax.checkpoint as ocp
 
-    from gsj import atomic
 
     cache_dir = Path(cache_dir).expanduser().resolve()
     cache_dir.mkdir(parents=True, exist_ok=True)

@@ -41,6 +41,8 @@ import numpy as np
 
 from gsj.errors import GsjError
 from gsj.estimators.base import register_estimator
+from gsj.estimators.contact_graspnet import convert
+from gsj.estimators.contact_graspnet.targets import crop_near_objects
 
 FRAMES = ("table", "camera")
 # BatchNorm at inference: 'running' = the running averages (cgn's inference, the imported
@@ -68,7 +70,6 @@ class ContactGraspNetEstimator:
         import dataclasses
 
         from gsj.grasps.gripper import gripper_from_config
-        from gsj.estimators.contact_graspnet import convert
 
         s = copy.deepcopy(settings)  # a private copy: later edits of the caller's config do not leak in
         if s.frame not in FRAMES:
@@ -165,8 +166,6 @@ class ContactGraspNetEstimator:
         frame <- camera). ``crop_margin_m`` > 0 first keeps only the points within that of an
         object (``targets.crop_near_objects``, how a checkpoint trained with data.crop_margin saw
         its clouds)."""
-        from gsj.estimators.contact_graspnet.targets import crop_near_objects
-
         s = self.s
         if float(s.get("crop_margin_m", 0.0)) > 0:
             keep = crop_near_objects(pts_cam, ids, float(s.crop_margin_m))
@@ -209,7 +208,6 @@ def load_trained(workdir):
     import json
     from pathlib import Path
 
-    from gsj.estimators.contact_graspnet import convert
 
     workdir = Path(workdir).expanduser()
     meta_path = workdir / convert.META_FILE

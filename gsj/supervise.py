@@ -35,8 +35,8 @@ import numpy as np
 from gsj import atomic, estimators, geometry
 from gsj.errors import GsjError, require
 from gsj.eval.predict import latest_checkpoint_step
-from gsj.records import pipeline
 from gsj.records import crops as crops_lib
+from gsj.records import pipeline
 
 PAPER_TAU_P = 0.5
 CROP_KEYS = ("radius_m", "num_points", "crop_size", "seed")

@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 import scipy.io
 
+from gsj import graspnet
 from gsj.cli import main
 from gsj.errors import GsjError
-from gsj import graspnet
 from world_fixtures import REPO, tiny_world
 
 pytestmark = pytest.mark.xdist_group("tiny_world")

@@ -12,9 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gsj import graspnet
 from gsj.errors import GsjError
 from gsj.estimators.contact_graspnet import targets
-from gsj import graspnet
 
 # the labelled box world is built once per worker: keep its tests on one worker
 pytestmark = pytest.mark.xdist_group("cgn_targets")

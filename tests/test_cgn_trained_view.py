@@ -16,13 +16,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gsj import configlib
+from gsj import configlib, graspnet
 from gsj.cli import main
 from gsj.estimators.contact_graspnet import convert
 from gsj.estimators.contact_graspnet.estimator import ContactGraspNetEstimator, default_settings
 from gsj.labels import evaluate_view_grasps
 from gsj.train import cgn
-from gsj import graspnet
 from world_fixtures import REPO, tiny_config
 
 from test_cgn_estimator import write_wheel

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from world_fixtures import tiny_world
 
+from gsj import graspnet
 from gsj.cli import main
 from gsj.grasps.array import load_grasps, save_grasps
 from gsj.labels.evaluate import evaluate_view_grasps
-from gsj import graspnet
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "estimator.py"
 FAST = ["--config", f"{CONFIG}:fast"]

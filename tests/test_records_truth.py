@@ -12,10 +12,10 @@ import pytest
 from _records_util import decoded_records, prep_config
 from world_fixtures import tiny_world
 
+from gsj import graspnet
 from gsj.labels.evaluate import evaluate_view_grasps
 from gsj.records import read_raw_arrays
 from gsj.records.prep import run_prep
-from gsj import graspnet
 
 pytestmark = pytest.mark.xdist_group("tiny_world")
 

@@ -14,9 +14,9 @@ import sys
 import numpy as np
 import pytest
 
+from gsj import graspnet
 from gsj.labels import dense
 from gsj.rects import graspnet as rg
-from gsj import graspnet
 from world_fixtures import REPO, tiny_world
 
 pytestmark = pytest.mark.xdist_group("rects_graspnet")

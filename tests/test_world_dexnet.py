@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from gsj.errors import GsjError
 from gsj import graspnet
+from gsj.errors import GsjError
 from gsj.world import consumers, dexnet, objects
 from gsj.world.generate import generate_world
 

@@ -11,10 +11,9 @@ import pytest
 import scipy.io
 import trimesh
 
-from gsj import geometry
+from gsj import geometry, graspnet
 from gsj.cli import main
 from gsj.errors import GsjError
-from gsj import graspnet
 
 from world_fixtures import tiny_world
 

@@ -9,8 +9,8 @@ import os
 import numpy as np
 import pytest
 
-from gsj.cli import main
 from gsj import graspnet
+from gsj.cli import main
 from gsj.world import generate
 
 from world_fixtures import WORLD_CONFIG, tiny_world

@@ -59,8 +59,7 @@ def make_world(root: str, *, num_objects: int = 5, seed: int = 0, max_edge_m: fl
     """A one-scene tiny world with dex-net models (dense PLY, textured.obj, textured.sdf)."""
     import trimesh
 
-    from gsj import atomic, configlib
-    from gsj import graspnet
+    from gsj import atomic, configlib, graspnet
     from gsj.world import dexnet
     from gsj.world.generate import generate_world
 
@@ -141,8 +140,8 @@ def run_gsj(root: str, views, grasps, mode: str) -> dict:
     loaded = [graspnet.load_view(root, s, c, v) for s, c, v in views]
     ids = sorted({int(i) for v in loaded for i in v.object_ids})
     t0 = time.perf_counter()
-    with graspnet._MESH_LOCK:
-        graspnet._MESH_CACHE.clear()
+    with graspnet.views._MESH_LOCK:  # the mesh cache of gsj.graspnet.views
+        graspnet.views._MESH_CACHE.clear()
     meshes = graspnet.load_meshes(root, ids)
     t_load = time.perf_counter() - t0
     out = []

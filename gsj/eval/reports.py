@@ -55,8 +55,8 @@ import numpy as np
 
 from gsj import atomic, records
 from gsj.errors import GsjError, require
-from gsj.eval import calibration, plots, sweep, tables
 from gsj.eval import ap as ap_lib
+from gsj.eval import calibration, plots, sweep, tables
 from gsj.eval.predict import prediction_batches
 
 SWEEP_MARKER = "sweep.json"

@@ -22,6 +22,7 @@ import numpy as np
 
 from gsj.errors import GsjError
 from gsj.graspnet import layout
+from gsj.graspnet.views import load_view
 
 
 def grasp_label_path(root, object_id: int) -> Path:
@@ -72,6 +73,6 @@ def scene_objects_in_table(root, scene: int):
     for camera in layout.CAMERAS:
         views = layout.view_ids(root, scene, camera) if layout.camera_dir(root, scene, camera).is_dir() else []
         if views:
-            v = layout.load_view(root, scene, camera, views[0])
+            v = load_view(root, scene, camera, views[0])
             return v.object_ids, v.T_table_cam @ v.poses
     raise GsjError(f"{layout.scene_dir(root, scene)}: scene {scene} has no view to read its object poses from")

@@ -55,10 +55,6 @@ from gsj.world import checks, consumers, generate
 LABELS_JSON = "labels.json"
 
 
-
-
-
-
 def object_marker(root, object_id: int) -> Path:
     return Path(root) / "grasp_label" / ".gsj_done" / f"{int(object_id):03d}.json"
 
@@ -67,10 +63,7 @@ def scene_marker(root, scene: int) -> Path:
     return Path(root) / "collision_label" / ".gsj_done" / f"scene_{int(scene):04d}.json"
 
 
-
-
 def _gripper(cfg):
-
     scene = resolve_config(cfg["scene"])
     return scene, gripper_from_config(scene.gripper)
 
@@ -85,7 +78,6 @@ def _mesh(root, object_id: int):
 
 def label_object(root, cfg: dict, object_id: int) -> dict:
     """Labels one model and writes grasp_label/%03d_labels.npz and its marker; returns counts."""
-
     t0 = time.perf_counter()
     scene, gripper = _gripper(cfg)
     mesh = _mesh(root, object_id)
@@ -104,13 +96,8 @@ def label_object(root, cfg: dict, object_id: int) -> dict:
     return dict(kind="object", id=int(object_id), points=int(len(points)), grasps=n, seconds=seconds)
 
 
-
-
-
-
 def label_scene(root, cfg: dict, scene: int) -> dict:
     """Collision labels of one scene -> collision_label/scene_%04d/collision_labels.npz + marker."""
-
     t0 = time.perf_counter()
     c, gripper = _gripper(cfg)
     ids, T_table_obj = scene_objects_in_table(root, scene)
@@ -138,7 +125,6 @@ def _ours_only(root: Path) -> bool:
     """True when grasp_label/ and collision_label/ hold nothing but what a run that never
     finished a unit leaves: labels.json, temporaries of killed writes, empty folders (no done
     marker, no label file). Such a run may be replaced by a new one."""
-
     stale = re.compile(r"^\..+\.(tmp|old)-\d+$")
     for d in (root / "grasp_label", root / "collision_label"):
         if not d.is_dir():
@@ -185,7 +171,6 @@ MEMORY_FIX = ("lower chunk_grasps (--config.chunk_grasps=N), num_views, num_angl
 def _unit(fn, kind, root, unit):
     """Runs one unit; a full disk or running out of memory becomes a one-line GsjError here, in
     the worker (Beam hands other exceptions to the caller as text)."""
-
     what = _UNIT_WHAT[kind].format(unit)
     try:
         result = fn(unit)
@@ -204,7 +189,6 @@ def _apitools_line(record) -> bool:
 
 def _quiet_beam_import() -> None:
     """Beam's import logs "apitools not found ..." on the root logger (a GCP extra gsj does not use)."""
-
     root = logging.getLogger()
     if _apitools_line not in root.filters:
         root.addFilter(_apitools_line)
@@ -212,7 +196,6 @@ def _quiet_beam_import() -> None:
 
 def _parallel_units(options: dict) -> int:
     """How many units Beam's DirectRunner runs at once with these options."""
-
     runner = str(options.get("runner") or "DirectRunner")
     if runner not in ("DirectRunner", "FnApiRunner", "SwitchingDirectRunner") or \
             options.get("direct_running_mode", "in_memory") == "in_memory":
@@ -225,7 +208,6 @@ def _beam_failure(e: BaseException) -> GsjError | None:
     """A worker's failure as Beam hands it over (in-process: the same type with
     " [while running ...]" appended, or a RuntimeError of its text; multi-processing: a
     RuntimeError holding the remote traceback) -> one GsjError line, or None for a bug."""
-
     text = str(e)
     if isinstance(e, GsjError) or "GsjError: " in text:
         msg = text if isinstance(e, GsjError) else text.rsplit("GsjError: ", 1)[-1]
@@ -244,7 +226,6 @@ def _worker_stderr(capture: bool):
     descriptor 2): start-up INFO lines, and every failing unit's traceback, printed
     unconditionally by ``sdk_worker``. With capture, fd 2 goes to a temporary file for the run;
     yields a function returning what was written there."""
-
     if not capture:
         yield lambda: ""
         return
@@ -343,7 +324,6 @@ def unit_memory(v: dict, areas: dict, scenes: dict) -> float:
 def _check_memory(cfg: dict, meshes: dict, scene_ids: dict, workers: int) -> None:
     """Refuses, naming the key, counts whose largest unit (times the units Beam runs at once)
     would not fit in the memory available now."""
-
     values = dict(num_views=int(cfg["num_views"]), num_angles=int(cfg["num_angles"]),
                   num_depths=len(cfg["depths_m"]), grasp_point_spacing_m=float(cfg["grasp_point_spacing_m"]),
                   chunk_grasps=int(cfg["chunk_grasps"]))
@@ -369,7 +349,6 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=(), source: str
     options, every scene's object ids and model, the memory of the largest unit), so a bad
     setting leaves the world as it was; a run that failed before finishing any unit is
     replaced by the next one, with or without --resume."""
-
     t0 = time.perf_counter()
     root = Path(root)
     if not (root / "scenes").is_dir() or not (root / "models").is_dir():

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gsj.grasps.array import DEPTH, grasp_rotations, grasp_translations, WIDTH
+from gsj.grasps.array import DEPTH, WIDTH, grasp_rotations, grasp_translations
 
 MU_LIST = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from gsj import atomic
-from gsj.errors import failure_message, GsjError
+from gsj.errors import GsjError, failure_message
 from gsj.estimators import base as estimators
 from gsj.records import crops, schema, synthetic
 from gsj.testhooks import kill_after

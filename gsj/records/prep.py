@@ -319,7 +319,6 @@ def _check_written(out: Path, meta: dict, data_dir: Path, counts: dict[str, tupl
                    "rebuild the shards from the caches (nothing is recomputed)")
 
 
-
 def _label_counts(raw: dict, tau_score: float = 0.4, tau_mu: float = 0.4) -> dict:
     from gsj.labels import label_overconfidence
     lab = np.asarray(label_overconfidence(raw["est_score"], pipeline.snap_ladder(raw["min_friction_ladder"]),

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from gsj.errors import available_memory_bytes, format_bytes, GsjError, memory_message, require_memory
+from gsj.errors import GsjError, available_memory_bytes, format_bytes, memory_message, require_memory
 
 F32 = 4
 

@@ -35,7 +35,7 @@ from gsj import atomic, configlib
 from gsj.configlib import DETECTOR_RULES, check_settings
 from gsj.errors import GsjError, require
 from gsj.models import anchors as an
-from gsj.models.zf import INPUT_CHANNELS, prepare_input, ZFDetector
+from gsj.models.zf import INPUT_CHANNELS, ZFDetector, prepare_input
 from gsj.records.rect_records import load_rect_split
 from gsj.train import budget
 from gsj.train import checkpoints as ck

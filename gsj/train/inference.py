@@ -11,9 +11,9 @@ import numpy as np
 from gsj import configlib
 from gsj.errors import GsjError
 from gsj.models import supervisor as sup
-from gsj.train import loop
 from gsj.train import checkpoints as ck
 from gsj.train import data as tdata
+from gsj.train import loop
 from gsj.train.workdir import require_workdir_family
 
 

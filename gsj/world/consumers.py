@@ -27,8 +27,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gsj.errors import GsjError
 from gsj import graspnet
+from gsj.errors import GsjError
 
 CONSUMERS = ("graspnetapi", "baseline", "gsj")
 NUM_MODELS = 88          # GraspNet-1Billion's object count: both tools loop over range(88)

@@ -263,7 +263,7 @@ def test_bad_inputs(demo_view, tmp_path, capsys):
     good = grasps("g.npy", g)
     # a workdir that is not a trained supervisor: a detector's workdir, an empty dir, none at all
     _bad(["filter", "--workdir", d["out"] / "detector", *common, *good, *outs], capsys,
-         "is not a supervisor's training config", absent=(out, scores, plot))
+         "is a gsj detector-train workdir", absent=(out, scores, plot))
     (tmp_path / "empty").mkdir()
     _bad(["filter", "--workdir", tmp_path / "empty", *common, *good, *outs], capsys,
          "is not a training workdir", absent=(out,))

@@ -247,6 +247,8 @@ def test_rect_records_are_byte_identical_across_processes(tmp_path_factory, tmp_
 
 def test_a_runner_beam_does_not_know_is_one_clear_error(tmp_path):
     # Beam's own message is a ValueError traceback from deep inside TFDS's download_and_prepare
-    with pytest.raises(GsjError, match=r"^--runner=NoSuchRunner: Beam cannot create this runner \(.*\); use "
-                                       r"DirectRunner \(the default\), DaskRunner"):
+    # (refused by the options check before anything is written)
+    with pytest.raises(GsjError, match=r"^--beam-option / config key beam.options --runner=NoSuchRunner: Unexpected "
+                                       r"pipeline runner: NoSuchRunner.*; use DirectRunner \(the default\), DaskRunner"):
         run_prep(prep_config(), tmp_path / "out", beam_options=["--runner=NoSuchRunner"], progress=False)
+    assert not (tmp_path / "out").exists()

@@ -6,57 +6,17 @@ bounded by what this machine can hold.
   estimator's) lacks the keys the command reads; one line naming the config and a missing key,
   instead of a KeyError deep inside.
 * ``require_memory``: a unit of work's memory, estimated from the settings, against the memory
-  available now (``available_memory_bytes``: /proc/meminfo's MemAvailable, or the cgroup limit
-  less its usage where that is lower); the message names the key whose value makes it too
+  available now (``gsj.errors.available_memory_bytes``: /proc/meminfo's MemAvailable, or the
+  cgroup limit less its usage where that is lower; the training commands use the same); the message names the key whose value makes it too
   large (``culprit``: the key whose shipped default shrinks the estimate most).
 * ``require_at_most``: a documented maximum, for a count that costs time rather than memory.
 """
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 from typing import Callable, Mapping
 
-from gsj.errors import GsjError
-
-
-def available_memory_bytes() -> int | None:
-    """Bytes of memory a new allocation may take now: MemAvailable, capped by a cgroup limit
-    (v2 memory.max, v1 memory.limit_in_bytes) less its usage; None where neither can be read."""
-    avail = None
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                avail = int(line.split()[1]) * 1024
-                break
-    except (OSError, ValueError, IndexError):
-        avail = None
-    if avail is None:
-        try:
-            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        except (ValueError, OSError, AttributeError):
-            avail = None
-    for limit_file, usage_file in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-                                   ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
-                                    "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
-        try:
-            limit = Path(limit_file).read_text().strip()
-            if limit == "max":
-                continue
-            left = int(limit) - int(Path(usage_file).read_text().strip())
-        except (OSError, ValueError):
-            continue
-        if 0 < left < (1 << 60) and (avail is None or left < avail):
-            avail = left
-    return avail
-
-
-def format_bytes(n: float) -> str:
-    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
-        if n >= size:
-            return f"{n / size:,.1f} {unit}"
-    return f"{int(n)} B"
+from gsj.errors import GsjError, available_memory_bytes, format_bytes
 
 
 def _has(cfg, dotted: str) -> bool:

@@ -176,6 +176,33 @@ def cost_flops(compiled) -> float:
     return float((cost or {}).get("flops", float("nan")))
 
 
+def supervisor_step(preset: str, batch_size: int | None = None):
+    """(cfg, model, par, step, state, batch) of one supervisor train step on synthetic records:
+    configs/supervisor.py:<preset>, jit on one device, a batch of ``batch_size`` (default the preset's)."""
+    from pathlib import Path
+
+    import jax
+    import numpy as np
+
+    from gsj import configlib
+    from gsj.models import supervisor as sup
+    from gsj.train import data as tdata
+    from gsj.train import loop
+
+    cfg = configlib.load_config(str(Path(__file__).resolve().parents[1] / f"configs/supervisor.py:{preset}"))
+    B = int(batch_size or cfg.batch_size)
+    P, S = cfg.data.num_points, cfg.data.crop_size
+    model = sup.from_config(cfg.model)
+    tx, sched = loop.make_optimizer(cfg.optim, 1000)
+    state = loop.init_state(model, tx, sched, 0, P, S, (0.5, 0.5))
+    src = tdata.SyntheticSource(B, P, S, seed=0)
+    rows = [src[i] for i in range(B)]
+    batch = tdata.device_batch({k: np.stack([r[k] for r in rows]) for k in rows[0]}, P, S)
+    par = loop.Parallel("jit", devices=jax.devices()[:1])
+    step = loop.make_train_step(model, tx, log_every=cfg.log_every_steps)
+    return cfg, model, par, step, state, batch
+
+
 def compiled_train_step(par, step, state, batch):
     """(compiled step, compile seconds, FLOPs per step, device state, device batch): ``step``
     through ``par.train_step`` (a ``gsj.train.loop.Parallel``) lowered on ``state`` / ``batch``

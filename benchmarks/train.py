@@ -27,26 +27,10 @@ import _common  # noqa: E402
 
 
 def measure(preset: str, batch_size: int | None, steps: int) -> dict:
-    import jax
-    import numpy as np
-
-    from gsj import configlib
     from gsj.models import supervisor as sup
-    from gsj.train import data as tdata
-    from gsj.train import loop
 
-    root = Path(__file__).resolve().parents[1]
-    cfg = configlib.load_config(str(root / f"configs/supervisor.py:{'kinect' if preset == 'paper' else preset}"))
-    B = int(batch_size or cfg.batch_size)
-    P, S = cfg.data.num_points, cfg.data.crop_size
-    model = sup.from_config(cfg.model)
-    tx, sched = loop.make_optimizer(cfg.optim, 1000)
-    state = loop.init_state(model, tx, sched, 0, P, S, (0.5, 0.5))
-    src = tdata.SyntheticSource(B, P, S, seed=0)
-    rows = [src[i] for i in range(B)]
-    batch = tdata.device_batch({k: np.stack([r[k] for r in rows]) for k in rows[0]}, P, S)
-    par = loop.Parallel("jit", devices=jax.devices()[:1])
-    step = loop.make_train_step(model, tx, log_every=cfg.log_every_steps)
+    cfg, _, par, step, state, batch = _common.supervisor_step("kinect" if preset == "paper" else preset, batch_size)
+    B, P, S = int(batch_size or cfg.batch_size), cfg.data.num_points, cfg.data.crop_size
     t = _common.time_train_step(par, step, state, batch, steps)
     sec_step, flops_step = t["s_per_call"], t["flops_step"]
     return {"batch_size": B, "num_points": P, "crop_size": S, "width": float(cfg.model.width),

@@ -224,27 +224,11 @@ def dask_scaling(root: Path, scratch: Path, order=(1, 2, 2, 1)) -> dict:
 
 def train_flops_per_sample() -> dict:
     """XLA's FLOPs of one paper-size supervisor train step per sample (compiled, not run)."""
-    import jax
-    import numpy as np
-
-    from gsj import configlib
-    from gsj.models import supervisor as sup
-    from gsj.train import data as tdata
-    from gsj.train import loop
-
-    cfg = configlib.load_config(str(REPO / "configs/supervisor.py:kinect"))
-    B, P, S = 1, cfg.data.num_points, cfg.data.crop_size
-    model = sup.from_config(cfg.model)
-    tx, sched = loop.make_optimizer(cfg.optim, 1000)
-    state = loop.init_state(model, tx, sched, 0, P, S, (0.5, 0.5))
-    src = tdata.SyntheticSource(B, P, S, seed=0)
-    rows = [src[i] for i in range(B)]
-    batch = tdata.device_batch({k: np.stack([r[k] for r in rows]) for k in rows[0]}, P, S)
-    par = loop.Parallel("jit", devices=jax.devices()[:1])
-    step = loop.make_train_step(model, tx, log_every=cfg.log_every_steps)
+    B = 1
+    cfg, _, par, step, state, batch = _common.supervisor_step("kinect", B)
     _, _, flops, _, _ = _common.compiled_train_step(par, step, state, batch)
     return dict(flops_per_sample=flops / B, num_epochs=int(cfg.num_epochs), batch_size=int(cfg.batch_size),
-                num_points=P, crop_size=S)
+                num_points=int(cfg.data.num_points), crop_size=int(cfg.data.crop_size))
 
 
 def project(per_view_cpu: dict, prep: dict, scaling: dict, train: dict, fraction_of_peak: float) -> dict:

@@ -65,8 +65,7 @@ class FnApiDirectRunner(_runner_base()):
         refuse_time_flush_experiment(options)
         encoded = JobServiceHandle.encode_pipeline_options(options.get_all_options())
         info = fn_runner.ExtendedProvisionInfo(beam_provision_api_pb2.ProvisionInfo(pipeline_options=encoded))
-        # The module attribute is looked up at run time, so a test can take the fix out.
-        with globals()["no_time_flush"]():
+        with no_time_flush():  # looked up at call time: a test can take the fix out (monkeypatch)
             # run_pipeline waits for the result: every stream of the run is made (and closed) inside.
             return fn_runner.FnApiRunner(provision_info=info).run_pipeline(pipeline, options)
 

@@ -44,7 +44,7 @@ def main(argv=None):
     from gsj.eval import hog_svm as hs
     from gsj.models.zf import forward_flops
     from gsj.train.detector import init_state
-    from gsj.train.detector import Detector, anchor_set, in_channels, make_model
+    from gsj.rects.detect import Detector, anchor_set, in_channels, make_model
 
     cfg = configlib.load_config(str(Path(__file__).resolve().parents[1] / "configs" / "detector.py") + ":1s3r")
     model = make_model(cfg)

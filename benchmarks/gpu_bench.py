@@ -80,7 +80,7 @@ def detector_fps(batch: int, size: int, width: float, repeats: int, mm: int) -> 
     """Detector.detect end to end (forward + decoding + NMS / top-N), as benchmarks/detector.py."""
     from gsj import configlib
     from gsj.models.zf import forward_flops
-    from gsj.train.detector import Detector, anchor_set, in_channels, make_model
+    from gsj.rects.detect import Detector, anchor_set, in_channels, make_model
     cfg = configlib.load_config(str(Path(__file__).resolve().parents[1] / "configs" / "detector.py") + ":1s3r")
     cfg.model.width = width
     x = jnp.zeros((1, size, size, in_channels(cfg)), jnp.float32)   # speed does not depend on the weights

@@ -39,6 +39,9 @@ def get_config(preset=None):
     c.checkpoint_every_steps = 5_000
     c.keep_checkpoints = 2
     c.progress = True
+    # 'jit': the batch sharded over a Mesh of every device (one device: plain jit); 'pmap': mapped
+    # over the local devices with the gradients pmean-ed (gsj.train.trainer.Parallel). Same training.
+    c.parallel = "jit"
     # Several processes (hosts): true (auto-detect) or a dict, e.g. --config.distributed=
     # '{"coordinator_address": "HOST:PORT", "num_processes": 2, "process_id": 0}' (as configs/supervisor.py)
     c.distributed = None

@@ -9,6 +9,7 @@ from gsj.eval import hog_svm as hs
 from gsj.eval.detector import iou_curve, rect_metric_top_n, rotate_images
 from gsj.models import anchors as an
 from gsj.models import zf
+from gsj.rects import detect as rd
 from gsj.train import detector as td
 
 
@@ -101,15 +102,15 @@ def test_smooth_l1_and_loss_values():
 def test_nms_top_and_accuracy():
     boxes = np.array([[[0, 0, 9, 9], [1, 0, 10, 9], [20, 20, 29, 29], [0, 0, 4, 4]]], np.float32)
     scores = np.array([[0.9, 0.8, 0.7, 0.1]])
-    b, s = td.nms_top(scores, boxes, 3, 0.7, 10)
+    b, s = rd.nms_top(scores, boxes, 3, 0.7, 10)
     np.testing.assert_array_equal(b[0], boxes[0, [0, 2, 3]])     # box 1 suppressed (IoU 90/110)
     np.testing.assert_allclose(s[0], [0.9, 0.7, 0.1])
-    b, s = td.nms_top(scores[:, :1], boxes[:, :1], 3, 0.7, 10)
+    b, s = rd.nms_top(scores[:, :1], boxes[:, :1], 3, 0.7, 10)
     assert np.isneginf(s[0, 1:]).all() and (b[0, 1:] == -1).all()
     gt = np.array([[[20, 20, 29, 29], [-1, -1, -1, -1]]], np.float32)
-    best = td.best_iou(np.array([[[0, 0, 9, 9], [20, 20, 29, 29], [-1, -1, -1, -1]]]), gt, np.array([1]))
+    best = rd.best_iou(np.array([[[0, 0, 9, 9], [20, 20, 29, 29], [-1, -1, -1, -1]]]), gt, np.array([1]))
     np.testing.assert_allclose(best, [[0.0, 1.0, 0.0]])
-    np.testing.assert_allclose(td.top_n_accuracy(np.array([[0.1, 0.3, 0.0], [0.5, 0, 0]]), 0.25), [0.5, 1.0, 1.0])
+    np.testing.assert_allclose(rd.top_n_accuracy(np.array([[0.1, 0.3, 0.0], [0.5, 0, 0]]), 0.25), [0.5, 1.0, 1.0])
     np.testing.assert_allclose(iou_curve(np.array([[0.1, 0.3, 0.9], [0.5, 0, 0]]), [0.0, 0.4, 0.95]), [1.0, 1.0, 0.0])
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from gsj.cli import main
 from gsj.configlib import apply_overrides, load_config
+from gsj.rects import detect as rd
 from gsj.train import detector as td
 from gsj.train.detector import train_detector
 from gsj.train.metrics import read_metrics
@@ -35,11 +36,12 @@ def test_detector_overfits_few_images_top1_100(tmp_path):
     data = few_images()
     s = train_detector(cfg, tmp_path, train_data=data, eval_data=data, log=lambda *_: None)
     assert s["test_top1"] == 1.0 and s["test_top3"] == 1.0
-    rows = read_metrics(tmp_path)
-    assert rows[-2]["loss"] < 0.5 * rows[0]["loss"]
+    rows = [r for r in read_metrics(tmp_path) if "train/loss" in r]
+    assert rows[-1]["train/loss"] < 0.5 * rows[0]["train/loss"]
+    assert read_metrics(tmp_path)[-1] == {"step": 160, "test/top1": 1.0, "test/top3": 1.0}
     # A different image (the box elsewhere) is not matched by the overfitted top-1 box by chance.
     wrong = dict(data, boxes=data["boxes"][::-1].copy())
-    best = td.best_iou(s["top_boxes"], wrong["boxes"], wrong["num_boxes"])
+    best = rd.best_iou(s["top_boxes"], wrong["boxes"], wrong["num_boxes"])
     assert best[:, 0].min() < 0.25
 
 
@@ -60,8 +62,8 @@ def test_detector_cli_train_resume_eval(rect_records, capsys):
     assert main(args + ["--config.num_steps=10"]) == 0
     assert main(args + ["--config.num_steps=20"]) == 0          # resumes at 10
     out = capsys.readouterr().out
-    assert "resuming from step 10" in out and "detector-train: step 20" in out
-    steps = [r["step"] for r in read_metrics(wd) if "loss" in r]
+    assert "resuming from the checkpoint at step 10" in out and "detector-train: step 20" in out
+    steps = [r["step"] for r in read_metrics(wd) if "train/loss" in r]
     assert steps == sorted(steps) and steps[-1] == 20 and len(steps) == len(set(steps))
     # ... and continues the same run: the uninterrupted 20 steps give the same weights (the data
     # order, the anchors' sampling and the random flips are functions of the seed and the step)

@@ -257,7 +257,7 @@ def test_detector_two_processes_match_one_and_share_checkpoint(rect_records, tmp
     r = run_all([("resume", base + ["--workdir", str(two), "--config.num_steps=6"], 2),
                  ("one6", base + ["--workdir", str(one), "--config.num_steps=6"], 2)], tmp_path)
     ok(r, "resume", "one6")
-    assert "resuming from step 4" in r["resume"][1]
+    assert "resuming from the checkpoint at step 4" in r["resume"][1]
     assert_trees_close(checkpoint_state(two, 6)["params"], checkpoint_state(one, 6)["params"])
     assert [x["step"] for x in metrics(two)] == [2, 4, 4, 6, 6]
     assert_metrics_close(metrics(two), metrics(one))

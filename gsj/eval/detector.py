@@ -37,7 +37,8 @@ from gsj.errors import require
 from gsj.eval import hog_svm as hs
 from gsj.rects.augment import crop_matrix, transform_rects
 from gsj.rects.iou import boxes_to_rects, rectangle_metric, rotated_iou_matrix
-from gsj.train.detector import Detector, best_iou, load_detector, load_detector_split, top_n_accuracy
+from gsj.rects.detect import Detector, best_iou, top_n_accuracy
+from gsj.train.detector import load_detector, load_detector_split
 
 EVAL_KEYS = {
     "setting": "anchor setting of this workdir, e.g. '1 scale x 3 ratios'",

@@ -23,7 +23,7 @@ import time
 import cv2
 import numpy as np
 
-from gsj.train.detector import nms_top
+from gsj.rects.detect import nms_top
 
 WIN = (64, 32)     # (width, height) of the HOG window, pixels
 CELL = 8

@@ -1,8 +1,8 @@
 """The Contact-GraspNet trainer, read top to bottom: config -> network, data, state, pure step, loop.
 
-It reuses the supervisor's machinery (``gsj.train.loop``: ``Parallel`` for jit over a Mesh or
-pmap, Adam with the lr schedule as state, ``check_workdir_config``; ``gsj.train.checkpoints``;
-``gsj.train.metrics``) around its own pure step:
+Its loop is the trainer skeleton's (``gsj.train.trainer``: config guard, resume, NaN policy,
+metrics, checkpoints, progress; jit over a Mesh or pmap through ``gsj.train.trainer.Parallel``; Adam
+with the lr schedule as state from ``gsj.train.loop``); this module supplies the family:
 
 - **Data.** A training example is one view of a world: ``targets.view_example`` (the observed
   cloud, cropped to the points within ``data.crop_margin`` of a segmented object, of
@@ -14,15 +14,14 @@ pmap, Adam with the lr schedule as state, ``check_workdir_config``; ``gsj.train.
   (the checkpoint's data state is the step). The next batch is built in a thread while the
   device computes.
 - **Step.** Pure ``(state, batch) -> (state, metrics)`` with ``state = {params, batch_stats,
-  opt_state, step, rng, lr, first_bad}``. Per cloud (vmapped): FPS + ball query, the network
+  opt_state, step, rng, lr}``. Per cloud (vmapped): FPS + ball query, the network
   in training mode (BatchNorm statistics of that cloud, as the estimator normalises it at
   inference with ``inference.batch_norm='cloud'``; dropout keyed by the example's global
   row: jit and pmap draw the same masks), the losses of ``contact_graspnet.losses`` at the FPS
   centres; the batch loss is the mean over the global batch (pmap: ``pmean`` of gradients,
-  losses and the clouds' updated BatchNorm statistics). ``first_bad`` records the first step
-  whose loss was not finite.
-- **Loop.** Orbax checkpoints every ``checkpoint_every_steps`` (state + step), resumed on a
-  rerun; the inference weights (``weights/`` + ``cgn.json``, the layout of ``gsj cgn-import``)
+  losses and the clouds' updated BatchNorm statistics).
+- **Loop** (the trainer's). Orbax checkpoints every ``checkpoint_every_steps`` (state + step),
+  resumed on a rerun; the inference weights (``weights/`` + ``cgn.json``, the layout of ``gsj cgn-import``)
   are exported with each checkpoint, so the workdir loads in the estimator; a non-finite loss
   stops the run with one line and the last good checkpoint kept; metrics to metrics.jsonl and
   TensorBoard; a progress bar.
@@ -31,8 +30,6 @@ pmap, Adam with the lr schedule as state, ``check_workdir_config``; ``gsj.train.
 from __future__ import annotations
 
 import json
-import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
@@ -45,11 +42,9 @@ from gsj.errors import GsjError
 from gsj.estimators.contact_graspnet import convert, targets
 from gsj.estimators.contact_graspnet import losses as cl
 from gsj.estimators.contact_graspnet.estimator import BATCH_NORMS
-from gsj.models.cgn import CgnConfig, ContactGraspNet, group_points
 from gsj.estimators.contact_graspnet.targets import LABEL_CHOICES
-from gsj.train import budget, loop
-from gsj.train import checkpoints as ck
-from gsj.train import metrics as tmetrics
+from gsj.models.cgn import CgnConfig, ContactGraspNet, group_points
+from gsj.train import budget, loop, trainer
 from gsj.train import parallel as par
 from gsj.train import workdir as wd
 from gsj.train.workdir import require_family
@@ -268,37 +263,7 @@ def step_batch(source, step: int, batch_size: int, seed: int, rows_of_process=sl
     return {k: np.stack([e[k] for e in exs]) for k in exs[0]}
 
 
-class Prefetcher:
-    """``fn(step)`` for step = start, start + 1, ... < stop, in that order, each computed on one of
-    ``workers`` threads up to ``workers`` steps ahead of the one taken (the input pipeline's
-    NumPy / SciPy KD-tree / embree work releases the GIL for most of its time:
-    ``benchmarks/cgn_targets.py``, cgn's sizes, 1.59x the views/s on 2 threads of a 2-core
-    machine). A batch depends only on its step, so the number of workers changes no result."""
-
-    def __init__(self, fn: Callable[[int], dict], start: int, stop: int, workers: int = 1):
-        import collections
-
-        self.fn, self.next, self.stop = fn, int(start), int(stop)
-        self.pool = ThreadPoolExecutor(max_workers=max(1, int(workers)))
-        self.pending = collections.deque()
-        for _ in range(max(1, int(workers))):
-            self._submit()
-
-    def _submit(self) -> None:
-        if self.next < self.stop:
-            self.pending.append(self.pool.submit(self.fn, self.next))
-            self.next += 1
-
-    def take(self) -> dict:
-        """The next step's batch (blocks until it is ready); re-raises the worker's error."""
-        if not self.pending:
-            raise IndexError("Prefetcher: no step left")
-        f = self.pending.popleft()
-        self._submit()
-        return f.result()
-
-    def close(self) -> None:
-        self.pool.shutdown(wait=False, cancel_futures=True)
+Prefetcher = trainer.Prefetcher   # cgn-train's input threads (data.workers): the trainer's prefetcher
 
 
 # ----------------------------------------------------------------------------- state
@@ -353,7 +318,7 @@ def init_state(cfg, model, tx, schedule, log=print, imported=None) -> dict:
         lr["boundaries"] = jnp.asarray([np.iinfo(np.int32).max], jnp.int32)
     return {"params": params, "batch_stats": batch_stats, "opt_state": jax.jit(tx.init)(params),
             "step": jnp.zeros((), jnp.int32), "rng": jax.random.PRNGKey(int(cfg.seed) + 1),
-            "lr": lr, "first_bad": jnp.full((), -1, jnp.int32)}
+            "lr": lr}
 
 
 def loss_settings(cfg) -> dict:
@@ -403,10 +368,7 @@ def make_train_step(model: ContactGraspNet, tx, loss_kw: dict, *, axis_name: str
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
         lr = loop.learning_rate(state["lr"], state["step"])
         params = jax.tree_util.tree_map(lambda p, u: p - lr * u, state["params"], updates)
-        bad = ~jnp.isfinite(loss)
-        first_bad = jnp.where((state["first_bad"] < 0) & bad, state["step"] + 1, state["first_bad"])
-        new = dict(state, params=params, batch_stats=stats, opt_state=opt_state, step=state["step"] + 1,
-                   first_bad=first_bad)
+        new = dict(state, params=params, batch_stats=stats, opt_state=opt_state, step=state["step"] + 1)
         return new, dict(terms, loss=loss, lr=lr)
 
     return step
@@ -467,12 +429,11 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     imported = load_imported(cfg, log)   # of another size: refused before anything is read or written
     # --- devices
     n_dev = int(cfg.num_devices)
-    par_ = loop.Parallel(cfg.parallel, jax.local_devices()[:n_dev] if n_dev > 0 else None)
+    par_ = trainer.Parallel(cfg.parallel, jax.local_devices()[:n_dev] if n_dev > 0 else None)
     par.check_batch_size(int(cfg.batch_size), par_.n_devices)
     n_proc, pid = jax.process_count(), jax.process_index()
     per_process = int(cfg.batch_size) // n_proc
     rows_here = slice(pid * per_process, (pid + 1) * per_process)
-    is_main = pid == 0
     log(f"devices: {par_.describe()}; global batch {cfg.batch_size}")
 
     # --- workdir, config, data (a workdir that never made a checkpoint is replaced: gsj.train.workdir)
@@ -481,7 +442,7 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     if len(train_src) == 0:
         raise GsjError("no training examples")
     log(f"data: {len(train_src)} training views" + (f", {len(val_src)} validation views" if val_src else ""))
-    wd.claim(workdir, cfg, "cgn", loop.RESUMABLE_KEYS, write=is_main, log=log)
+    trainer.claim(workdir, cfg, "cgn", loop.RESUMABLE_KEYS, log=log)
 
     # --- model, optimiser, state
     model = make_model(cfg)
@@ -493,87 +454,37 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     log(f"model: Contact-GraspNet, {n_params:,} parameters, {cfg.data.num_points} points, centres "
         f"{list(model.cfg.centers)}; {total} steps of {cfg.batch_size} clouds")
 
-    # --- checkpoint: resume if there is one
-    manager, state, start, _ = loop.resume_or_start(workdir, cfg, state, is_main, log)
-    state = par_.put_state(state)
-
-    # --- steps
+    # --- the family: its step, batches (a function of the step), logging, validation, export
     loss_kw = loss_settings(cfg)
-    axis = par.DATA_AXIS if cfg.parallel == "pmap" else None
-    train_fn = par_.train_step(make_train_step(model, tx, loss_kw, axis_name=axis))
     eval_fn = make_eval_fn(model, loss_kw, str(cfg.inference.get("batch_norm", "running"))) if val_src is not None and int(cfg.eval_every_steps) > 0 else None
     seed, bsz = int(cfg.seed), int(cfg.batch_size)
 
-    def host_state():
-        return jax.device_get(par_.host_state(state))
-
-    def check_finite(where: str) -> None:
-        bad = int(np.asarray(par_.scalars(state["first_bad"])))
-        if bad >= 0:
-            raise GsjError(f"the loss became NaN/inf at step {bad} ({ck.kept(manager)}; {where}); "
-                           "lower --config.optim.lr or set --config.optim.grad_clip_norm")
-
-    def save(step: int) -> None:
-        check_finite(f"not saving step {step}")
-        h = host_state()
-        ck.save(manager, step, h, {"step": int(step)}, force=True)
-        if is_main:
-            export_weights(workdir, cfg, model.cfg, h["params"], h["batch_stats"], step)
-
-    def evaluate() -> dict:
-        h = host_state()
+    def evaluate(st, step):
+        h = jax.device_get(par_.host_state(st))
         sums = None
         for i in range(len(val_src)):
             ex = val_src.example(i, np.random.default_rng([seed, 2, i]))
             loss, terms = eval_fn(h["params"], h["batch_stats"], ex)
             t = dict(jax.device_get(terms), loss=loss)
             sums = t if sums is None else {k: sums[k] + t[k] for k in t}
-        return {k: float(v) / len(val_src) for k, v in sums.items()}
+        ev = {k: float(v) / len(val_src) for k, v in sums.items()}
+        return ev, f"step {step}: validation {format_terms(ev)}"
 
-    writer = tmetrics.MetricWriter(workdir, enabled=is_main)
-    from tqdm.auto import tqdm
-    bar = tqdm(total=total, initial=start, unit="step", disable=not cfg.progress or not is_main, dynamic_ncols=True)
-    say = log if bar.disable else bar.write
-    last, t0 = {}, time.perf_counter()
-    t_window, window = time.perf_counter(), 0
-    # 0-based step s's batch trains step s + 1; module lookup at call time: tests replace step_batch
-    batches = Prefetcher(lambda s: globals()["step_batch"](train_src, s, bsz, seed, rows_here), start, total,
-                         int(cfg.data.get("workers", 1)))
-    try:
-        for step in range(start + 1, total + 1):
-            batch = batches.take()
-            state, metrics = train_fn(state, par_.put_batch(batch))
-            window += 1
-            bar.update(1)
-            if step % int(cfg.log_every_steps) == 0 or step == total:
-                m = {k: float(v) for k, v in par_.scalars(metrics).items()}
-                check_finite(f"logging step {step}")
-                sps = window * bsz / max(time.perf_counter() - t_window, 1e-9)
-                writer.write(step, {**{f"train/{k}": v for k, v in m.items()}, "perf/samples_per_s": sps})
-                bar.set_postfix(loss=f"{m['loss']:.4f}", samples_per_s=f"{sps:.2f}")
-                say(f"step {step}: {format_terms(m)}")
-                last, t_window, window = m, time.perf_counter(), 0
-            if eval_fn is not None and (step % int(cfg.eval_every_steps) == 0 or step == total):
-                ev = evaluate()
-                writer.write(step, {f"val/{k}": v for k, v in ev.items()})
-                say(f"step {step}: validation {format_terms(ev)}")
-                last = dict(last, **{f"val_{k}": v for k, v in ev.items()})
-                t_window, window = time.perf_counter(), 0
-            every = int(cfg.checkpoint_every_steps)
-            if step < total and every > 0 and step % every == 0:
-                save(step)
-                say(f"saved checkpoint at step {step}")
-        if start < total:
-            save(total)
-            say(f"saved checkpoint at step {total}")
-        else:
-            say(f"the run had finished (checkpoint at step {start})")
-    finally:
-        batches.close()
-        bar.close()
-        writer.close()
-        manager.close()
-    h = host_state()
-    return dict(step=int(h["step"]), seconds=time.perf_counter() - t0, start=start, params=h["params"],
-                batch_stats=h["batch_stats"], **{k: v for k, v in last.items()})
-
+    every, eval_every = int(cfg.checkpoint_every_steps), int(cfg.eval_every_steps)
+    family = trainer.Family(
+        name="cgn", resumable=loop.RESUMABLE_KEYS, state=state, total_steps=total, batch_size=bsz,
+        log_every=int(cfg.log_every_steps), keep=int(cfg.keep_checkpoints),
+        make_step=lambda ax: make_train_step(model, tx, loss_kw, axis_name=ax),
+        # 0-based step s's batch trains step s + 1; module lookup at call time: tests replace step_batch
+        batches=trainer.StepBatches(lambda s: globals()["step_batch"](train_src, s, bsz, seed, rows_here), total,
+                                    int(cfg.data.get("workers", 1))),
+        log_line=lambda step, m: f"step {step}: {format_terms({k[len('train/'):]: v for k, v in m.items()})}",
+        evaluate=evaluate if eval_fn is not None else None,
+        eval_at=lambda s: s % max(eval_every, 1) == 0 or s == total,
+        save_at=lambda s: every > 0 and s % every == 0,
+        on_save=lambda h, step: export_weights(workdir, cfg, model.cfg, h["params"], h["batch_stats"], step))
+    out = trainer.run(family, cfg, workdir, par_, log=log)
+    h, last = out["state"], {k[len("train/"):]: v for k, v in out["last"].items() if k.startswith("train/")}
+    last.update({f"val_{k}": v for k, v in out["last_eval"].items()})
+    return dict(step=int(h["step"]), seconds=out["seconds"], start=out["start"], params=h["params"],
+                batch_stats=h["batch_stats"], **last)

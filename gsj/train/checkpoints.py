@@ -184,3 +184,36 @@ def restore(manager: ocp.CheckpointManager, abstract_state, step: int | None = N
         raise restore_failure(manager.directory, step, ValueError(f"data item is {type(restored['data']).__name__}"))
     data_state = None if (payload is None or payload.get("__none__")) else decode_data_state(payload)
     return restored["state"], data_state
+
+
+def restore_subtree(manager: ocp.CheckpointManager, abstract_subtree: dict, step: int | None = None):
+    """Restores only the keys of ``abstract_subtree`` (e.g. ``{"params": ..., "step": ...}``) from the
+    ``state`` item at ``step`` (default: latest), without building the rest (the optimiser's
+    moments are neither needed nor read); None if there is no checkpoint. The leaves are placed
+    on this process's first device unless the abstract leaves carry a sharding.
+    """
+    step = manager.latest_step() if step is None else int(step)
+    if step is None:
+        return None
+    if step not in manager.all_steps():
+        raise GsjError(f"no checkpoint for step {step} in {manager.directory} "
+                       f"(available: {sorted(manager.all_steps())})")
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    abstract = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=getattr(x, "sharding", None) or device),
+        abstract_subtree)
+    args = jax.tree_util.tree_map(lambda x: ocp.ArrayRestoreArgs(sharding=x.sharding), abstract)
+    path = Path(manager.directory) / str(step) / "state"
+    try:
+        with ocp.PyTreeCheckpointer() as c:
+            return c.restore(path, args=ocp.args.PyTreeRestore(abstract, restore_args=args, partial_restore=True))
+    except (GsjError, MemoryError, KeyboardInterrupt):
+        raise
+    except OSError as e:
+        if e.filename is not None:
+            raise
+        silence_orbax_thread_noise()
+        raise restore_failure(manager.directory, step, e) from e
+    except Exception as e:  # a stored file's content is untrusted input: one line
+        silence_orbax_thread_noise()
+        raise restore_failure(manager.directory, step, e) from e

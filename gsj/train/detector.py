@@ -1,29 +1,23 @@
-"""The ZF rectangle detector, in one module: config -> model and anchors, data, training, inference.
+"""The ZF rectangle detector's training family: data, anchor targets, loss, pure step, the run.
 
-Model and anchors: ``make_model`` (gsj.models.zf) and the reference rectangles of
-``cfg.anchors`` (gsj.models.anchors, py-faster-rcnn's Python recipe). Boxes are inclusive pixel
-boxes (x1, y1, x2, y2) in the (possibly resized) crop.
+The network, anchors and inference (forward, NMS, IoU, top-N accuracy) are
+``gsj.rects.detect``'s; the loop is the trainer skeleton's (``gsj.train.trainer``: config guard,
+resume, NaN policy, metrics.jsonl + TensorBoard, checkpoints, progress; jit over a Mesh or pmap).
 
-Training. Anchor targets follow py-faster-rcnn's ``anchor_target_layer``: an anchor is negative
-when its best IoU with every ground truth is < 0.3, positive when >= 0.7 or when it is the best
-anchor of some ground truth (ties included); 256 anchors per image are sampled, at most half
-positive, the rest negative (random, from the step's rng). Loss: softmax cross-entropy over the
-sampled anchors + smooth L1 (sigma 3) on the positives' (dx, dy, dw, dh), both normalised by the
-number sampled (py-faster-rcnn's outside weights), averaged over the batch. All of it runs
-inside one jitted step, vectorised over anchors and images. Train state: a plain dict
-{params, opt, step}; the step's rng is fold_in(seed key, step). Checkpoints (orbax,
-gsj.train.checkpoints) hold the state and the data order position; the metrics go to
-metrics.jsonl + TensorBoard (gsj.train.metrics).
-
-Inference (training's closing test figures, ``gsj detector-eval``, the HOG+SVM baseline's NMS,
-the benchmarks): ``Detector`` (jitted forward: decoded, clipped boxes and scores), ``nms_top``,
-``best_iou``, ``top_n_accuracy``, ``load_detector`` (a ``gsj detector-train`` workdir).
+Anchor targets follow py-faster-rcnn's ``anchor_target_layer``: an anchor is negative when its
+best IoU with every ground truth is < 0.3, positive when >= 0.7 or when it is the best anchor of
+some ground truth (ties included); 256 anchors per image are sampled, at most half positive, the
+rest negative (random, from the step's rng). Loss: softmax cross-entropy over the sampled
+anchors + smooth L1 (sigma 3) on the positives' (dx, dy, dw, dh), both normalised by the number
+sampled (py-faster-rcnn's outside weights), averaged over the batch. All of it runs inside one
+jitted step, vectorised over anchors and images. Train state: a plain dict {params, opt, step};
+the step's rng is fold_in(seed key, step). Checkpoints hold the state and the batch order's
+position. ``load_detector`` reads a workdir's params (no optimiser built or read).
 """
 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import jax
@@ -35,38 +29,15 @@ from gsj import atomic, configlib
 from gsj.configlib import DETECTOR_RULES, check_settings
 from gsj.errors import GsjError, require
 from gsj.models import anchors as an
-from gsj.models.zf import INPUT_CHANNELS, ZFDetector, prepare_input
+from gsj.models.zf import prepare_input
 from gsj.records.rect_records import load_rect_split
-from gsj.train import budget
+from gsj.rects.detect import Detector, all_anchors, evaluate_split, in_channels, make_model
+from gsj.train import budget, trainer
 from gsj.train import checkpoints as ck
 from gsj.train import parallel as par
 from gsj.train import workdir as wd
-from gsj.train.metrics import MetricWriter, truncate_metrics
-
-
-# -------------------- Model and anchors from a config ----------------------------------------
-
-
-def anchor_set(cfg) -> np.ndarray:
-    """The reference rectangles at one location (n, 4), py-faster-rcnn's Python recipe (0-based)."""
-    return an.generate_anchors(int(cfg.anchors.base_size), tuple(cfg.anchors.ratios), tuple(cfg.anchors.scales))
-
-
-def all_anchors(cfg, image_size: int) -> np.ndarray:
-    """Every reference rectangle of a square image (A = h * w * n, 4), (y, x, anchor) order."""
-    f = an.feature_size(image_size)
-    return an.shifted_anchors(anchor_set(cfg), f, f, int(cfg.anchors.stride))
-
-
-def make_model(cfg):
-    return ZFDetector(num_anchors=len(anchor_set(cfg)), width=float(cfg.model.width),
-                      head_channels=int(cfg.model.head_channels))
-
-
-def in_channels(cfg) -> int:
-    require(cfg.data.input_mode in INPUT_CHANNELS,
-            f"--config.data.input_mode={cfg.data.input_mode!r}: use one of {sorted(INPUT_CHANNELS)}")
-    return INPUT_CHANNELS[cfg.data.input_mode]
+from gsj.train.trainer import Parallel
+from gsj.train.metrics import MetricWriter
 
 
 # -------------------- Data: records splits in memory, batch order, flips ---------------------
@@ -242,12 +213,13 @@ def init_state(cfg, model, image_size: int, key=None):
     return {"params": params, "opt": tx.init(params), "step": jnp.zeros((), jnp.int32)}
 
 
-def make_train_step(cfg, model, image_size: int, mesh=None):
-    """jit (state, rgb (B,S,S,3) uint8, depth_m (B,S,S), boxes (B,G,4), num_boxes (B,)) -> (state, metrics).
+def make_train_step(cfg, model, image_size: int, axis_name: str | None = None):
+    """The pure step (state, batch) -> (state, metrics); batch: rgb (B,S,S,3) uint8, depth_m (B,S,S),
+    boxes (B,G,4), num_boxes (B,).
 
-    mesh: a ``parallel.make_mesh`` Mesh to shard the batch over (data parallel; the state
-    replicated), e.g. every device of every process; None: one device. The loss is the mean
-    over the global batch either way.
+    The loss is the mean over the global batch under jit (any Mesh) and pmap (``axis_name``:
+    gradients and metrics are ``pmean``-ed; each device samples its images' anchors with the keys
+    the global batch's images get under jit, so both train the same network).
     """
     tx, lr_fn = make_optimizer(cfg)
     anchors = jnp.asarray(all_anchors(cfg, image_size))
@@ -260,136 +232,32 @@ def make_train_step(cfg, model, image_size: int, mesh=None):
     mode = cfg.data.input_mode
     sigma, box_weight = float(cfg.loss.sigma), float(cfg.loss.box_weight)
 
-    def step(state, rgb, depth_m, boxes, num_boxes):
+    def step(state, batch):
+        rgb, depth_m, boxes, num_boxes = batch["rgb"], batch["depth_m"], batch["boxes"], batch["num_boxes"]
         key = jax.random.fold_in(base_key, state["step"])
-        pos, neg, targets = targets_fn(jax.random.split(key, rgb.shape[0]), boxes, num_boxes)
+        n = rgb.shape[0]
+        if axis_name is None:
+            keys = jax.random.split(key, n)
+        else:   # this device's rows of the global batch's keys
+            devices = jax.lax.psum(1, axis_name)
+            keys = jax.lax.dynamic_slice_in_dim(jax.random.split(key, n * devices),
+                                                jax.lax.axis_index(axis_name) * n, n)
+        pos, neg, targets = targets_fn(keys, boxes, num_boxes)
         x = prepare_input(rgb, depth_m, mode)
 
         def loss_fn(params):
             return rpn_loss(model.apply({"params": params}, x), pos, neg, targets, sigma, box_weight)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        if axis_name is not None:
+            grads, metrics = jax.lax.pmean((grads, metrics), axis_name)
         updates, opt = tx.update(grads, state["opt"], state["params"])
         params = optax.apply_updates(state["params"], updates)
         metrics["lr"] = lr_fn(state["step"])
-        return {"params": params, "opt": opt, "step": state["step"] + 1}, metrics
-    if mesh is None:
-        return jax.jit(step, donate_argnums=(0,))
-    rep, rows = par.replicated_sharding(mesh), par.batch_sharding(mesh)
-    return jax.jit(step, in_shardings=(rep, rows, rows, rows, rows), out_shardings=(rep, rep), donate_argnums=(0,))
+        return dict(state, params=params, opt=opt, step=state["step"] + 1), metrics
+    return step
 
 
-# -------------------- Inference: forward pass, NMS, accuracy, a trained detector -------------
-
-
-def make_forward(model, cfg, image_size: int):
-    """jit fn(params, rgb (B,S,S,3) uint8, depth_m (B,S,S)) -> (scores (B, A), boxes (B, A, 4), map (B, h, w)).
-
-    scores: softmax probability of 'graspable'; boxes: decoded and clipped to the image;
-    map: the graspable score map (max over the n reference rectangles of a location).
-    """
-    anchors = jnp.asarray(all_anchors(cfg, image_size))
-    mode = cfg.data.input_mode
-
-    @jax.jit
-    def forward(params, rgb, depth_m):
-        out = model.apply({"params": params}, prepare_input(rgb, depth_m, mode))
-        b = out["logits"].shape[0]
-        prob = jax.nn.softmax(out["logits"], axis=-1)[..., 1]              # (B, h, w, n)
-        deltas = out["deltas"].reshape(b, -1, 4)
-        boxes = an.clip_boxes(an.decode_boxes(anchors[None], deltas, xp=jnp), image_size, image_size, xp=jnp)
-        return prob.reshape(b, -1), boxes, prob.max(axis=-1)
-    return forward
-
-
-def nms_top(scores: np.ndarray, boxes: np.ndarray, top_n: int, nms_iou: float, pre_nms_top: int):
-    """Greedy NMS per image, keeping the best ``top_n``.
-
-    scores (B, A), boxes (B, A, 4) -> (boxes (B, top_n, 4), scores (B, top_n)); missing slots
-    (fewer survivors than top_n) have score -inf and box -1. Vectorised over images; the loop
-    runs over the top_n picks only.
-    """
-    scores = np.asarray(scores, np.float64)
-    boxes = np.asarray(boxes, np.float64)
-    bsz = scores.shape[0]
-    k = min(pre_nms_top, scores.shape[1])
-    order = np.argsort(-scores, axis=1)[:, :k]
-    s = np.take_along_axis(scores, order, 1)
-    b = np.take_along_axis(boxes, order[..., None], 1)
-    alive = np.ones((bsz, k), bool)
-    out_b = np.full((bsz, top_n, 4), -1.0, np.float32)
-    out_s = np.full((bsz, top_n), -np.inf, np.float32)
-    rows = np.arange(bsz)
-    for j in range(top_n):
-        cand = np.where(alive, s, -np.inf)
-        i = np.argmax(cand, axis=1)
-        ok = np.isfinite(cand[rows, i])
-        pick = b[rows, i]                                                    # (B, 4)
-        out_b[ok, j] = pick[ok]
-        out_s[ok, j] = s[rows, i][ok]
-        iw = np.minimum(b[..., 2], pick[:, None, 2]) - np.maximum(b[..., 0], pick[:, None, 0]) + 1
-        ih = np.minimum(b[..., 3], pick[:, None, 3]) - np.maximum(b[..., 1], pick[:, None, 1]) + 1
-        inter = np.maximum(iw, 0) * np.maximum(ih, 0)
-        area = (b[..., 2] - b[..., 0] + 1) * (b[..., 3] - b[..., 1] + 1)
-        pa = ((pick[:, 2] - pick[:, 0] + 1) * (pick[:, 3] - pick[:, 1] + 1))[:, None]
-        alive &= ~(inter / np.maximum(area + pa - inter, 1e-9) > nms_iou)
-        alive[rows, i] = False
-    return out_b, out_s
-
-
-def best_iou(pred_boxes: np.ndarray, gt_boxes: np.ndarray, num_gt: np.ndarray) -> np.ndarray:
-    """IoU of each prediction with its best ground truth: pred (B, N, 4), gt (B, G, 4) padded,
-    num_gt (B,) -> (B, N); 0 for missing predictions (box -1)."""
-    p = np.asarray(pred_boxes, np.float64)[:, :, None, :]
-    g = np.asarray(gt_boxes, np.float64)[:, None, :, :]
-    iw = np.minimum(p[..., 2], g[..., 2]) - np.maximum(p[..., 0], g[..., 0]) + 1
-    ih = np.minimum(p[..., 3], g[..., 3]) - np.maximum(p[..., 1], g[..., 1]) + 1
-    inter = np.maximum(iw, 0) * np.maximum(ih, 0)
-    ua = (p[..., 2] - p[..., 0] + 1) * (p[..., 3] - p[..., 1] + 1) + (g[..., 2] - g[..., 0] + 1) * (g[..., 3] - g[..., 1] + 1)
-    iou = inter / np.maximum(ua - inter, 1e-9)
-    valid_g = np.arange(g.shape[2])[None, None, :] < np.asarray(num_gt)[:, None, None]
-    valid_p = (p[..., 0, 2] >= 0)
-    return np.where(valid_p, np.where(valid_g, iou, 0.0).max(axis=-1), 0.0)
-
-
-def top_n_accuracy(best: np.ndarray, threshold: float) -> np.ndarray:
-    """Fraction of images with a hit (best IoU > threshold) among the first n predictions,
-    n = 1..N: best (B, N) -> (N,)."""
-    hit = np.maximum.accumulate(np.asarray(best) > threshold, axis=1)
-    return hit.mean(axis=0)
-
-
-class Detector:
-    """A trained detector: its config, parameters and the jitted forward pass."""
-
-    def __init__(self, cfg, params, image_size: int):
-        self.cfg = cfg
-        self.params = params
-        self.image_size = int(image_size)
-        self.model = make_model(cfg)
-        self.forward = make_forward(self.model, cfg, self.image_size)
-
-    def raw(self, rgb, depth_m):
-        """(scores (B, A), boxes (B, A, 4), score map (B, h, w)) as numpy."""
-        s, b, m = self.forward(self.params, np.asarray(rgb), np.asarray(depth_m, np.float32))
-        return np.asarray(s), np.asarray(b), np.asarray(m)
-
-    def detect(self, rgb, depth_m, top_n: int | None = None, batch_size: int | None = None):
-        """Top-N boxes per image after NMS: dict boxes (B, N, 4), scores (B, N), score_map (B, h, w)."""
-        ec = self.cfg.eval
-        top_n = int(top_n or ec.max_top_n)
-        bs = int(batch_size or ec.batch_size)
-        outs = []
-        for i in range(0, len(rgb), bs):
-            r, d = rgb[i:i + bs], depth_m[i:i + bs]
-            n = len(r)
-            if n < bs:   # pad the last batch: one compiled shape
-                r = np.concatenate([r, np.zeros((bs - n,) + r.shape[1:], r.dtype)])
-                d = np.concatenate([d, np.zeros((bs - n,) + d.shape[1:], d.dtype)])
-            s, b, m = self.raw(r, d)
-            tb, ts = nms_top(s[:n], b[:n], top_n, float(ec.nms_iou), int(ec.pre_nms_top))
-            outs.append((tb, ts, m[:n]))
-        return dict(boxes=np.concatenate([o[0] for o in outs]), scores=np.concatenate([o[1] for o in outs]),
-                    score_map=np.concatenate([o[2] for o in outs]))
+# -------------------- A trained detector ------------------------------------------------------
 
 
 def load_detector(workdir, step: int | None = None) -> Detector:
@@ -414,9 +282,13 @@ def load_detector(workdir, step: int | None = None) -> Detector:
         raise GsjError(f"{workdir}/checkpoints: no checkpoint; run gsj detector-train first")
     model = make_model(cfg)
     size = int(info["image_size"])
-    abstract = jax.eval_shape(lambda: init_state(cfg, model, size, jax.random.PRNGKey(0)))
-    restored = ck.restore(manager, abstract, step)
-    return Detector(cfg, restored[0]["params"], size)
+    x = jax.ShapeDtypeStruct((1, size, size, in_channels(cfg)), jnp.float32)
+    abstract = {"params": jax.eval_shape(lambda k, v: model.init(k, v), jax.random.PRNGKey(0), x)["params"]}
+    try:
+        restored = ck.restore_subtree(manager, abstract, step)
+    finally:
+        manager.close()
+    return Detector(cfg, restored["params"], size)
 
 
 # -------------------- The loop ---------------------------------------------------------------
@@ -427,11 +299,35 @@ RESUMABLE_KEYS = ("progress", "num_steps", "keep_checkpoints", "distributed", "l
                   "checkpoint_every_steps", "eval")
 
 
-def evaluate_split(detector: Detector, data: dict, threshold: float) -> dict:
-    """Top-N accuracy (IoU > threshold, N = 1..max_top_n) of a loaded split."""
-    det = detector.detect(data["rgb"], data["depth_m"])
-    best = best_iou(det["boxes"], data["boxes"], data["num_boxes"])
-    return dict(top_n=top_n_accuracy(best, threshold), best_iou=best, detections=det)
+class RowBatches(trainer.Batches):
+    """A loaded split's rows in ``BatchOrder``, mirrored by ``step_flips``; the state is the order's position.
+
+    Every process draws the same global order and flips and takes its block of rows.
+    """
+
+    def __init__(self, cfg, train: dict):
+        self.cfg, self.train = cfg, train
+        self.order = BatchOrder(len(train["rgb"]), int(cfg.batch_size), int(cfg.seed))
+        self.step = 0
+
+    def start(self, step: int, saved) -> None:
+        self.step = int(step)
+        if saved:
+            self.order.epoch, self.order.index = int(saved["epoch"]), int(saved["index"])
+
+    def take(self) -> dict:
+        rows = self.order.next()
+        flip = step_flips(int(self.cfg.seed), self.step, len(rows)) if self.cfg.data.random_flip else None
+        self.step += 1
+        rows, flip = par.process_block(rows), None if flip is None else par.process_block(flip)
+        tr = self.train
+        rgb, depth, boxes = tr["rgb"][rows], tr["depth_m"][rows], tr["boxes"][rows]
+        if flip is not None:
+            rgb, depth, boxes = flip_rows(flip, rgb, depth, boxes)
+        return {"rgb": rgb, "depth_m": depth, "boxes": boxes, "num_boxes": tr["num_boxes"][rows]}
+
+    def state(self):
+        return self.order.state()
 
 
 def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: dict | None = None,
@@ -448,9 +344,8 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
     # Several processes: each feeds its block of every global batch; process 0 writes the files.
     par.maybe_initialize_distributed(cfg.get("distributed"), global_batch=int(cfg.batch_size))
     par.check_process_batch(int(cfg.batch_size), jax.process_count())
-    mesh = par.make_mesh() if jax.device_count() > 1 else None
-    if mesh is not None:
-        par.check_batch_size(int(cfg.batch_size), mesh.devices.size)
+    par_ = Parallel(cfg.get("parallel", "jit"))
+    par.check_batch_size(int(cfg.batch_size), par_.n_devices)
     is_main = jax.process_index() == 0
     info = budget.detector_records_info(cfg) if train_data is None else None
     if info is not None:   # the splits are padded and resized when loaded: refused before that
@@ -469,71 +364,31 @@ def train_detector(cfg, workdir, *, train_data: dict | None = None, eval_data: d
         log = lambda s: None  # noqa: E731  (process 0 reports)
     # A workdir with checkpoints of another config is refused (resuming them would restore another
     # model); one that never made a checkpoint is replaced (gsj.train.workdir, as gsj train).
-    wd.claim(workdir, cfg, "detector", RESUMABLE_KEYS, write=is_main, log=log)
+    trainer.claim(workdir, cfg, "detector", RESUMABLE_KEYS, log=log)
     if is_main:
         atomic.write_json(workdir / "detector.json", {"image_size": size,
                                                       "num_anchors": int(all_anchors(cfg, size).shape[0]),
                                                       "train_images": int(len(train["rgb"]))})
     model = make_model(cfg)
     state = init_state(cfg, model, size)
-    if mesh is not None:
-        state = par.replicate_state(state, mesh)  # restore (below) places the checkpoint there too
-    manager = ck.make_manager(workdir, max_to_keep=int(cfg.keep_checkpoints),
-                              save_interval_steps=max(int(cfg.checkpoint_every_steps), 1))
-    order = BatchOrder(len(train["rgb"]), int(cfg.batch_size), int(cfg.seed))
-    restored = ck.restore(manager, state)
-    start = 0
-    if restored is not None:
-        state, data_state = restored
-        start = int(state["step"])
-        if data_state:
-            order.epoch, order.index = int(data_state["epoch"]), int(data_state["index"])
-        if is_main:
-            truncate_metrics(workdir, start)
-        log(f"detector-train: resuming from step {start}")
-    step_fn = make_train_step(cfg, model, size, mesh)
-    num_steps = int(cfg.num_steps)
-    writer = MetricWriter(workdir, enabled=is_main)
-    t0 = time.time()
-    last = {}
-    try:
-        from tqdm import tqdm
-        bar = tqdm(range(start, num_steps), desc="detector-train", unit="step", disable=not cfg.progress)
-        for s in bar:
-            rows = order.next()   # the global batch (every process draws the same order and flips)
-            flip = step_flips(int(cfg.seed), s, len(rows)) if cfg.data.random_flip else None
-            rows, flip = par.process_block(rows), None if flip is None else par.process_block(flip)
-            rgb, depth, boxes = train["rgb"][rows], train["depth_m"][rows], train["boxes"][rows]
-            if flip is not None:
-                rgb, depth, boxes = flip_rows(flip, rgb, depth, boxes)
-            batch = (rgb, depth, boxes, train["num_boxes"][rows])
-            if mesh is not None:
-                batch = tuple(par.shard_batch({"x": x}, mesh)["x"] for x in batch)
-            state, metrics = step_fn(state, *batch)
-            done = s + 1
-            if done % int(cfg.log_every_steps) == 0 or done == num_steps:
-                last = {k: float(v) for k, v in jax.device_get(metrics).items()}
-                if not np.isfinite(last["loss"]):
-                    raise GsjError(f"step {done}: loss is {last['loss']}; lower --config.optim.lr")
-                last["steps_per_s"] = (done - start) / max(time.time() - t0, 1e-9)
-                writer.write(done, last)
-                bar.set_postfix(loss=f"{last['loss']:.3f}")
-            if cfg.checkpoint_every_steps > 0 and done % int(cfg.checkpoint_every_steps) == 0:
-                ck.save(manager, done, state, order.state())
-        if ck.latest_step(manager) != int(state["step"]):
-            ck.save(manager, int(state["step"]), state, order.state(), force=True)
-        ck.wait(manager)
-        summary = dict(step=int(state["step"]), seconds=time.time() - t0, **{k: last.get(k) for k in ("loss", "cls_loss", "box_loss")})
-        params = jax.device_get(state["params"]) if mesh is not None else state["params"]
-        if evald is not None and is_main:   # the closing test figures: one process, its first device
-            detector = Detector(cfg, params, size)
-            ev = evaluate_split(detector, evald, float(cfg.eval.iou_threshold))
-            summary["test_top1"] = float(ev["top_n"][0])
-            summary["test_top3"] = float(ev["top_n"][min(2, len(ev["top_n"]) - 1)])
-            summary["top_boxes"] = ev["detections"]["boxes"]
-            writer.write(int(state["step"]), {"test_top1": summary["test_top1"], "test_top3": summary["test_top3"]})
-        summary["params"] = params
-        return summary
-    finally:
-        writer.close()
-        manager.close()
+    every = int(cfg.checkpoint_every_steps)
+    family = trainer.Family(
+        name="detector", resumable=RESUMABLE_KEYS, state=state, total_steps=int(cfg.num_steps),
+        batch_size=int(cfg.batch_size), log_every=int(cfg.log_every_steps), keep=int(cfg.keep_checkpoints),
+        make_step=lambda ax: make_train_step(cfg, model, size, ax), batches=RowBatches(cfg, train),
+        save_at=lambda s: every > 0 and s % every == 0, desc="detector-train",
+        nan_advice="lower --config.optim.lr")
+    out = trainer.run(family, cfg, workdir, par_, log=log)
+    last = {k[len("train/"):]: v for k, v in out["last"].items() if k.startswith("train/")}
+    summary = dict(step=out["step"], seconds=out["seconds"], **{k: last.get(k) for k in ("loss", "cls_loss", "box_loss")})
+    params = out["state"]["params"]
+    if evald is not None and is_main:   # the closing test figures: one process, its first device
+        detector = Detector(cfg, params, size)
+        ev = evaluate_split(detector, evald, float(cfg.eval.iou_threshold))
+        summary["test_top1"] = float(ev["top_n"][0])
+        summary["test_top3"] = float(ev["top_n"][min(2, len(ev["top_n"]) - 1)])
+        summary["top_boxes"] = ev["detections"]["boxes"]
+        with MetricWriter(workdir) as writer:
+            writer.write(int(out["step"]), {"test/top1": summary["test_top1"], "test/top3": summary["test_top3"]})
+    summary["params"] = params
+    return summary

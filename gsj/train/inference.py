@@ -13,7 +13,6 @@ from gsj.errors import GsjError
 from gsj.models import supervisor as sup
 from gsj.train import checkpoints as ck
 from gsj.train import data as tdata
-from gsj.train import loop
 from gsj.train.workdir import require_workdir_family
 
 
@@ -35,21 +34,19 @@ def load_params(workdir, step: int | None = None):
     """(cfg, model, params, step) of the checkpoint at ``step`` (default: the latest)."""
     cfg = load_config(workdir)
     model = sup.from_config(cfg.model)
-    tx, schedule = loop.make_optimizer(cfg.optim, 1)
-    # The saved structure as ShapeDtypeStructs on this process's first device (nothing is compiled;
-    # jax.devices()[0] belongs to process 0 alone when several processes run).
-    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-    shapes = jax.eval_shape(lambda: loop.init_state(model, tx, schedule, int(cfg.seed), cfg.data.num_points, cfg.data.crop_size))
-    target = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), shapes)
+    # The params' structure from the model alone (eval_shape: nothing runs or compiles); no optimiser
+    # is built and its moments are not read (checkpoints.restore_subtree).
+    shapes = jax.eval_shape(model.init, jax.random.PRNGKey(0), sup.dummy_batch(1, cfg.data.num_points,
+                                                                            cfg.data.crop_size))["params"]
+    target = {"params": shapes, "step": jax.ShapeDtypeStruct((), jnp.int32)}
     manager = ck.make_manager(workdir)
     try:
-        restored = ck.restore(manager, target, step)
+        restored = ck.restore_subtree(manager, target, step)
     finally:
         manager.close()
     if restored is None:
         raise GsjError(f"{Path(workdir) / 'checkpoints'} holds no checkpoint (did `gsj train` finish a step?)")
-    state, _ = restored
-    return cfg, model, state["params"], int(state["step"])
+    return cfg, model, restored["params"], int(restored["step"])
 
 
 def load_for_inference(workdir, step: int | None = None, *, batch_size: int | None = None):

@@ -12,8 +12,6 @@ Both compute the weighted mean NLL of the *global* batch, so they agree to float
 from __future__ import annotations
 
 import json
-import math
-import time
 from pathlib import Path
 from typing import Callable
 
@@ -25,10 +23,10 @@ import optax
 from gsj.atomic import write_text
 from gsj.errors import GsjError
 from gsj.models import supervisor as sup
-from gsj.train import budget, losses
-from gsj.train import checkpoints as ck
+from gsj.train import budget, losses, trainer
+from gsj.train.trainer import Parallel  # noqa: F401  (the trainer's; loop.Parallel for its users)
+from gsj.train import workdir as wd
 from gsj.train import data as tdata
-from gsj.train import metrics as tmetrics
 from gsj.train import parallel as par
 
 # Config keys that may change between a run and its resumption (they do not change the trajectory).
@@ -165,72 +163,41 @@ def make_eval_step(model, *, axis_name: str | None = None) -> Callable:
 
 # ----------------------------------------------------------------------------- parallel wrappers
 
-class Parallel:
-    """Places state and batches and wraps pure steps for ``mode`` 'jit' (Mesh) or 'pmap'."""
-
-    def __init__(self, mode: str, devices=None):
-        if mode not in ("jit", "pmap"):
-            raise GsjError(f"config key parallel={mode!r}: expected 'jit' or 'pmap'")
-        self.mode = mode
-        if mode == "jit":
-            self.mesh = par.make_mesh(devices)
-            self.n_devices = self.mesh.devices.size
-        else:
-            if jax.process_count() > 1:  # pmap over several processes needs the global device list,
-                # global host transfers and checkpoints of its outputs: not built nor tested here
-                raise GsjError(f"config key parallel='pmap' runs in one process; with {jax.process_count()} "
-                               "processes (config key distributed) use parallel='jit' (the default)")
-            self.devices = list(jax.local_devices() if devices is None else devices)
-            self.n_devices = len(self.devices) * jax.process_count()
-
-    def describe(self) -> str:
-        if self.mode == "jit":
-            return f"jit over a Mesh('data': {self.n_devices}) of {jax.devices()[0].platform} devices"
-        return f"pmap over {len(self.devices)} local {self.devices[0].platform} devices"
-
-    def train_step(self, step_fn):
-        """(state, host batch) -> (state, metrics); the state stays on the devices (donated)."""
-        if self.mode == "jit":
-            rep = par.replicated_sharding(self.mesh)
-            return jax.jit(step_fn, in_shardings=(rep, par.batch_sharding(self.mesh)),
-                           out_shardings=(rep, rep), donate_argnums=(0,))
-        return jax.pmap(step_fn, axis_name=par.DATA_AXIS, devices=self.devices, donate_argnums=(0,))
-
-    def eval_step(self, step_fn):
-        if self.mode == "jit":
-            rep = par.replicated_sharding(self.mesh)
-            return jax.jit(step_fn, in_shardings=(rep, par.batch_sharding(self.mesh)), out_shardings=rep)
-        return jax.pmap(step_fn, axis_name=par.DATA_AXIS, devices=self.devices)
-
-    def put_state(self, state):
-        """Copies ``state`` onto the devices (fresh buffers: the steps donate them, the caller's stay valid)."""
-        state = jax.device_get(state)
-        if self.mode == "jit":
-            return par.replicate_state(state, self.mesh)
-        return par.pmap_replicate(state, self.devices)
-
-    def host_state(self, state):
-        """The state as one (unreplicated) copy, for checkpoints and inspection."""
-        return state if self.mode == "jit" else par.pmap_unreplicate(state)
-
-    def put_batch(self, batch: dict):
-        if self.mode == "jit":
-            return par.shard_batch(batch, self.mesh)
-        return par.pmap_split_batch(batch, len(self.devices))
-
-    def scalars(self, tree):
-        """Device metrics -> numpy (first replica under pmap). Waits for the device."""
-        host = par.to_host(tree)
-        return host if self.mode == "jit" else jax.tree_util.tree_map(lambda x: x[0], host)
-
-
 # ----------------------------------------------------------------------------- workdir, data
 
-def check_workdir_config(workdir: Path, cfg) -> None:
-    """GsjError when ``workdir`` holds checkpoints of a run with a different config (or another
-    command's run); a workdir that never made a checkpoint is free (``gsj.train.workdir.check``)."""
-    from gsj.train import workdir as wd
-    wd.check(workdir, cfg, "supervisor", RESUMABLE_KEYS)
+INFERENCE_INFO = "supervisor.json"   # the workdir's file of what inference needs besides the checkpoint
+CROP_KEYS = ("radius_m", "num_points", "crop_size", "seed")
+
+
+def inference_info(cfg) -> dict:
+    """What inference needs besides the checkpoint: the records' crop settings (radius, P, S and
+    seed of the gsj prep that cut them), their prep config, splits and camera, and how the network's
+    inputs are fitted from them (data.num_points, data.crop_size, data.crop_fit). Read from the
+    records' prep.json at train time, so that the workdir alone serves gsj filter / gsj.supervise."""
+    info = {"model_input": {"num_points": int(cfg.data.num_points), "crop_size": int(cfg.data.crop_size),
+                            "crop_fit": str(cfg.data.get("crop_fit", "center"))},
+            "records_dir": None, "crop": None, "prep": None, "splits": {}, "camera": ""}
+    if cfg.data.source != "records" or not cfg.data.records_dir:
+        return info
+    path = Path(cfg.data.records_dir) / "prep.json"
+    if not path.is_file():
+        return info   # the loader reports a missing or unfinished records dir
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise GsjError(f"{path}: cannot be read as JSON ({e}); rerun gsj prep into a fresh --out") from e
+    pcfg = meta.get("config", {})
+    missing = [k for k in CROP_KEYS if k not in pcfg]
+    if missing:
+        raise GsjError(f"{path}: its config lacks {missing}: not written by gsj prep; rerun gsj prep")
+    return dict(info, records_dir=str(Path(cfg.data.records_dir).absolute()), crop={k: pcfg[k] for k in CROP_KEYS},
+                prep=pcfg, splits=meta.get("splits", {}), camera=str(meta.get("camera", pcfg.get("camera", ""))))
+
+
+def write_inference_info(workdir: Path, cfg) -> None:
+    """workdir/supervisor.json := ``inference_info(cfg)`` (atomically)."""
+    from gsj.atomic import write_json
+    write_json(Path(workdir) / INFERENCE_INFO, inference_info(cfg))
 
 
 def record_splits(cfg) -> dict | None:
@@ -335,32 +302,44 @@ def format_eval(epoch: int, step: int, train_loss: float, m: dict, split: str = 
 
 # ----------------------------------------------------------------------------- the loop
 
-def resume_or_start(workdir, cfg, state, is_main: bool, log=print):
-    """(checkpoint manager, state, start step, saved data state or None): the latest checkpoint
-    of workdir restored into ``state``'s structure, or the fresh state at step 0; process 0
-    truncates metrics.jsonl to the start step (a resumed run rewrites what it redoes)."""
-    manager = ck.make_manager(workdir, max_to_keep=int(cfg.keep_checkpoints))
-    start_step, data_state = 0, None
-    restored = ck.restore(manager, state)
-    if restored is not None:
-        state, data_state = restored
-        start_step = int(state["step"])
-        log(f"resuming from the checkpoint at step {start_step}")
-    if is_main:
-        tmetrics.truncate_metrics(workdir, start_step)
-    return manager, state, start_step, data_state
+class LoaderBatches(trainer.Batches):
+    """The supervisor's grain loader as the trainer's batches: one loader batch, padded to the step's
+    host batch (``_prepare``), per step; its state is the loader's position shared by all processes."""
+
+    def __init__(self, cfg, per_process_batch: int):
+        self.cfg, self.per_process_batch = cfg, int(per_process_batch)
+        self.it = tdata.make_loader(cfg, cfg.data.train_split, batch_size=self.per_process_batch, shuffle=True,
+                                    seed=int(cfg.seed), num_epochs=int(cfg.num_epochs), drop_remainder=True,
+                                    process_index=jax.process_index(), process_count=jax.process_count())
+        self.step = 0
+
+    def start(self, step: int, saved) -> None:
+        self.step = int(step)
+        if saved is not None:
+            self.it.set_state(local_data_state(saved))
+
+    def take(self) -> dict:
+        self.step += 1
+        try:
+            batch = next(self.it)
+        except StopIteration:
+            raise GsjError(f"the training data ran out at step {self.step}") from None
+        return _prepare(self.cfg, batch, self.per_process_batch)
+
+    def state(self):
+        return global_data_state(self.it.get_state())
 
 
 def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> dict:
     """Trains (or resumes) the supervisor of ``cfg`` in ``workdir``; returns the last eval metrics.
 
-    Writes workdir/config.json, metrics.jsonl + tb/ (process 0) and checkpoints/. Errors
-    (GsjError): no eligible samples, a workdir of a different config, NaN loss, bad config.
+    Writes workdir/config.json, supervisor.json (what inference needs: ``write_inference_info``),
+    metrics.jsonl + tb/ (process 0) and checkpoints/. Errors (GsjError): no eligible samples, a
+    workdir of a different config, NaN loss, bad config. The loop is ``gsj.train.trainer``'s.
     """
     workdir = Path(workdir)
     from gsj.configlib import SUPERVISOR_RULES, check_settings
-    from gsj.train.workdir import require_family
-    require_family(cfg, "supervisor")
+    wd.require_family(cfg, "supervisor")
     check_settings(cfg, SUPERVISOR_RULES, "the supervisor config")  # before anything is written
     # --- processes, devices, compilation cache
     par.maybe_initialize_distributed(cfg.distributed, global_batch=int(cfg.batch_size))
@@ -379,8 +358,7 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
         log = lambda s: None  # noqa: E731  (process 0 reports; the others train silently)
 
     # --- workdir and config (a workdir that never made a checkpoint is replaced: gsj.train.workdir)
-    from gsj.train import workdir as wd
-    wd.claim(workdir, cfg, "supervisor", RESUMABLE_KEYS, write=is_main, log=log)
+    trainer.claim(workdir, cfg, "supervisor", RESUMABLE_KEYS, log=log)
 
     # --- splits: per-epoch validation on data.eval_split ('val', carved from the training scenes)
     splits = record_splits(cfg)
@@ -389,6 +367,8 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
             write_text(workdir / "splits.json", json.dumps(splits, indent=1) + "\n")
         log("splits by scene: " + "; ".join(f"{k} {v}" for k, v in splits.items()) +
             f"; validating on {cfg.data.eval_split!r} each epoch")
+    if is_main:
+        write_inference_info(workdir, cfg)
 
     # --- input: class weights and epoch length from the training split's labels
     train_labels = tdata.split_labels(cfg, cfg.data.train_split)
@@ -416,80 +396,34 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     log(f"model: {cfg.model.mode}, width {cfg.model.width}, {n_params:,} parameters; "
         f"{steps_per_epoch} steps/epoch, {total_steps} steps")
 
-    # --- checkpoint: resume if there is one
-    manager, state, start_step, data_state = resume_or_start(workdir, cfg, state, is_main, log)
-    state = par_.put_state(state)
-
-    # --- steps
+    # --- the family: its step, batches, logging, evaluation and checkpoint schedule
     axis = par.DATA_AXIS if cfg.parallel == "pmap" else None
-    train_fn = par_.train_step(make_train_step(model, tx, log_every=cfg.log_every_steps, axis_name=axis))
     eval_fn = par_.eval_step(make_eval_step(model, axis_name=axis))
-    train_it = tdata.make_loader(cfg, cfg.data.train_split, batch_size=per_process_batch, shuffle=True,
-                                 seed=int(cfg.seed), num_epochs=int(cfg.num_epochs), drop_remainder=True,
-                                 process_index=jax.process_index(), process_count=jax.process_count())
-    if data_state is not None:
-        train_it.set_state(local_data_state(data_state))
+    split = cfg.data.eval_split
+    last_train_loss = [float("nan")]
 
-    def save(step: int, force: bool = False) -> None:
-        host_acc = par_.scalars(state["acc"])
-        if not math.isfinite(float(host_acc["loss_num"])):
-            raise GsjError(f"the loss became NaN/inf before step {step} ({ck.kept(manager)}); "
-                           "lower --config.optim.lr or set --config.optim.grad_clip_norm")
-        ck.save(manager, step, par_.host_state(state), global_data_state(train_it.get_state()), force=force)
+    def log_scalars(step, st, metrics):
+        acc = par_.scalars(st["acc"])
+        # The window restarts at multiples of log_every; a final partial window is its tail.
+        loss = float(acc["loss_num"]) / max(float(acc["loss_den"]), _TINY)
+        conf = acc["confusion"]
+        last_train_loss[0] = loss
+        return {"train/loss": loss, "train/accuracy": np.trace(conf) / max(conf.sum(), 1),
+                "train/lr": float(schedule(step - 1))}
 
-    # --- loop
-    writer = tmetrics.MetricWriter(workdir, enabled=is_main)
-    from tqdm.auto import tqdm
-    bar = tqdm(total=total_steps, initial=start_step, unit="step", disable=not cfg.progress or not is_main,
-               dynamic_ncols=True)
-    say = log if bar.disable else bar.write
-    last_eval, last_train_loss = {}, float("nan")
-    t_window, window_steps = time.perf_counter(), 0
-    try:
-        for step in range(start_step + 1, total_steps + 1):
-            try:
-                batch = next(train_it)
-            except StopIteration:
-                raise GsjError(f"the training data ran out at step {step} of {total_steps}") from None
-            state, _ = train_fn(state, par_.put_batch(_prepare(cfg, batch, per_process_batch)))
-            window_steps += 1
-            bar.update(1)
-            if step % int(cfg.log_every_steps) == 0 or step == total_steps:
-                acc = par_.scalars(state["acc"])
-                # The window restarts at multiples of log_every; a final partial window is its tail.
-                loss = float(acc["loss_num"]) / max(float(acc["loss_den"]), _TINY)
-                if not math.isfinite(loss):
-                    raise GsjError(f"the loss is NaN/inf ({loss}) at step {step} ({ck.kept(manager)}); "
-                                   "lower --config.optim.lr or set --config.optim.grad_clip_norm")
-                conf = acc["confusion"]
-                dt = time.perf_counter() - t_window
-                last_train_loss = loss
-                sps = window_steps * int(cfg.batch_size) / max(dt, 1e-9)
-                writer.write(step, {"train/loss": loss, "train/accuracy": np.trace(conf) / max(conf.sum(), 1),
-                                    "train/lr": float(schedule(step - 1)), "perf/samples_per_s": sps})
-                bar.set_postfix(loss=f"{loss:.4f}", samples_per_s=f"{sps:.1f}")
-                t_window, window_steps = time.perf_counter(), 0
-            epoch_end = step % steps_per_epoch == 0
-            epoch = step // steps_per_epoch
-            if (epoch_end and epoch % max(1, int(cfg.eval_every_epochs)) == 0) or step == total_steps:
-                last_eval = evaluate(cfg, par_, eval_fn, state, cfg.data.eval_split, per_process_batch)
-                writer.write(step, {f"{cfg.data.eval_split}/{k}": v for k, v in last_eval.items()})
-                say(format_eval(epoch if epoch_end else round(step / steps_per_epoch, 2), step, last_train_loss,
-                                last_eval, cfg.data.eval_split))
-                t_window, window_steps = time.perf_counter(), 0
-            every = int(cfg.checkpoint_every_steps)
-            if step < total_steps and ((every > 0 and step % every == 0) or (every <= 0 and epoch_end)):
-                save(step)
-                say(f"saved checkpoint at step {step}")
-        if start_step < total_steps:
-            save(total_steps, force=True)
-            say(f"saved checkpoint at step {total_steps}")
-        else:
-            last_eval = evaluate(cfg, par_, eval_fn, state, cfg.data.eval_split, per_process_batch)
-            say(f"the run had finished (checkpoint at step {start_step}); " +
-                format_eval(start_step // steps_per_epoch, start_step, float("nan"), last_eval, cfg.data.eval_split))
-    finally:
-        bar.close()
-        writer.close()
-        manager.close()
-    return last_eval
+    def evaluate_at(st, step):
+        m = evaluate(cfg, par_, eval_fn, st, split, per_process_batch)
+        epoch = step // steps_per_epoch if step % steps_per_epoch == 0 else round(step / steps_per_epoch, 2)
+        return m, format_eval(epoch, step, last_train_loss[0], m, split)
+
+    every = int(cfg.checkpoint_every_steps)
+    family = trainer.Family(
+        name="supervisor", resumable=RESUMABLE_KEYS, state=state, total_steps=total_steps,
+        batch_size=int(cfg.batch_size), log_every=int(cfg.log_every_steps), keep=int(cfg.keep_checkpoints),
+        make_step=lambda ax: make_train_step(model, tx, log_every=cfg.log_every_steps, axis_name=ax),
+        batches=LoaderBatches(cfg, per_process_batch), log_scalars=log_scalars, evaluate=evaluate_at,
+        eval_at=lambda s: (s % steps_per_epoch == 0 and (s // steps_per_epoch) % max(1, int(cfg.eval_every_epochs)) == 0)
+        or s == total_steps,
+        eval_prefix=split, evaluate_when_done=True,
+        save_at=lambda s: (every > 0 and s % every == 0) or (every <= 0 and s % steps_per_epoch == 0))
+    return trainer.run(family, cfg, workdir, par_, log=log)["last_eval"]

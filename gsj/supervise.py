@@ -7,7 +7,8 @@
 
 One code path with the records: a grasp's crop is ``gsj.records.crops.view_context`` +
 ``view_crops`` with the crop settings (radius, P, S, seed) of the prep that wrote the
-supervisor's training records (their ``prep.json``), grasp i keyed by its row i (prep keys a
+supervisor's training records (copied from their ``prep.json`` into the workdir's
+``supervisor.json`` by gsj train, so the workdir alone serves), grasp i keyed by its row i (prep keys a
 view's grasps by their row after NMS), and which grasps can be supervised is prep's own rule
 (``gsj.records.pipeline.kept``); the network is ``gsj.train.inference.load_for_inference``,
 the function ``gsj eval`` runs. So p equals ``gsj eval``'s p for the same grasps of the same
@@ -259,11 +260,29 @@ def _read_prep(records_dir: Path, workdir: Path) -> dict:
     return meta
 
 
+def _read_inference_info(workdir: Path) -> dict | None:
+    """workdir/supervisor.json (written by gsj train: the crop settings of its records), or None."""
+    from gsj.train.loop import INFERENCE_INFO
+    path = workdir / INFERENCE_INFO
+    if not path.is_file():
+        return None
+    try:
+        info = json.loads(path.read_text())
+    except (UnicodeDecodeError, ValueError) as e:
+        raise GsjError(f"{path}: not valid JSON ({e}); it is written by gsj train: retrain, or remove it and pass "
+                       "--records-dir DIR (the training records, whose prep.json has the crop settings)") from e
+    crop = info.get("crop") if isinstance(info, dict) else None
+    require(crop is None or (isinstance(crop, dict) and all(k in crop for k in CROP_KEYS)),
+            f"{path}: its crop lacks one of {list(CROP_KEYS)}; retrain, or remove it and pass --records-dir DIR")
+    return info
+
+
 def load(workdir, *, step: int | None = None, records_dir=None, tau_p: float | None = None) -> Supervisor:
     """The trained supervisor of a ``gsj train`` workdir (checkpoint ``step``, default the latest).
 
-    records_dir: where its training records are (default: config.json's data.records_dir);
-    only their prep.json is read (crop settings). tau_p: the operating point (default: the
+    The crop settings come from the workdir's supervisor.json (written at train time); only
+    for a workdir without it, or when ``records_dir`` is given, from the training records'
+    prep.json (default: config.json's data.records_dir). tau_p: the operating point (default: the
     sweep's validation-chosen tau_p, else 0.5).
     """
     from gsj.train import inference
@@ -278,16 +297,21 @@ def load(workdir, *, step: int | None = None, records_dir=None, tau_p: float | N
             "crop settings of a real view; train on records to filter views")
     require(latest_checkpoint_step(workdir) is not None,
             f"{workdir / 'checkpoints'} holds no checkpoint: not a trained supervisor (run gsj train --workdir {workdir})")
-    rdir = Path(str(records_dir or cfg.data.records_dir))
-    meta = _read_prep(rdir, workdir)
-    pcfg = meta["config"]
+    info = _read_inference_info(workdir)
+    if info is not None and info.get("crop") and records_dir is None:
+        crop, pcfg = info["crop"], info.get("prep") or {}
+        splits, camera = info.get("splits", {}), str(info.get("camera", ""))
+    else:   # a workdir trained before supervisor.json existed, or --records-dir given: the records' prep.json
+        meta = _read_prep(Path(str(records_dir or cfg.data.records_dir)), workdir)
+        pcfg = meta["config"]
+        crop, splits, camera = {k: pcfg[k] for k in CROP_KEYS}, meta.get("splits", {}), str(meta.get("camera", pcfg.get("camera", "")))
     _, apply_fn = inference.load_for_inference(workdir, step, batch_size=int(cfg.batch_size))
     if tau_p is None:
         tau, source = chosen_tau_p(workdir)
     else:
         tau, source = check_tau_p(tau_p), "given"
-    return Supervisor(workdir=workdir, cfg=cfg, apply_fn=apply_fn, crop={k: pcfg[k] for k in CROP_KEYS},
-                      prep=pcfg, splits=meta.get("splits", {}), camera=str(meta.get("camera", pcfg.get("camera", ""))),
+    return Supervisor(workdir=workdir, cfg=cfg, apply_fn=apply_fn, crop={k: crop[k] for k in CROP_KEYS},
+                      prep=pcfg, splits=splits, camera=camera,
                       tau_p=tau, tau_p_source=source, batch_size=int(cfg.batch_size))
 
 

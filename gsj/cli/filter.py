@@ -21,8 +21,8 @@ from gsj.cli.common import positive_float
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", required=True, help="the supervisor's gsj train workdir")
-    parser.add_argument("--records-dir", help="its training records (default: data.records_dir of WORKDIR/config.json;"
-                                              " only their prep.json is read, for the crop settings)")
+    parser.add_argument("--records-dir", help="only for a workdir without supervisor.json (trained before gsj wrote it): "
+                                              "its training records, whose prep.json has the crop settings")
     parser.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
     parser.add_argument("--data-root", help="GraspNet-1Billion layout holding the view (depth and camK.npy are read)")
     parser.add_argument("--camera", choices=("kinect", "realsense"), help="camera of the view(s)")

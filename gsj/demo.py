@@ -389,15 +389,89 @@ def run_demo(cfg, out, log=print) -> str:
     return text
 
 
+# ----------------------------------------------------------------------------- the README's block
+
+README_BEGIN, README_END = "<!-- demo -->", "<!-- demo:end -->"
+
+
+def _git_commit() -> str:
+    """The short commit of the checkout the demo ran from ('+' if it had uncommitted changes), or 'unknown'."""
+    import subprocess
+    try:
+        head = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (head + ("+uncommitted changes" if dirty else "")) if head else "unknown"
+
+
+def readme_block(out: Path, cfg, *, commit: str, when: str, machine: str) -> str:
+    """The README's demo block: what ``make demo`` runs and an excerpt of this run's REPORT.md, every
+    figure from this run's outputs (the same functions that write REPORT.md)."""
+    d = layout(out)
+    secs = stage_seconds(out, [s.name for s in plan(cfg, out)])
+    lines = [README_BEGIN, "### What `make demo` prints", "",
+             "`make demo` runs `gsj demo --out runs/demo --readme README.md`: world -> prep -> train -> eval -> sweep "
+             "per camera, then filter, rect-prep, detector-train, detector-eval; it writes `runs/demo/REPORT.md` and "
+             "this block (stages, resuming and the report's columns: [docs/demo.md](docs/demo.md)).", "",
+             f"Written by `make demo` itself from one run: commit {commit}, {when}, {machine}; the pipeline "
+             f"{sum(secs.values()):.0f} s (" + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items() if k.startswith(
+                 ("world", "prep", "train"))) + "; every stage in REPORT.md's Stages table). An excerpt:", "", "```"]
+    for cam in cfg.cameras:
+        sj = _read_json(d["supervisor"] / cam / "sweep" / "sweep.json", f"sweep-{cam}")
+        lines += [f"## Supervisor, {cam} (held-out test scenes)"]
+        lines += [line for line in supervisor_section(cam, sj, _train_seed(d["supervisor"] / cam),
+                                                      seeds_measured=not cfg.cgn_train) if line]
+    if cfg.cameras:
+        lines += [line for line in filter_section(out, cfg) if line and not line.startswith("![")]
+    if cfg.detector:
+        table = d["detector"] / "eval" / "table_settings.md"
+        if table.is_file():
+            lines += ["## Rectangle detector (held-out images)"]
+            lines += [line for line in table.read_text().splitlines() if line.startswith("|")]
+    lines += ["```", README_END]
+    return "\n".join(lines)
+
+
+def check_readme(readme: Path) -> str:
+    """The README's text, checked to hold one block to rewrite (GsjError otherwise)."""
+    require(readme.is_file(), f"--readme {readme}: no such file")
+    text = readme.read_text()
+    require(text.count(README_BEGIN) == 1 and text.count(README_END) == 1,
+            f"--readme {readme}: needs exactly one {README_BEGIN} and one {README_END} line (the block to rewrite)")
+    return text
+
+
+def write_readme_block(readme: Path, block: str) -> None:
+    """Replaces the text between README_BEGIN and README_END (markers included) of ``readme``, atomically."""
+    text = check_readme(Path(readme))
+    a, b = text.index(README_BEGIN), text.index(README_END) + len(README_END)
+    atomic.write_text(readme, text[:a] + block + text[b:])
+
+
 # ------------------------------------------------------------------ the `gsj demo` command
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_argument(parser, str(REPO_ROOT / "configs" / "demo.py") + ":default")
     parser.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
+    parser.add_argument("--readme", help="also rewrite this README's demo block (between <!-- demo --> and "
+                                         "<!-- demo:end -->) with this run's figures (make demo: README.md)")
 
 
 def run(args: argparse.Namespace) -> int:
-    text = run_demo(config_from_args(args), args.out)
+    cfg = config_from_args(args)
+    if args.readme:   # checked before the run, rewritten after it
+        check_readme(Path(args.readme))
+    import os
+    load0 = os.getloadavg()[0]
+    text = run_demo(cfg, args.out)
+    if args.readme:
+        machine = (f"{os.cpu_count()} CPU cores, load average {load0:.1f} at the start and "
+                   f"{os.getloadavg()[0]:.1f} at the end")
+        write_readme_block(Path(args.readme), readme_block(Path(args.out), cfg, commit=_git_commit(),
+                                                           when=time.strftime("%Y-%m-%d"), machine=machine))
     print()
     print(text)
     return 0

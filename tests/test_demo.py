@@ -115,3 +115,28 @@ def test_second_run_skips_every_stage(mini_demo):
     again = run_demo(cfg, out, log=logs.append)
     assert sum("skipped" in line for line in logs) == len(plan(cfg, out))
     assert again == text
+
+
+def test_readme_block_is_this_runs_report_and_leaves_the_rest(mini_demo, tmp_path):
+    from gsj.demo import README_BEGIN, README_END, readme_block, write_readme_block
+    from gsj.errors import GsjError
+
+    cfg, out, report, _ = mini_demo
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# head\n\nkept\n{README_BEGIN}\nold figures 1.23%\n{README_END}\n\ntail kept\n")
+    block = readme_block(out, cfg, commit="abc1234", when="2026-12-23", machine="2 CPU cores")
+    write_readme_block(readme, block)
+    text = readme.read_text()
+    assert text.startswith("# head\n\nkept\n" + README_BEGIN) and text.endswith(README_END + "\n\ntail kept\n")
+    assert "old figures" not in text and "commit abc1234, 2026-12-23, 2 CPU cores" in text
+    # every table row of the block is a row of this run's REPORT.md (the same figures, one source)
+    rows = [line for line in block.splitlines() if line.startswith("| ")]
+    assert rows and all(r in report.splitlines() for r in rows)
+    headline = [r for r in rows if r.startswith("| ours: the paper's rule")]
+    assert len(headline) == len(cfg.cameras)
+    write_readme_block(readme, block)            # idempotent: the markers are kept
+    assert readme.read_text() == text
+    readme.write_text("no markers\n")
+    with pytest.raises(GsjError, match="needs exactly one <!-- demo -->"):
+        write_readme_block(readme, block)
+    assert readme.read_text() == "no markers\n"

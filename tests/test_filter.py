@@ -136,6 +136,36 @@ def test_filter_on_a_stripped_view_gives_eval_p(demo_view, tmp_path, capsys):
 
 
 @pytestmark_demo
+def test_the_workdir_alone_serves_its_records_moved_away(demo_view, tmp_path, capsys):
+    """supervisor.json (written by gsj train) holds the records' crop settings: a copy of the
+    workdir whose config.json names records that no longer exist filters to gsj eval's p."""
+    d = demo_view
+    wd = tmp_path / "wd"
+    shutil.copytree(d["wd"], wd, ignore=shutil.ignore_patterns("predictions", "sweep"))
+    info = json.loads((wd / "supervisor.json").read_text())
+    prep = json.loads((d["out"] / "records" / d["cam"] / "prep.json").read_text())["config"]
+    assert info["crop"] == {k: prep[k] for k in ("radius_m", "num_points", "crop_size", "seed")}
+    cfg = json.loads((wd / "config.json").read_text())
+    cfg["data"]["records_dir"] = str(tmp_path / "records_gone")
+    (wd / "config.json").write_text(json.dumps(cfg))
+    view = d["views"][0]
+    np.save(tmp_path / "g.npy", d["caches"][view]["grasps"])
+    rc, out, err = _run(["filter", "--workdir", wd, "--data-root", d["root"], "--camera", d["cam"],
+                         "--scene", d["scene"], "--view", view, "--grasps", tmp_path / "g.npy",
+                         "--out", tmp_path / "kept.npy", "--scores", tmp_path / "p.npz", "--tau-p", 0.5], capsys)
+    assert rc == 0, err
+    with np.load(tmp_path / "p.npz", allow_pickle=False) as z:
+        p = z["p_overconfident"]
+    rows, p_eval = _eval_p(d, view)
+    np.testing.assert_allclose(p[rows], p_eval, rtol=0, atol=1e-6)
+    # without supervisor.json (an older workdir) the records' prep.json is needed, and its absence named
+    (wd / "supervisor.json").unlink()
+    _bad(["filter", "--workdir", wd, "--data-root", d["root"], "--camera", d["cam"], "--scene", d["scene"],
+          "--view", view, "--grasps", tmp_path / "g.npy", "--out", tmp_path / "k2.npy"], capsys,
+         "records_gone/prep.json does not exist", absent=(tmp_path / "k2.npy",))
+
+
+@pytestmark_demo
 def test_estimator_config_estimates_as_prep_did(demo_view, tmp_path, capsys):
     # --config: the prep's estimator with its per-view seed and pose NMS -> the very grasps of the records
     d = demo_view

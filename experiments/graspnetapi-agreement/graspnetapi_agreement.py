@@ -119,10 +119,16 @@ def run_graspnetapi(py: str, root: str, views, grasp_files, work: str) -> dict:
                        text=True, env=env)
     if r.returncode != 0:
         raise SystemExit(f"graspnetAPI run failed (rc {r.returncode}):\n{r.stderr[-4000:]}")
-    res = json.load(open(os.path.join(job["out"], "result.json")))
+    return load_graspnetapi(work, len(views))
+
+
+def load_graspnetapi(work: str, num_views: int) -> dict:
+    """The arrays and timings ``_graspnetapi_eval.py`` wrote under work/graspnetapi."""
+    out = os.path.join(work, "graspnetapi")
+    res = json.load(open(os.path.join(out, "result.json")))
     arrays = []
-    for k in range(len(views)):
-        arrays.append({name: np.load(os.path.join(job["out"], f"{k}_{name}.npy"))
+    for k in range(num_views):
+        arrays.append({name: np.load(os.path.join(out, f"{k}_{name}.npy"))
                        for name in ("object", "collision", "collision_or_empty", "empty", "score", "contacts",
                                     "no_contact")})
     return dict(timing=res["views"], arrays=arrays)
@@ -270,6 +276,8 @@ def main(argv=None) -> int:
     ap.add_argument("--venv", default=None, help=f"graspnetAPI venv (default {DEFAULT_VENV})")
     ap.add_argument("--json", default=None, help="also write the JSON line here")
     ap.add_argument("--dump", default=None, help="keep the world, grasps and every per-grasp array here")
+    ap.add_argument("--reuse", action="store_true",
+                    help="with --dump: reuse its world, grasps and graspnetAPI arrays (gsj's side only is rerun)")
     args = ap.parse_args(argv)
     py = venv_python(args.venv)
     if py is None:
@@ -280,17 +288,23 @@ def main(argv=None) -> int:
     os.makedirs(work, exist_ok=True)
     try:
         root = os.path.join(work, "world")
-        if os.path.isdir(root):
-            shutil.rmtree(root)
-        wi = make_world(root, num_objects=args.objects, seed=args.seed, max_edge_m=args.max_edge_m)
         views = [(0, "kinect", v) for v in range(args.views)]
-        grasps = make_grasps(root, views, args.grasps_per_view, args.seed)
-        files = []
-        for k, g in enumerate(grasps):
-            files.append(os.path.join(work, f"grasps_{k}.npy"))
-            np.save(files[-1], g, allow_pickle=False)
-        ref = run_graspnetapi(py, root, views, files, work)
-        gsj = {m: run_gsj(root, views, grasps, m) for m in ("exact", "graspnetapi")}
+        files = [os.path.join(work, f"grasps_{k}.npy") for k in range(len(views))]
+        if args.reuse and args.dump and os.path.isfile(os.path.join(work, "graspnetapi", "result.json")):
+            ids = sorted({int(i) for i in open(os.path.join(root, "scenes", "scene_0000", "object_id_list.txt"))
+                          .read().split()})
+            wi = dict(objects=ids)
+            grasps = [np.load(f) for f in files]
+            ref = load_graspnetapi(work, len(views))
+        else:
+            if os.path.isdir(root):
+                shutil.rmtree(root)
+            wi = make_world(root, num_objects=args.objects, seed=args.seed, max_edge_m=args.max_edge_m)
+            grasps = make_grasps(root, views, args.grasps_per_view, args.seed)
+            for f, g in zip(files, grasps):
+                np.save(f, g, allow_pickle=False)
+            ref = run_graspnetapi(py, root, views, files, work)
+        gsj = {m: run_gsj(root, views, grasps, m) for m in ("exact", "graspnetapi", "dexnet")}
     finally:
         if args.dump is None:
             shutil.rmtree(work, ignore_errors=True)

@@ -13,6 +13,11 @@
     to the grasp centre, half the width (dex-net ``close_fingers``); (c) a jaw that starts inside
     the object and exits it takes the exit as its contact. Contact normals stay the exact face
     normals (dex-net's are fitted to its SDF grid, a median 5 degrees off).
+  * ``dexnet``: graspnetAPI's evaluation exactly, the benchmark's number (``gsj ap``, ``gsj
+    sweep``'s AP rows): collision as ``graspnetapi``; contacts, normals and the friction ladder
+    by dex-net's own rules on the model's SDF (``models/%03d/textured.sdf``, or one made from the
+    mesh on SDFGen's grid): ``gsj.labels.dexnet``. Use ``exact`` for physics-true labels (training
+    targets), ``dexnet`` for figures to compare with GraspNet-1Billion papers.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from gsj.errors import GsjError
 def default_config() -> ml_collections.ConfigDict:
     """The evaluation settings; every length in metres."""
     c = ml_collections.ConfigDict()
-    c.mode = "exact"                # or "graspnetapi": graspnetAPI 1.2.11's rules (module docstring)
+    c.mode = "exact"                # or "graspnetapi" / "dexnet": graspnetAPI 1.2.11's rules (module docstring)
     c.voxel_size = 0.008            # model surfaces sampled at this voxel (graspnetAPI 0.008)
     c.samples_per_voxel = 4.0       # surface samples per voxel face area before voxel averaging
     c.sample_seed = 0               # the surface sampling is seeded: same points every run
@@ -79,7 +84,7 @@ def resolve_config(cfg=None) -> ml_collections.ConfigDict:
     return out
 
 
-MODES = ("exact", "graspnetapi")
+MODES = ("exact", "graspnetapi", "dexnet")
 #: the table slab's points (``scene_points.table_points``) are held as float64 (24 B each) in every
 #: evaluation; graspnetAPI's default slab has 93,750
 MAX_TABLE_POINTS = 20_000_000

@@ -47,6 +47,7 @@ With ``return_contacts=True`` the dict also holds ``contact_found`` (N,) bool an
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -103,7 +104,8 @@ def cached_model_points(mesh, voxel_size: float, samples_per_voxel: float, seed:
                         mode: str = "exact") -> np.ndarray:
     """The model cloud of the collision test, cached on the mesh (model frame, (K, 3) float64):
     ``sample_model_points`` (mode exact) or ``vertex_model_points`` (mode graspnetapi)."""
-    if mode == "graspnetapi":
+    if mode in ("graspnetapi", "dexnet"):
+        mode = "graspnetapi"
         key = ("_gsj_vertex_points", float(voxel_size))
     else:
         key = ("_gsj_model_points", float(voxel_size), float(samples_per_voxel), int(seed))
@@ -174,7 +176,56 @@ def empty_result(n: int = 0, *, return_contacts: bool = False) -> dict:
     return out
 
 
-def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: bool = False) -> dict:
+def _sdf_path(view, oid: int):
+    root = getattr(view, "root", None)
+    return None if root is None else Path(root) / "models" / f"{int(oid):03d}" / "textured.sdf"
+
+
+_SDF_CACHE: dict = {}
+
+
+def model_sdf(mesh, oid: int, path=None):
+    """dex-net's SDF of model ``oid`` (mode dexnet): ``path`` (models/%03d/textured.sdf) when it
+    exists, else made from ``mesh`` with gsj's exact SDF writer on SDFGen's grid; cached."""
+    from gsj.labels import dexnet
+
+    if path is not None and Path(path).is_file():
+        key = (str(Path(path).resolve()), Path(path).stat().st_mtime_ns)
+        if key not in _SDF_CACHE:
+            if len(_SDF_CACHE) > 64:
+                _SDF_CACHE.clear()
+            _SDF_CACHE[key] = dexnet.read_sdf(path)
+        return _SDF_CACHE[key]
+    cache = mesh.metadata.setdefault("_gsj_labels_cache", {})
+    if "_gsj_dexnet_sdf" not in cache:
+        try:
+            cache["_gsj_dexnet_sdf"] = dexnet.sdf_of_mesh(mesh)
+        except ValueError as e:
+            raise GsjError(f"object {oid}: no textured.sdf{f' at {path}' if path else ''} and its mesh cannot "
+                           f"make one ({e}); give a watertight model or write the SDF with "
+                           "`gsj world ... --config.dexnet_models=true`") from None
+    return cache["_gsj_dexnet_sdf"]
+
+
+def dexnet_poses(view, ids, T_cam_obj) -> np.ndarray:
+    """Mode dexnet's object poses: graspnetAPI's (the annotation xml through its euler angles,
+    float32: ``gsj.labels.dexnet.annotation_poses``) where the view has its xml, else T_cam_obj
+    rounded to float32. (n, 4, 4) float64 holding float32 values."""
+    from gsj.labels import dexnet
+
+    root = getattr(view, "root", None)
+    path = None if root is None else (Path(root) / "scenes" / f"scene_{int(view.scene):04d}" / str(view.camera)
+                                      / "annotations" / f"{int(view.view):04d}.xml")
+    poses = dexnet.annotation_poses(path) if path is not None and path.is_file() else {}
+    out = np.asarray(T_cam_obj, np.float32).astype(np.float64)
+    for k, oid in enumerate(np.asarray(ids).tolist()):
+        if oid in poses:
+            out[k] = poses[oid]
+    return out
+
+
+def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: bool = False,
+                         sdfs: dict | None = None) -> dict:
     """Ground truth of grasps (N, 17) (camera frame of ``view``) on that view's GT scene.
 
     view: a ``gsj.graspnet.View`` or any object with ``object_ids`` (n,), ``poses``
@@ -182,6 +233,8 @@ def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: boo
     root/scene/camera/view for messages). meshes: {model id: trimesh.Trimesh} in metres,
     model frame, holding every id of the view. cfg: overrides of
     ``gsj.labels.config.default_config()`` (or a config with a ``labels`` sub-dict).
+    sdfs: mode ``dexnet`` only, optional {model id: ``gsj.labels.dexnet.DexSdf``}; default each
+    model's ``models/%03d/textured.sdf`` under ``view.root``, else one made from its mesh.
     Returns dict of (N,) arrays (see the module docstring for the values of failures).
     GsjError on bad grasps (shape, NaN, rotations, widths outside the gripper), grasp object
     ids (column 16) that are neither -1 nor in the scene, missing or degenerate meshes.
@@ -207,6 +260,10 @@ def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: boo
         check_mesh(meshes[oid], oid)
     if n == 0:
         return empty_result(0, return_contacts=return_contacts)
+    if c.mode == "dexnet":
+        sdfs = {oid: (sdfs or {}).get(oid) or model_sdf(meshes[oid], oid, _sdf_path(view, oid))
+                for oid in ids.tolist()}
+        T_cam_obj = dexnet_poses(view, ids, T_cam_obj)
 
     # 1. GT scene points, camera frame; owner = instance index of each model point.
     model_pts, owner = [], []
@@ -242,6 +299,7 @@ def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: boo
     # 4. contacts on the exact mesh of each grasp's assigned instance (one batch per instance)
     found = np.zeros(n, bool)
     mu = np.full(n, np.inf)
+    dex_score = np.full(n, -1.0, np.float32)
     contacts = {k: np.full((n, 3), np.nan) for k in ("p1", "n1", "p2", "n2")} if return_contacts else None
     R = grasp_rotations(g)
     for k in np.unique(inst[inst >= 0]).tolist():
@@ -251,7 +309,13 @@ def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: boo
         Ro = np.einsum("ij,njk->nik", T_obj_cam[:3, :3], R[sel])
         go[:, ROTATION] = Ro.reshape(-1, 9)
         go[:, TRANSLATION] = t[sel] @ T_obj_cam[:3, :3].T + T_obj_cam[:3, 3]
-        cts = grasp_contacts(go, meshes[int(ids[k])], mode=c.mode)
+        if c.mode == "dexnet":
+            from gsj.labels import dexnet
+
+            cts = dexnet.score_grasps(g[sel], T_cam_obj[k], sdfs[int(ids[k])], tuple(sorted(c.mu_list))[::-1])
+            dex_score[sel] = cts["score"]
+        else:
+            cts = grasp_contacts(go, meshes[int(ids[k])], mode=c.mode)
         f = cts["found"]
         m = min_friction_from_contacts(cts["p1"], cts["n1"], cts["p2"], cts["n2"])
         mu[sel] = np.where(f, m, np.inf)
@@ -263,7 +327,7 @@ def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: boo
             for key in ("n1", "n2"):
                 contacts[key][sel] = cts[key] @ Tc[:3, :3].T
 
-    ladder = ladder_from_min_friction(mu, c.mu_list)
+    ladder = dex_score if c.mode == "dexnet" else ladder_from_min_friction(mu, c.mu_list)
     ladder = np.where(collision | empty | ~found, -1.0, ladder).astype(np.float32)
     out = dict(object_id=object_id, collision=collision.astype(bool), empty=empty.astype(bool),
                min_friction=mu.astype(np.float32), min_friction_ladder=ladder,

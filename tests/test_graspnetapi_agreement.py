@@ -1,8 +1,8 @@
-"""gsj's mode graspnetapi beside graspnetAPI 1.2.11's own evaluation (optional: needs its venv).
+"""gsj's modes graspnetapi and dexnet beside graspnetAPI 1.2.11's own evaluation (optional: needs its venv).
 
 Runs experiments/graspnetapi-agreement/graspnetapi_agreement.py on a tiny world (one view, 3
 objects): graspnetAPI's own collision_detection and dex-net get_grasp_score in .venv-graspnetapi (built by
-``make graspnetapi-venv``), gsj in both modes on the same grasps. Skipped, saying so, without
+``make graspnetapi-venv``), gsj in its three modes on the same grasps. Skipped, saying so, without
 that venv.
 """
 
@@ -58,3 +58,13 @@ def test_force_closure_differs_only_where_dexnet_normals_or_its_zero_crossing_do
     # kappa >= 0.85 on "good at 0.4" does not hold with exact normals (0.72 on 650 grasps of two
     # views, benchmarks/RESULTS.md); this floor only guards against a collapse
     assert gapi["kappa_good04"] >= 0.6, gapi
+
+
+def test_mode_dexnet_is_graspnetapis_evaluation(measured):
+    # mode dexnet transcribes dex-net's contact model on the SDF: the ladder (collision, empty and
+    # the force-closure walk together) equals graspnetAPI's for >= 98% of grasps (100.0% measured)
+    dex = measured["dexnet"]
+    assert dex["collision"] >= 0.99 and dex["empty"] >= 0.99 and dex["object"] >= 0.99, dex
+    assert dex["ladder_all"] >= 0.98, dex
+    assert dex["kappa_good04"] >= 0.95, dex
+    assert dex["contact_geometry"]["normal_angle_deg_median"] < 0.01, dex["contact_geometry"]

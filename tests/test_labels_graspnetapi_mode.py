@@ -172,8 +172,8 @@ def test_the_mode_reaches_the_min_friction_through_evaluate_view_grasps():
 
 
 def test_unknown_mode_is_refused_with_the_known_ones():
-    with pytest.raises(GsjError, match=r"mode='dexnet'.*\['exact', 'graspnetapi'\]"):
-        resolve_config({"mode": "dexnet"})
+    with pytest.raises(GsjError, match=r"mode='dex-net'.*\['exact', 'graspnetapi', 'dexnet'\]"):
+        resolve_config({"mode": "dex-net"})
     assert resolve_config().mode == "exact"   # gsj prep's and evaluate-grasps' default
 
 
@@ -234,6 +234,6 @@ def test_evaluate_grasps_cli_selects_the_mode(tmp_path_factory, tmp_path, capsys
     assert not all(np.array_equal(lib[k], exact[k]) for k in ("collision", "empty", "num_inner_points"))
     out.unlink()
     capsys.readouterr()
-    assert main(args + ["--config.mode=dexnet"]) == 2
+    assert main(args + ["--config.mode=dex-net"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "mode='dexnet'" in err[0] and "graspnetapi" in err[0] and not out.exists()
+    assert len(err) == 1 and "mode='dex-net'" in err[0] and "graspnetapi" in err[0] and not out.exists()

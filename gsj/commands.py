@@ -15,6 +15,7 @@ COMMANDS = {
     "dataset-report": ("gsj.cli.dataset_report", "Table I and Fig. 1 of a records directory"),
     "train": ("gsj.cli.train", "train the supervisor network"),
     "eval": ("gsj.cli.evaluate", "per-grasp predictions of a trained supervisor"),
+    "ap": ("gsj.cli.ap", "GraspNet-1Billion AP of a dump folder (graspnetAPI's eval_scene, its labels exactly)"),
     "sweep": ("gsj.cli.sweep", "threshold sweeps, tables and plots from predictions"),
     "filter": ("gsj.cli.filter", "a trained supervisor on views without ground truth: p per grasp, kept grasps"),
     "rect-prep": ("gsj.cli.rect_prep", "rectangle-grasp records (synthetic, Cornell, Jacquard, patches)"),

@@ -101,7 +101,7 @@ def main(job_path: str) -> int:
         camera_pose = np.load(os.path.join(scene_dir, "camera_poses.npy"))[v["ann_id"]]
         align_mat = np.load(os.path.join(scene_dir, "cam0_wrt_table.npy"))
         table_trans = transform_points(table, np.linalg.inv(np.matmul(align_mat, camera_pose)))
-        grasps = np.load(v["grasps"]).astype(np.float32)
+        grasps = np.load(v["grasps"]).astype(np.float32).astype(np.float64)   # float64, as eval_scene hands them on after GraspGroup.nms
         n = len(grasps)
 
         t0, c0 = time.perf_counter(), time.process_time()

@@ -155,3 +155,292 @@ def graspnet_ap(preds: dict, filters: dict[str, float] | None = None, views=None
                          tau_p=(filters or {}).get(name))
     return dict(rankings=res, views=allv, mu_list=[round(float(m), 6) for m in mu_list], top_k=int(top_k),
                 per_object=int(per_object))
+
+
+# ============================================================================ dump folders (gsj ap)
+#: GraspNet-1Billion's test scenes: eval_seen / eval_similar / eval_novel
+SPLITS = {"seen": (100, 130), "similar": (130, 160), "novel": (160, 190)}
+NMS_TRANSLATION_M, NMS_ROTATION_DEG = 0.03, 30.0   # eval_grasp: grasp_group.nms(0.03, 30 / 180 pi)
+MAX_WIDTH = 0.1                                    # eval_scene(max_width=0.1): widths clipped to [0, 0.1]
+#: a dump whose grasp points lie this far (median, metres) from every model point of its view, and
+#: much nearer to the other camera's, is that camera's dump
+WRONG_CAMERA_MEDIAN_M = 0.02
+
+
+def dump_file(dump, scene: int, camera: str, view: int):
+    """graspnetAPI's dump layout: DIR/scene_%04d/<camera>/%04d.npy."""
+    from pathlib import Path
+
+    return Path(dump) / f"scene_{int(scene):04d}" / camera / f"{int(view):04d}.npy"
+
+
+def annotated_views(root, scene: int, camera: str) -> list[int]:
+    """The views of a scene that exist: annotations/%04d.xml present with a camera pose (no 256 assumed)."""
+    import re
+
+    from gsj import graspnet
+    from gsj.errors import GsjError
+
+    sdir = graspnet.scene_dir(root, scene)
+    if not sdir.is_dir():
+        raise GsjError(f"{sdir}: scene {scene} is not in the data root {root} (scenes there: "
+                       f"{graspnet.scene_ids(root)[:12]}); give --scenes that the data root holds")
+    adir = graspnet.camera_dir(root, scene, camera) / "annotations"
+    views = sorted(int(p.stem) for p in adir.glob("*.xml") if re.fullmatch(r"\d{4}", p.stem)) if adir.is_dir() else []
+    if not views:
+        raise GsjError(f"{adir}: scene {scene} has no {camera} annotations (annotations/%04d.xml); "
+                       "is it a GraspNet-1Billion data root with that camera?")
+    poses = graspnet.load_npy(graspnet.camera_dir(root, scene, camera) / "camera_poses.npy", "camera poses", (4, 4))
+    return [v for v in views if v < len(poses)]
+
+
+class EvalView:
+    """What graspnetAPI's eval_scene reads of one view: the annotation's objects and poses (float32,
+    its euler path), camera_poses[v], cam0_wrt_table; duck-types ``gsj.graspnet.View`` for the labels."""
+
+    def __init__(self, root, scene: int, camera: str, view: int):
+        from gsj import graspnet
+        from gsj.labels import dexnet
+
+        cdir = graspnet.camera_dir(root, scene, camera)
+        self.root, self.scene, self.camera, self.view = root, int(scene), camera, int(view)
+        poses = dexnet.annotation_poses(cdir / "annotations" / f"{int(view):04d}.xml")
+        self.object_ids = np.array(list(poses), np.int64)
+        self.poses = np.array([poses[o] for o in poses], np.float64).reshape(-1, 4, 4)
+        self.camera_pose = graspnet.load_npy(cdir / "camera_poses.npy", "camera poses", (4, 4))[int(view)]
+        self.cam0_wrt_table = graspnet.load_npy(cdir / "cam0_wrt_table.npy", "table alignment", (4, 4)).reshape(4, 4)
+
+
+def read_dump_view(path, *, max_width: float = MAX_WIDTH) -> np.ndarray:
+    """A dump file (N, 17) float32, widths clipped to [0, max_width] as eval_scene does; GsjError on a
+    missing file, a shape other than (N, 17), NaN/inf rows or bad rotations."""
+    from pathlib import Path
+
+    from gsj.errors import GsjError
+    from gsj.grasps.array import validate_grasps
+
+    p = Path(path)
+    if not p.is_file():
+        raise GsjError(f"{p}: dump file missing (the dump needs one DIR/scene_%04d/<camera>/%04d.npy per view "
+                       "of the data root); write it, or pass --scenes without that scene")
+    try:
+        a = np.load(p, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise GsjError(f"{p}: not a plain .npy array ({type(e).__name__}: {e})") from None
+    if a.ndim != 2 or a.shape[1] != 17:
+        raise GsjError(f"{p}: grasp array has shape {a.shape}; expected (N, 17) graspnetAPI rows "
+                       "[score, width, height, depth, R(9), t(3), object_id]")
+    if a.dtype == object or not np.issubdtype(a.dtype, np.number):
+        raise GsjError(f"{p}: grasp array has dtype {a.dtype}; expected float (N, 17)")
+    a = a.astype(np.float32)
+    if len(a):
+        bad = ~np.all(np.isfinite(a), axis=1)
+        if bad.any():
+            raise GsjError(f"{p}: {int(bad.sum())} grasp rows contain NaN or inf (first row "
+                           f"{int(np.flatnonzero(bad)[0])}); drop or fix them")
+        a[:, 1] = np.clip(a[:, 1], 0, max_width)
+        a[:, 16] = -1          # eval_grasp assigns objects itself
+        a[:, 3] = np.maximum(a[:, 3], 0)
+    return validate_grasps(a, source=str(p), max_width=None)
+
+
+def select_view_grasps(grasps: np.ndarray, object_index: np.ndarray, num_objects: int,
+                       top_k: int = TOP_K, per_object: int = PER_OBJECT) -> np.ndarray:
+    """eval_grasp's choice after NMS and assignment: per object ``sort_by_score()[:10]``, then the
+    grasps scoring >= the top_k-th best of those. Returns indices into ``grasps`` (object order,
+    each object's best first), the rows collision_detection and get_grasp_score see."""
+    score = grasps[:, 0]
+    pre = []
+    for i in range(num_objects):                          # a loop over objects, as eval_grasp
+        rows = np.flatnonzero(object_index == i)
+        order = np.argsort(score[rows])[::-1]             # GraspGroup.sort_by_score
+        pre.append(rows[order][:per_object])
+    allr = np.concatenate(pre) if pre else np.zeros(0, np.int64)
+    if allr.size == 0:
+        return allr
+    remain = np.argsort(score[allr])[::-1]
+    min_score = score[allr][remain[min(top_k - 1, len(remain) - 1)]]
+    return np.concatenate([r[score[r] >= min_score] for r in pre]).astype(np.int64)
+
+
+def _wrong_camera(root, scene, camera, view, grasps, meshes, cfg) -> str | None:
+    """A line naming the other camera when the dump's grasps fit its scene, not this one's."""
+    from gsj import graspnet
+    from gsj.labels.evaluate import model_points
+
+    if len(grasps) == 0:
+        return None
+    t = grasps[:, 13:16].astype(np.float64)
+
+    def median_distance(cam):
+        try:
+            v = EvalView(root, scene, cam, view)
+        except Exception:
+            return None
+        pts = np.concatenate([model_points(meshes[o], cfg) @ T[:3, :3].T + T[:3, 3]
+                              for o, T in zip(v.object_ids.tolist(), v.poses) if o in meshes] or [np.zeros((0, 3))])
+        if not len(pts):
+            return None
+        from scipy.spatial import cKDTree
+
+        return float(np.median(cKDTree(pts).query(t)[0]))
+
+    here = median_distance(camera)
+    if here is None or here <= WRONG_CAMERA_MEDIAN_M:
+        return None
+    other = "realsense" if camera == "kinect" else "kinect"
+    there = median_distance(other) if graspnet.camera_dir(root, scene, other).is_dir() else None
+    if there is not None and there < 0.5 * here:
+        return (f"grasp points lie {1e3 * here:.0f} mm (median) from the scene's objects in the {camera} "
+                f"frame but {1e3 * there:.0f} mm in the {other} frame: these are {other} grasps")
+    return (f"grasp points lie {1e3 * here:.0f} mm (median) from every object of the view: not this "
+            f"view's or camera's grasps (camera frame of {camera}, view {view})")
+
+
+def eval_dump_view(grasps: np.ndarray, view, meshes: dict, cfg, *, top_k: int = TOP_K,
+                   per_object: int = PER_OBJECT) -> dict:
+    """graspnetAPI's eval_grasp on one view's dump: pose NMS, assignment to the nearest model point,
+    the per-object and top-k choice, then the labels of those grasps in mode ``dexnet``.
+
+    Returns dict(score (K,) est. score, ladder (K,) float32 graspnetAPI score (-1 = collides /
+    empty / fails), object_id (K,), collision (K,)) of the chosen grasps (K <= top_k + ties).
+    """
+    from gsj.grasps.nms import nms_grasps
+    from gsj.labels.assignment import assign_objects
+    from gsj.labels.evaluate import evaluate_view_grasps, model_points
+
+    g = grasps[nms_grasps(grasps, NMS_TRANSLATION_M, NMS_ROTATION_DEG)]
+    ids = np.asarray(view.object_ids, np.int64)
+    pts, owner = [], []
+    for k, (oid, T) in enumerate(zip(ids.tolist(), view.poses)):
+        p = model_points(meshes[oid], cfg)
+        pts.append(p @ T[:3, :3].T + T[:3, 3])
+        owner.append(np.full(len(p), k, np.int32))
+    inst, _ = assign_objects(g[:, 13:16], np.concatenate(pts), np.concatenate(owner))
+    sel = select_view_grasps(g, inst, len(ids), top_k, per_object)
+    gs = g[sel].copy()
+    gs[:, 16] = ids[inst[sel]]
+    r = evaluate_view_grasps(gs, view, meshes, cfg)
+    return dict(score=gs[:, 0].astype(np.float64), ladder=r["min_friction_ladder"], object_id=r["object_id"],
+                collision=r["collision"] | r["empty"])
+
+
+def dump_ap(root, dump, camera: str, scenes, cfg=None, *, top_k: int = TOP_K, per_object: int = PER_OBJECT,
+            mu_list=MU_LADDER, progress=None) -> dict:
+    """graspnetAPI's eval_scene / eval_all on a dump folder, per-grasp labels in mode ``dexnet``.
+
+    Validates every view's dump file first (nothing is labelled before all are read). Returns
+    dict(ap, ap_mu {mu: AP}, scenes {id: {ap, ap_mu, views: {v: {ap, ap_mu, precision_at_k (top_k,)
+    mean over mu}}, precision_at_k (top_k, M)}}, splits {seen/similar/novel: {ap, ap_mu, scenes}},
+    precision_at_k (top_k, M) mean over views, num_views, mu_list, top_k, per_object); fractions.
+    """
+
+    from gsj import graspnet
+    from gsj.errors import GsjError
+    from gsj.labels.config import resolve_config
+
+    c = resolve_config(cfg)
+    c.mode = "dexnet"
+    scenes = [int(s) for s in scenes]
+    if not scenes:
+        raise GsjError("no scenes to evaluate: give --scenes")
+    jobs, grasps = [], {}
+    for s in scenes:
+        for v in annotated_views(root, s, camera):
+            grasps[s, v] = read_dump_view(dump_file(dump, s, camera, v))
+            jobs.append((s, v))
+    rows = {k: [] for k in ("score", "ladder", "object_id", "view")}
+    meshes = {}
+    for j, (s, v) in enumerate(jobs):
+        view = EvalView(root, s, camera, v)
+        missing = [o for o in view.object_ids.tolist() if o not in meshes]
+        if missing:
+            meshes.update(graspnet.load_meshes(root, missing))
+        if j == 0 or v == jobs[0][1]:
+            why = _wrong_camera(root, s, camera, v, grasps[s, v], meshes, c)
+            if why:
+                raise GsjError(f"{dump_file(dump, s, camera, v)}: {why}; give the dump of --camera {camera}")
+        r = eval_dump_view(grasps[s, v], view, meshes, c, top_k=top_k, per_object=per_object)
+        for k in ("score", "ladder", "object_id"):
+            rows[k].append(r[k])
+        rows["view"].append(np.full(len(r["score"]), j, np.int64))
+        if progress:
+            progress(j + 1, len(jobs), s, v)
+    cat = {k: np.concatenate(x) if x else np.zeros(0) for k, x in rows.items()}
+    prec = precision_at_k(cat["score"], cat["ladder"], cat["view"].astype(np.int64), cat["object_id"],
+                          num_views=len(jobs), top_k=top_k, per_object=per_object, mu_list=mu_list)
+    mus = [round(float(m), 6) for m in mu_list]
+    out = dict(ap_summary(prec, mu_list), mu_list=mus, top_k=int(top_k), per_object=int(per_object),
+               camera=camera, labels_mode="dexnet")
+    out["precision_at_k"] = prec.mean(axis=0)
+    vs = np.array([s for s, _ in jobs])
+    per_scene = {}
+    for s in scenes:
+        m = vs == s
+        ps = prec[m]
+        per_scene[s] = dict(ap=float(ps.mean()), ap_mu={mu: float(x) for mu, x in zip(mus, ps.mean(axis=(0, 1)))},
+                            precision_at_k=ps.mean(axis=0),
+                            views={int(v): dict(ap=float(pv.mean()), ap_mu={mu: float(x) for mu, x in zip(mus, pv.mean(axis=0))},
+                                                precision_at_k=pv.mean(axis=1))
+                                   for (_, v), pv in zip([jb for jb in jobs if jb[0] == s], ps)})
+    out["scenes"] = per_scene
+    out["splits"] = {}
+    for name, (lo, hi) in SPLITS.items():
+        m = (vs >= lo) & (vs < hi)
+        if m.any():
+            out["splits"][name] = dict(ap=float(prec[m].mean()),
+                                       ap_mu={mu: float(x) for mu, x in zip(mus, prec[m].mean(axis=(0, 1)))},
+                                       scenes=sorted({int(s) for s in vs[m]}), num_views=int(m.sum()))
+    out["per_view_precision"] = prec
+    return out
+
+
+def ap_json(res: dict, *, seconds: float | None = None) -> dict:
+    """``dump_ap``'s result as JSON: percentages like graspnetAPI's print-out (AP 0..100), per-view
+    precision@k (mean over mu) rounded to 1e-4."""
+    def pct(x):
+        return round(100.0 * float(x), 4)
+
+    def mu_block(d):
+        return {f"{m:g}": pct(v) for m, v in d.items()}
+
+    return dict(
+        ap=pct(res["ap"]), ap_04=pct(res["ap_mu"][0.4]), ap_08=pct(res["ap_mu"][0.8]), ap_mu=mu_block(res["ap_mu"]),
+        camera=res["camera"], labels_mode=res["labels_mode"], num_views=res["num_views"], mu_list=res["mu_list"],
+        top_k=res["top_k"], per_object=res["per_object"], seconds=None if seconds is None else round(seconds, 3),
+        precision_at_k={f"{m:g}": [pct(x) for x in res["precision_at_k"][:, j]] for j, m in enumerate(res["mu_list"])},
+        splits={k: dict(ap=pct(v["ap"]), ap_04=pct(v["ap_mu"][0.4]), ap_08=pct(v["ap_mu"][0.8]), scenes=v["scenes"],
+                        num_views=v["num_views"]) for k, v in res["splits"].items()},
+        scenes={str(s): dict(ap=pct(d["ap"]), ap_04=pct(d["ap_mu"][0.4]), ap_08=pct(d["ap_mu"][0.8]),
+                             ap_mu=mu_block(d["ap_mu"]),
+                             views={str(v): dict(ap=pct(x["ap"]), ap_mu=mu_block(x["ap_mu"]),
+                                                 precision_at_k=[pct(p) for p in x["precision_at_k"]])
+                                    for v, x in d["views"].items()})
+                for s, d in res["scenes"].items()},
+        protocol="graspnetAPI 1.2.11 eval_scene: widths clipped to [0, 0.1], pose NMS 3 cm / 30 deg, nearest-model-point "
+                 "assignment, 10 per object, top 50, precision@k k=1..50 / k; labels: gsj mode dexnet",
+    )
+
+
+def dump_ap_figure(res: dict, title: str = ""):
+    """Mean precision@k (k = 1..50) at every mu, and AP per scene (``dump_ap`` output)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4))
+    ax, bx = fig.subplots(1, 2, gridspec_kw=dict(width_ratios=(3, 2)))
+    prec = np.asarray(res["precision_at_k"])
+    for j, m in enumerate(res["mu_list"]):
+        ax.plot(np.arange(1, prec.shape[0] + 1), 100 * prec[:, j], label=f"mu {m:g} (AP {100 * res['ap_mu'][m]:.1f})")
+    ax.set_xlabel("k (top-k grasps per view)")
+    ax.set_ylabel("precision@k (%), mean over views")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(f"AP {100 * res['ap']:.2f} over {res['num_views']} views")
+    ids = list(res["scenes"])
+    bx.bar(range(len(ids)), [100 * res["scenes"][s]["ap"] for s in ids], color="tab:blue")
+    bx.set_xticks(range(len(ids)), [str(s) for s in ids], rotation=90 if len(ids) > 12 else 0, fontsize=7)
+    bx.set_xlabel("scene")
+    bx.set_ylabel("AP (%)")
+    bx.grid(alpha=0.3, axis="y")
+    fig.suptitle(title or "GraspNet AP")
+    return fig

@@ -100,6 +100,20 @@ def make_sdf(data, origin, resolution) -> DexSdf:
     return DexSdf(data, origin, resolution, surface)
 
 
+def _parse_values(body: bytes) -> np.ndarray:
+    """One float a line. Fast path for gsj's fixed-point lines (' 0.0123457' / '-0.0123457': digits
+    / 1e7 is the correctly rounded decimal, the float() of the line); else a plain parse."""
+    n = len(body) // 11
+    if n and len(body) in (11 * n, 11 * n - 1):
+        a = np.frombuffer(body + b"\n" * (11 * n - len(body)), np.uint8).reshape(n, 11)
+        digits = a[:, [1, 3, 4, 5, 6, 7, 8, 9]].astype(np.int64) - ord("0")
+        if (np.all((a[:, 0] == ord(" ")) | (a[:, 0] == ord("-"))) and np.all(a[:, 2] == ord("."))
+                and np.all(a[:, 10] == ord("\n")) and np.all((digits >= 0) & (digits <= 9))):
+            units = digits @ (10 ** np.arange(7, -1, -1, dtype=np.int64))
+            return np.where(a[:, 0] == ord("-"), -1.0, 1.0) * (units / 1e7)
+    return np.array(body.split(), dtype=np.float64)
+
+
 def read_sdf(path) -> DexSdf:
     """SDFGen's text file (``SdfFile._read_3d``: 'nx ny nz', 'ox oy oz', 'dx', values x fastest)."""
     path = Path(path)
@@ -108,7 +122,7 @@ def read_sdf(path) -> DexSdf:
         dims = [int(x) for x in text[0].split()]
         origin = [float(x) for x in text[1].split()]
         res = float(text[2])
-        values = np.array(text[3].split(), dtype=np.float64) if len(text) > 3 else np.zeros(0)
+        values = _parse_values(text[3]) if len(text) > 3 else np.zeros(0)
     except (OSError, ValueError, IndexError) as e:
         raise GsjError(f"{path}: not an SDFGen .sdf file (header 'nx ny nz' / 'ox oy oz' / 'dx', then "
                        f"one value a line): {e}; remake it with `gsj world ... --config.dexnet_models=true`") from None
@@ -397,11 +411,16 @@ def ladder_score(found, p1, n1, p2, n2, fc_list=FC_LIST) -> np.ndarray:
     return score.astype(np.float32)
 
 
-def dexnet_grasps(grasps_cam: np.ndarray, T_cam_obj: np.ndarray):
+def dexnet_grasps(grasps_cam: np.ndarray, T_cam_obj: np.ndarray, grasp_dtype=np.float64):
     """graspnetAPI collision_detection's dex-net grasp of each camera-frame grasp (N, 17) on an
     object posed at T_cam_obj (float32 as parse_posevector makes it): (centers, axes, widths),
-    object frame. centre = t + depth R x, through inv(pose); axis = (pose^T R)'s y, normalised."""
-    g = np.asarray(grasps_cam, np.float32)
+    object frame. centre = t + depth R x, through inv(pose); axis = (pose^T R)'s y, normalised.
+
+    grasp_dtype: the dtype of the grasp array collision_detection receives. eval_scene's is
+    float64 (``GraspGroup.nms`` returns grasp_nms's double array), so pose^T R is a float64
+    product; a float32 array (collision_detection called directly on float32 grasps) makes it a
+    float32 product. The values are the float32 grasps' either way."""
+    g = np.asarray(np.asarray(grasps_cam, np.float32), grasp_dtype)
     pose = np.asarray(T_cam_obj, np.float32)
     R = g[:, 4:13].reshape(-1, 3, 3)
     t = g[:, 13:16]
@@ -413,16 +432,18 @@ def dexnet_grasps(grasps_cam: np.ndarray, T_cam_obj: np.ndarray):
     inv = np.linalg.inv(pose)
     ch = np.concatenate([center, np.ones((len(g), 1))], axis=1)
     center_obj = np.matmul(inv[None], ch[:, :, None])[:, :3, 0]
-    R_obj = np.matmul(np.ascontiguousarray(pose[:3, :3].T)[None], R)
+    R_obj = np.matmul(np.ascontiguousarray(pose[:3, :3].T).astype(grasp_dtype)[None], R)
     binormal = R_obj[:, :, 1].astype(np.float64)
     axes = binormal / _norm3(binormal)[:, None]
     return center_obj, axes, g[:, 1].astype(np.float64)
 
 
-def score_grasps(grasps_cam: np.ndarray, T_cam_obj: np.ndarray, sdf: DexSdf, fc_list=FC_LIST) -> dict:
+def score_grasps(grasps_cam: np.ndarray, T_cam_obj: np.ndarray, sdf: DexSdf, fc_list=FC_LIST,
+                 grasp_dtype=np.float64) -> dict:
     """graspnetAPI's get_grasp_score of camera-frame grasps (N, 17) on one object: dict(score (N,)
-    float32 ladder, -1 = no force closure at 1.2 or no contacts; found; p1, n1, p2, n2 object frame)."""
-    centers, axes, widths = dexnet_grasps(grasps_cam, T_cam_obj)
+    float32 ladder, -1 = no force closure at 1.2 or no contacts; found; p1, n1, p2, n2 object frame).
+    grasp_dtype: see ``dexnet_grasps`` (float64: eval_scene's)."""
+    centers, axes, widths = dexnet_grasps(grasps_cam, T_cam_obj, grasp_dtype)
     c = close_fingers(sdf, centers, axes, widths)
     c["score"] = ladder_score(c["found"], c["p1"], c["n1"], c["p2"], c["n2"], fc_list)
     return c

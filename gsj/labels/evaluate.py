@@ -16,7 +16,11 @@ for all grasps of a view at once:
 Config ``mode`` (``gsj.labels.config``): ``exact`` as above; ``graspnetapi`` follows
 graspnetAPI 1.2.11's rules where they differ: the model cloud of steps 1-3 is the mesh's
 vertices voxel-averaged on Open3D's grid, each jaw closes only to the grasp centre, and a jaw
-that starts inside the object takes its exit as the contact (normals stay exact).
+that starts inside the object takes its exit as the contact (normals stay exact). ``dexnet`` is
+graspnetAPI's evaluation itself: the ``graspnetapi`` cloud, collision_detection's workspace (scene
+points within the assigned object's bbox +- 5 cm), graspnetAPI's poses (the annotation xml through
+its euler angles, float32) and dex-net's contacts, normals and ladder on the model's SDF
+(``gsj.labels.dexnet``).
 
 The table's pose in the camera frame. GraspNet-1Billion stores, per scene and camera,
 ``cam0_wrt_table.npy`` = T_table_cam0 (camera 0's pose in the table frame, table z up,
@@ -64,6 +68,9 @@ from gsj.labels.force_closure import (grasp_contacts, ladder_from_min_friction,
                                       min_friction_from_contacts)
 from gsj.labels.scene_points import (check_mesh, sample_model_points, table_points,
                                      vertex_model_points)
+
+#: graspnetAPI collision_detection(outlier=0.05): the workspace margin around each object (mode dexnet)
+WORKSPACE_OUTLIER = 0.05
 
 RESULT_KEYS = ("object_id", "collision", "empty", "min_friction", "min_friction_ladder",
                "num_inner_points")
@@ -290,10 +297,21 @@ def evaluate_view_grasps(grasps, view, meshes, cfg=None, *, return_contacts: boo
     inst, _ = assign_objects(t, model_pts, owner, max_distance=max_d)
     object_id = np.where(inst >= 0, ids[np.maximum(inst, 0)] if ids.size else -1, -1).astype(np.int32)
 
-    # 3. collision / empty on every scene point
-    pig = points_in_gripper(g, scene, gripper, tree=cKDTree(scene) if len(scene) else None)
-    collision = pig["collision"]
-    inner = pig["inner_count"]
+    # 3. collision / empty on every scene point (mode dexnet: collision_detection's workspace, the
+    #    scene points strictly inside the assigned object's posed model-cloud bbox +- 5 cm)
+    if c.mode == "dexnet":
+        collision, inner = np.zeros(n, bool), np.zeros(n, np.int32)
+        for k in np.unique(inst[inst >= 0]).tolist():
+            sel = np.flatnonzero(inst == k)
+            mp = model_pts[owner == k]
+            lo, hi = mp.min(axis=0) - WORKSPACE_OUTLIER, mp.max(axis=0) + WORKSPACE_OUTLIER
+            ws = scene[np.all((scene > lo) & (scene < hi), axis=1)]
+            pig = points_in_gripper(g[sel], ws, gripper, tree=cKDTree(ws) if len(ws) else None)
+            collision[sel], inner[sel] = pig["collision"], pig["inner_count"]
+    else:
+        pig = points_in_gripper(g, scene, gripper, tree=cKDTree(scene) if len(scene) else None)
+        collision = pig["collision"]
+        inner = pig["inner_count"]
     empty = inner < int(c.empty_thresh)
 
     # 4. contacts on the exact mesh of each grasp's assigned instance (one batch per instance)

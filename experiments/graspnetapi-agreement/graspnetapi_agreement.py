@@ -57,10 +57,7 @@ def venv_python(venv: str | None = None) -> str | None:
 
 def make_world(root: str, *, num_objects: int = 5, seed: int = 0, max_edge_m: float = 0.002) -> dict:
     """A one-scene tiny world with dex-net models (dense PLY, textured.obj, textured.sdf)."""
-    import trimesh
-
-    from gsj import atomic, configlib, graspnet
-    from gsj.world import dexnet
+    from gsj import configlib
     from gsj.world.generate import generate_world
 
     cfg = configlib.load_config(os.path.join(REPO, "configs", "world.py") + ":tiny")
@@ -68,8 +65,19 @@ def make_world(root: str, *, num_objects: int = 5, seed: int = 0, max_edge_m: fl
                                           "max_objects": str(num_objects), "cameras": "('kinect',)",
                                           "resolution": "0.5", "seed": str(seed)}, source="agreement world")
     generate_world(cfg, root, progress=False)
-    ids = sorted({int(i) for i in (graspnet.scene_dir(root, 0) / "object_id_list.txt").read_text().split()})
     t0 = time.perf_counter()
+    ids = dexnet_ready(root, max_edge_m)
+    return dict(objects=ids, dexnet_seconds=time.perf_counter() - t0)
+
+
+def dexnet_ready(root: str, max_edge_m: float = 0.002) -> list[int]:
+    """The models scene 0 uses made dex-net ready: dense nontextured.ply, textured.obj, textured.sdf."""
+    import trimesh
+
+    from gsj import atomic, graspnet
+    from gsj.world import dexnet
+
+    ids = sorted({int(i) for i in (graspnet.scene_dir(root, 0) / "object_id_list.txt").read_text().split()})
     for oid in ids:
         # the generated mesh (gsj reads it: nontextured_simplified.ply in a generated world); the
         # dense copy goes to nontextured.ply, graspnetAPI's file (and mode graspnetapi's cloud)
@@ -80,7 +88,7 @@ def make_world(root: str, *, num_objects: int = 5, seed: int = 0, max_edge_m: fl
         atomic.write_bytes(path, graspnet.encode_ply(dense))
         atomic.write_bytes(path.with_name("textured.obj"), dexnet.encode_obj(dense))
         atomic.write_bytes(path.with_name("textured.sdf"), dexnet.encode_sdf(values, origin, spacing))
-    return dict(objects=ids, dexnet_seconds=time.perf_counter() - t0)
+    return ids
 
 
 def make_grasps(root: str, views, per_view: int, seed: int) -> list[np.ndarray]:

@@ -49,6 +49,7 @@ ARGS = {
     "detector": ["--batches", "1,4"],
     "labels": ["--old-loop", "30"],
     "render": ["--rounds", "5"],
+    "ap_speed": ["--views", "4"],
 }
 QUICK_ARGS = {
     "sweep": ["--n", "100000", "--loop-points", "5"],
@@ -58,6 +59,7 @@ QUICK_ARGS = {
     "detector": ["--batches", "1"],
     "render": ["--rounds", "5"],
     "estimate": ["--views", "3"],
+    "ap_speed": ["--views", "2"],
     "filter": ["--skip-paper"],
     "world_labels": ["--spacing", "0.05", "--sample", "600"],
     "world_sdf": ["--models", "2", "--baseline-points", "200"],

@@ -15,6 +15,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="continue an interrupted run: finished objects and scenes are kept")
     parser.add_argument("--beam-option", action="append", default=[], metavar="OPT",
                         help="a Beam pipeline option, e.g. --beam-option=--direct_num_workers=2 (repeatable)")
+    parser.add_argument("--only-scene-models", action="store_true",
+                        help="grasp labels only for the models some scene uses (default: every model under "
+                             "models/, as graspnet-baseline's loader opens them all)")
     add_config_argument(parser, default="configs/world_labels.py:quick")
 
 
@@ -22,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     from gsj.labelling.world_labels import label_world
 
     s = label_world(args.root, config_from_args(args), resume=args.resume, beam_options=args.beam_option,
-                    source=f"--config {args.config}")
+                    source=f"--config {args.config}", only_scene_models=args.only_scene_models)
     rate = s["grasps"] / s["object_seconds"] if s["object_seconds"] > 0 else float("nan")
     crate = s["collision_grasps"] / s["scene_seconds"] if s["scene_seconds"] > 0 else float("nan")
     print(f"world labels: {s['objects']} objects ({s['points']:,} grasp points, {s['grasps'] / 1e6:.1f} M grasps, "

@@ -342,8 +342,19 @@ def _check_memory(cfg: dict, meshes: dict, scene_ids: dict, workers: int) -> Non
     checks.require_memory(need(values), shown, tuple(value) if isinstance(value, list) else value, what, MEMORY_FIX)
 
 
-def label_world(root, cfg, *, resume: bool = False, beam_options=(), source: str = "config") -> dict:
+def model_ids(root) -> list[int]:
+    """Every model of the world: the models/%03d folders (sorted ids)."""
+    d = Path(root) / "models"
+    return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and re.fullmatch(r"\d{3}", p.name))
+
+
+def label_world(root, cfg, *, resume: bool = False, beam_options=(), source: str = "config",
+                only_scene_models: bool = False) -> dict:
     """Writes every missing grasp_label and collision_label file of a world; returns a summary.
+
+    Per-model grasp labels are made for every model under models/ (graspnet-baseline's
+    ``load_grasp_labels`` opens the labels of every model it knows, used by a scene or not);
+    ``only_scene_models``: only the models some scene uses.
 
     Everything is checked before anything is written (the config's kind and values, the Beam
     options, every scene's object ids and model, the memory of the largest unit), so a bad
@@ -366,6 +377,8 @@ def label_world(root, cfg, *, resume: bool = False, beam_options=(), source: str
     scenes = graspnet.scene_ids(root)
     scene_objects = {s: graspnet.read_object_ids(root, s).tolist() for s in scenes}
     ids = sorted({int(i) for v in scene_objects.values() for i in v})
+    if not only_scene_models:
+        ids = sorted(set(ids) | set(model_ids(root)))
     meshes = {oid: _mesh(root, oid) for oid in ids}  # refuse before anything is written: one line naming the model
     if cfg["scene"].get("mode") == "graspnetapi":
         coarse = consumers.coarse_models(root)

@@ -9,7 +9,9 @@ then (1) gsj: ``gsj.eval.ap.dump_ap`` cold (mesh and SDF caches emptied: model l
 (2) graspnetAPI: ``_graspnetapi_ap.py`` in its venv (eval_scene's body over the views: its own
 GraspGroup NMS, eval_grasp, collision_detection, get_grasp_score; models loaded included). Prints
 both APs, the fraction of (view, k, mu) entries equal, and seconds per view (wall and CPU) with
-the ratio; one JSON line (figures.gsj_s_per_view, baseline.graspnetapi_s_per_view). Without the
+the ratio, cold (each side's model loading included) and with the models loaded (gsj: a second,
+warm run; graspnetAPI: its run less its model loading; a test split's 256 views a scene amortise
+the loading); one JSON line (figures.gsj_s_per_view, baseline.graspnetapi_s_per_view). Without the
 venv (``make graspnetapi-venv``) it prints gsj's figures only and says so (baseline null).
 """
 
@@ -35,7 +37,7 @@ sys.path.insert(0, str(REPO / "experiments" / "graspnetapi-agreement"))
 from _common import emit  # noqa: E402
 
 
-def run_gsj(root: str, dump: str, scenes) -> tuple[dict, float, float]:
+def run_gsj(root: str, dump: str, scenes) -> tuple:
     from gsj import graspnet
     from gsj.eval import ap
     from gsj.labels import evaluate
@@ -45,7 +47,10 @@ def run_gsj(root: str, dump: str, scenes) -> tuple[dict, float, float]:
     evaluate._SDF_CACHE.clear()
     t0, c0 = time.perf_counter(), time.process_time()
     res = ap.dump_ap(root, dump, "kinect", scenes)
-    return res, time.perf_counter() - t0, time.process_time() - c0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
+    ap.dump_ap(root, dump, "kinect", scenes)        # warm: models, SDFs and clouds cached
+    return res, wall, cpu, time.perf_counter() - t0, time.process_time() - c0
 
 
 def run_graspnetapi(py: str, root: str, dump: str, views: list[int], work: str) -> dict:
@@ -60,7 +65,8 @@ def run_graspnetapi(py: str, root: str, dump: str, views: list[int], work: str) 
     if r.returncode != 0:
         raise SystemExit(f"graspnetAPI eval_scene failed (rc {r.returncode}):\n{r.stderr[-4000:]}")
     t = json.load(open(os.path.join(job["out"], "result.json")))["scenes"]["0"]
-    return dict(acc=np.load(os.path.join(job["out"], "scene_0000.npy")), wall=t["wall"], cpu=t["cpu"])
+    return dict(acc=np.load(os.path.join(job["out"], "scene_0000.npy")), wall=t["wall"], cpu=t["cpu"],
+                eval_wall=t["wall"] - t["models_wall"], eval_cpu=t["cpu"] - t["models_cpu"])
 
 
 def main(argv=None) -> int:
@@ -103,10 +109,11 @@ def main(argv=None) -> int:
         d.mkdir(parents=True, exist_ok=True)
         np.save(d / f"{v:04d}.npy", g.astype(np.float32), allow_pickle=False)
         n_grasps += len(g)
-    res, wall, cpu = run_gsj(root, dump, [0])
-    figures = dict(views=len(views), grasps_dumped=n_grasps, gsj_ap=100 * res["ap"], gsj_ap_04=100 * res["ap_mu"][0.4],
-                   gsj_ap_08=100 * res["ap_mu"][0.8], gsj_s_per_view=wall / len(views),
-                   gsj_cpu_s_per_view=cpu / len(views))
+    res, wall, cpu, warm, warm_cpu = run_gsj(root, dump, [0])
+    V = len(views)
+    figures = dict(views=V, grasps_dumped=n_grasps, gsj_ap=100 * res["ap"], gsj_ap_04=100 * res["ap_mu"][0.4],
+                   gsj_ap_08=100 * res["ap_mu"][0.8], gsj_s_per_view=wall / V, gsj_cpu_s_per_view=cpu / V,
+                   gsj_s_per_view_warm=warm / V, gsj_cpu_s_per_view_warm=warm_cpu / V)
     py = agreement.venv_python(args.venv)
     baseline, ratio = {"graspnetapi_s_per_view": None}, {}
     if py is None:
@@ -122,14 +129,23 @@ def main(argv=None) -> int:
                        entries_equal=float(np.mean(np.isclose(mine, ref["acc"], atol=1e-12))),
                        graspnetapi_cpu_s_per_view=ref["cpu"] / len(views))
         baseline = {"graspnetapi_s_per_view": ref["wall"] / len(views)}
-        ratio = {"graspnetapi_over_gsj": ref["wall"] / wall, "graspnetapi_over_gsj_cpu": ref["cpu"] / cpu}
+        figures.update(graspnetapi_s_per_view_models_loaded=ref["eval_wall"] / V,
+                       graspnetapi_cpu_s_per_view_models_loaded=ref["eval_cpu"] / V)
+        ratio = {"graspnetapi_over_gsj": ref["wall"] / wall, "graspnetapi_over_gsj_cpu": ref["cpu"] / cpu,
+                 "graspnetapi_over_gsj_models_loaded": ref["eval_wall"] / warm,
+                 "graspnetapi_over_gsj_models_loaded_cpu": ref["eval_cpu"] / warm_cpu}
         print(f"ap_speed: {len(views)} views, {n_grasps} grasps dumped: AP gsj {figures['gsj_ap']:.2f} / graspnetAPI "
               f"{figures['graspnetapi_ap']:.2f} (AP0.4 {figures['gsj_ap_04']:.2f} / {figures['graspnetapi_ap_04']:.2f}, "
               f"AP0.8 {figures['gsj_ap_08']:.2f} / {figures['graspnetapi_ap_08']:.2f}), (view, k, mu) entries equal "
               f"{figures['entries_equal']:.1%}; seconds per view gsj {figures['gsj_s_per_view']:.3f} "
               f"(CPU {figures['gsj_cpu_s_per_view']:.3f}), graspnetAPI {baseline['graspnetapi_s_per_view']:.2f} "
               f"(CPU {figures['graspnetapi_cpu_s_per_view']:.2f}): {ratio['graspnetapi_over_gsj']:.0f}x "
-              f"(CPU {ratio['graspnetapi_over_gsj_cpu']:.0f}x), both cold (model loading included)", flush=True)
+              f"(CPU {ratio['graspnetapi_over_gsj_cpu']:.0f}x), both cold (model loading included); with the models "
+              f"loaded gsj {figures['gsj_s_per_view_warm']:.3f} s (CPU {figures['gsj_cpu_s_per_view_warm']:.3f}), "
+              f"graspnetAPI {figures['graspnetapi_s_per_view_models_loaded']:.2f} s (CPU "
+              f"{figures['graspnetapi_cpu_s_per_view_models_loaded']:.2f}) a view: "
+              f"{ratio['graspnetapi_over_gsj_models_loaded']:.0f}x (CPU "
+              f"{ratio['graspnetapi_over_gsj_models_loaded_cpu']:.0f}x)", flush=True)
     rec = emit("ap_speed", figures, baseline, ratio)
     if args.json:
         with open(args.json + ".tmp", "w") as f:

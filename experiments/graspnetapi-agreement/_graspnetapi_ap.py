@@ -8,7 +8,8 @@ are the ones listed (a generated world need not have 256), and the models are re
 ``_graspnetapi_eval.py`` reads them (the PLY's vertices with trimesh instead of open3d's
 read_point_cloud, no dex_models pickle cache). eval_grasp, collision_detection, get_grasp_score,
 GraspGroup (its NMS: grasp_nms) are graspnetAPI's own. Writes ``<out>/scene_%04d.npy`` (V, 50, 6)
-accuracies and ``<out>/result.json`` (wall and CPU seconds per scene, models included).
+accuracies and ``<out>/result.json`` (wall and CPU seconds per scene, models included, and of its
+model loading alone).
 .npy / .json only (no pickle).
 """
 
@@ -50,6 +51,7 @@ def main(job_path: str) -> int:
                                                       process=False).vertices, dtype=np.float64))
             dexmodel_list.append(load_dexnet_model(os.path.join(d, 'textured')))
         model_sampled_list = [voxel_sample_points(m, 0.008) for m in model_list]
+        t_models, c_models = time.perf_counter() - t0, time.process_time() - c0
         scene_accuracy = []
         for ann_id in views:
             grasp_group = GraspGroup().from_npy(os.path.join(dump, get_scene_name(scene_id), camera, '%04d.npy' % (ann_id,)))
@@ -87,7 +89,8 @@ def main(job_path: str) -> int:
                         grasp_accuracy[k, fric_idx] = np.sum(((score_list[0:k + 1] <= fric) & (score_list[0:k + 1] > 0)).astype(int)) / (k + 1)
             scene_accuracy.append(grasp_accuracy)
         np.save(os.path.join(out, 'scene_%04d.npy' % scene_id), np.array(scene_accuracy), allow_pickle=False)
-        timing[str(scene_id)] = dict(wall=time.perf_counter() - t0, cpu=time.process_time() - c0, views=len(views))
+        timing[str(scene_id)] = dict(wall=time.perf_counter() - t0, cpu=time.process_time() - c0, views=len(views),
+                                     models_wall=t_models, models_cpu=c_models)
         print(f"graspnetAPI eval_scene {scene_id}: {len(views)} views, AP {100 * np.mean(scene_accuracy):.2f}, "
               f"{timing[str(scene_id)]['wall']:.1f} s", flush=True)
     with open(os.path.join(out, 'result.json.tmp'), 'w') as f:

@@ -82,6 +82,7 @@ class DexSdf(NamedTuple):
     origin: np.ndarray        # (3,) float64
     resolution: float
     surface: np.ndarray       # (K, 3) int64 grid indices with |data| < surface_thresh (row-major order)
+    padded: np.ndarray        # data with a zero layer past the high end of each axis, raveled (corner gathers)
 
     @property
     def surface_thresh(self) -> float:
@@ -97,7 +98,9 @@ def make_sdf(data, origin, resolution) -> DexSdf:
         raise ValueError(f"SDF grid of shape {data.shape}, origin {origin.shape}, resolution {resolution}")
     thresh = resolution * np.sqrt(2) / 2
     surface = np.stack(np.nonzero(np.abs(data) < thresh), axis=1).astype(np.int64)
-    return DexSdf(data, origin, resolution, surface)
+    padded = np.zeros(tuple(d + 1 for d in data.shape))
+    padded[:-1, :-1, :-1] = data
+    return DexSdf(data, origin, resolution, surface, padded.ravel())
 
 
 def _parse_values(body: bytes) -> np.ndarray:
@@ -167,15 +170,17 @@ def sdf_at(sdf: DexSdf, coords) -> np.ndarray:
     inb = ~oob
     if inb.any():
         buf = np.clip(c[inb], 0, dims - 1)
-        lo = np.floor(buf).astype(np.int64)
+        lo = np.floor(buf)
+        # per axis the weights of the low / high corner, -|p - buf| + 1 as dex-net computes them
+        f = (-np.abs(lo - buf) + 1, -np.abs((lo + 1) - buf) + 1)
+        # a corner past the high end reads the padded zero layer (dex-net: out of bounds -> 0)
+        s1, s2 = dims[1] + 1, dims[2] + 1
+        li = lo.astype(np.int64)
+        base = (li[:, 0] * s1 + li[:, 1]) * s2 + li[:, 2]
         sd = np.zeros(buf.shape[0])
-        for corner in _CORNERS:
-            p = lo + corner
-            outside = np.any(p < 0, axis=1) | np.any(p >= dims, axis=1)
-            pc = np.minimum(p, dims - 1)
-            v = np.where(outside, 0.0, sdf.data[pc[:, 0], pc[:, 1], pc[:, 2]])
-            f = -np.abs(p - buf) + 1
-            w = (f[:, 0] * f[:, 1]) * f[:, 2]
+        for cx, cy, cz in _CORNERS.tolist():
+            v = sdf.padded[base + ((cx * s1 + cy) * s2 + cz)]
+            w = (f[cx][:, 0] * f[cy][:, 1]) * f[cz][:, 2]
             sd = sd + w * v
         out[inb] = sd
     if oob.any():

@@ -226,3 +226,32 @@ def test_selection_is_eval_grasps_per_object_and_top50_rule():
     want = np.concatenate([p[p[:, 0] >= min_score] for p in pre])
     np.testing.assert_array_equal(g[sel], want)
     assert 50 <= len(sel) < 80 and np.bincount(obj[sel], minlength=8).max() <= 10
+
+
+def test_sweep_ap_rows_relabel_with_graspnetapis_labels(world):
+    # predictions as gsj eval writes them (records' labels in mode exact), on the dumps' grasps
+    root, dump, meshes = world
+    rng = np.random.default_rng(5)
+    parts = []
+    for s in SCENES:
+        for v in (0, 1):
+            g = ap.read_dump_view(ap.dump_file(dump, s, "kinect", v))      # widths clipped
+            g = g[nms_grasps(g, 0.03, 30.0)]
+            view = ap.EvalView(root, s, "kinect", v)
+            ex = evaluate_view_grasps(g, view, meshes, resolve_config({"mode": "exact"}))
+            dx = evaluate_view_grasps(g, view, meshes, resolve_config({"mode": "dexnet"}))
+            parts.append(dict(grasp=g, est_score=g[:, 0], scene=np.full(len(g), s), view=np.full(len(g), v),
+                              object_id=ex["object_id"], min_friction_ladder=ex["min_friction_ladder"],
+                              dex_obj=dx["object_id"], dex_lad=dx["min_friction_ladder"]))
+    preds = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    preds["p_overconfident"] = rng.uniform(0, 1, len(preds["est_score"])).astype(np.float32)
+    preds["camera"] = np.str_("kinect")
+    records = ap.graspnet_ap(preds)
+    bench = ap.graspnet_ap(preds, data_root=root)
+    assert records["labels"] == "records" and bench["labels"] == "dexnet"
+    want = ap.graspnet_ap(dict(preds, object_id=preds["dex_obj"], min_friction_ladder=preds["dex_lad"]))
+    for name in ("estimator", "re-ranked"):
+        assert bench["rankings"][name]["ap"] == want["rankings"][name]["ap"]
+    # the two label sets differ on these grasps, and so do the APs (exact vs the benchmark's)
+    assert np.mean(preds["min_friction_ladder"] != preds["dex_lad"]) > 0.05
+    assert bench["rankings"]["estimator"]["ap"] != records["rankings"]["estimator"]["ap"]

@@ -15,6 +15,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-predictions", default=None,
                         help="validation predictions tau_p is chosen on (default DIR/predictions/<choose_split>.npz)")
     parser.add_argument("--out", default=None, help="output directory (default DIR/sweep)")
+    parser.add_argument("--data-root", default=None,
+                        help="the records' data root, for AP rows on graspnetAPI's labels (labels mode dexnet); "
+                             "default: the records' prep config's data_root when it exists; --data-root none: "
+                             "the records' own labels")
     # absolute, so that gsj sweep works from any directory
     add_config_argument(parser, default=str(Path(__file__).resolve().parents[2] / "configs" / "sweep.py"))
 
@@ -49,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
     summary = reports.write_sweep_dir(preds, out, cfg, split=split, source=str(path),
                                       other_splits=_other_splits(workdir, split), choose_preds=choose_preds,
                                       choose_source=str(vpath) if choose_preds is not None else "",
-                                      views=_split_views(workdir, split))
+                                      views=_split_views(workdir, split),
+                                      data_root=_ap_data_root(args, workdir, preds))
     def pct(x):
         return "n/a" if x != x else f"{100 * x:.2f} %"
 
@@ -65,7 +70,9 @@ def run(args: argparse.Namespace) -> int:
     if summary["chosen_tau_p"] is None and choose_preds is not None:
         print(f"chosen point: none (no tau_p reaches recall(confident) >= {cfg.min_recall_confident:g} on {choose})")
     ap_res = summary["ap"]
-    print(f"GraspNet AP on {split} ({len(ap_res['views'])} views, graspnetAPI's protocol; AP / AP0.4 / AP0.8, %):")
+    lab = "graspnetAPI's labels (mode dexnet)" if ap_res.get("labels") == "dexnet" else "the records' labels"
+    print(f"GraspNet AP on {split} ({len(ap_res['views'])} views, graspnetAPI's protocol on {lab}; "
+          "AP / AP0.4 / AP0.8, %):")
     for name, r in ap_res["rankings"].items():
         print(f"  {name}: {100 * r['ap']:.2f} / {100 * r['ap_mu'][0.4]:.2f} / {100 * r['ap_mu'][0.8]:.2f} "
               f"({r['n_grasps']:,} grasps)")
@@ -73,6 +80,32 @@ def run(args: argparse.Namespace) -> int:
           f"{summary['calibration']['n']:,} labelled grasps")
     print(f"wrote {out}/ (SUMMARY.md, tables .md/.csv, grid.npz, PNG plots)")
     return 0
+
+
+def _ap_data_root(args, workdir: Path, preds: dict):
+    """The data root the AP rows relabel on (None: the records' labels): --data-root, else the
+    records' prep config's data_root when that folder exists and the predictions carry grasps."""
+    import json
+
+    from gsj.errors import GsjError
+    from gsj.eval import reports
+
+    if args.data_root is not None:
+        if args.data_root.lower() == "none":
+            return None
+        if not Path(args.data_root, "scenes").is_dir():
+            raise GsjError(f"--data-root {args.data_root}: not a GraspNet-1Billion root (no scenes/)")
+        if "grasp" not in preds:
+            raise GsjError("--data-root: the predictions hold no grasp arrays to relabel; rerun gsj eval")
+        return args.data_root
+    if "grasp" not in preds or not (workdir / "config.json").is_file():
+        return None
+    try:
+        cfg = reports.run_config(workdir)
+        root = json.loads((Path(cfg.data.records_dir) / "prep.json").read_text())["config"]["data_root"]
+    except (GsjError, OSError, ValueError, KeyError, AttributeError):
+        return None
+    return root if root and Path(root, "scenes").is_dir() else None
 
 
 def _split_views(workdir: Path, split: str):

@@ -136,15 +136,54 @@ def ranking_inputs(preds: dict, filters: dict[str, float] | None = None) -> dict
     return out
 
 
+def dexnet_labels(preds: dict, data_root) -> dict:
+    """graspnetAPI's labels of every predicted grasp (mode ``dexnet``): dict(object_id (N,) int32,
+    min_friction_ladder (N,) float32), one vectorised labelling per view. Needs ``preds["grasp"]``
+    (N, 17) camera frame and the data root the records were made from (its views and models)."""
+    from gsj import graspnet
+    from gsj.errors import GsjError
+    from gsj.labels.config import resolve_config
+    from gsj.labels.evaluate import evaluate_view_grasps
+
+    if "grasp" not in preds:
+        raise GsjError("predictions hold no grasp arrays (N, 17): graspnetAPI's labels cannot be computed; "
+                       "rerun gsj eval on records that carry them")
+    cfg = resolve_config({"mode": "dexnet"})
+    g = np.asarray(preds["grasp"], np.float32)
+    scene, view = np.asarray(preds["scene"], np.int64), np.asarray(preds["view"], np.int64)
+    camera = str(preds["camera"])
+    obj = np.full(len(g), -1, np.int32)
+    lad = np.full(len(g), -1.0, np.float32)
+    meshes: dict = {}
+    pairs = np.unique(np.stack([scene, view], 1), axis=0) if len(g) else np.zeros((0, 2), np.int64)
+    for s, v in pairs.tolist():                       # one labelling per view
+        rows = np.flatnonzero((scene == s) & (view == v))
+        ev = EvalView(data_root, s, camera, v)
+        missing = [o for o in ev.object_ids.tolist() if o not in meshes]
+        if missing:
+            meshes.update(graspnet.load_meshes(data_root, missing))
+        gv = g[rows].copy()
+        gv[:, 16] = -1
+        r = evaluate_view_grasps(gv, ev, meshes, cfg)
+        obj[rows], lad[rows] = r["object_id"], r["min_friction_ladder"]
+    return dict(object_id=obj, min_friction_ladder=lad)
+
+
 def graspnet_ap(preds: dict, filters: dict[str, float] | None = None, views=None, *, top_k: int = TOP_K,
-                per_object: int = PER_OBJECT, mu_list=MU_LADDER) -> dict:
+                per_object: int = PER_OBJECT, mu_list=MU_LADDER, data_root=None) -> dict:
     """AP of the estimator's ranking, the supervisor's re-ranking and its filters on one split's predictions.
 
     preds: a predictions dict (``gsj.eval.predict``); filters: name -> tau_p (the filter removes
     p > tau_p; tau_p chosen on validation); views: (V, 2) every (scene, view) of the split (views
-    without grasps count 0). Returns dict(rankings={name: ap_summary + n_grasps kept + tau_p},
-    views (V, 2), mu_list, top_k, per_object).
+    without grasps count 0). data_root: the records' data root: the AP then uses graspnetAPI's
+    labels (``dexnet_labels``: the benchmark's AP), else the predictions' own (the records' labels
+    mode, ``exact`` by default). Returns dict(rankings={name: ap_summary + n_grasps kept + tau_p},
+    views (V, 2), mu_list, top_k, per_object, labels).
     """
+    labels = "records"
+    if data_root is not None:
+        preds = dict(preds, **dexnet_labels(preds, data_root))
+        labels = "dexnet"
     vidx, allv = view_index(preds["scene"], preds["view"], views)
     lad, obj = np.asarray(preds["min_friction_ladder"]), np.asarray(preds["object_id"])
     res = {}
@@ -154,7 +193,7 @@ def graspnet_ap(preds: dict, filters: dict[str, float] | None = None, views=None
         res[name] = dict(ap_summary(prec, mu_list), n_grasps=int(keep.sum()),
                          tau_p=(filters or {}).get(name))
     return dict(rankings=res, views=allv, mu_list=[round(float(m), 6) for m in mu_list], top_k=int(top_k),
-                per_object=int(per_object))
+                per_object=int(per_object), labels=labels)
 
 
 # ============================================================================ dump folders (gsj ap)

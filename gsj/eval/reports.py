@@ -151,7 +151,7 @@ def ap_filters(summary: dict, cfg) -> dict[str, float]:
 
 def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: str = "",
                     other_splits: dict[str, dict] | None = None, choose_preds: dict | None = None,
-                    choose_source: str = "", views=None) -> dict:
+                    choose_source: str = "", views=None, data_root=None) -> dict:
     """Writes out_dir (normally WORKDIR/sweep/): tables (.md/.csv), grid.npz, PNG plots, sweep.json.
 
     preds: a validated predictions dict of the reported split; cfg: the configs/sweep.py
@@ -159,14 +159,15 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
     Table I rows, as the paper's Table I has train and test); choose_preds: the validation
     predictions tau_p is chosen on (None: no chosen point); views: (V, 2) every (scene, view)
     of the reported split (GraspNet AP counts views without grasps as 0; default: the views
-    with grasps). Returns the sweep summary (see ``sweep_summary``) plus "ap" and "calibration".
+    with grasps); data_root: the records' data root, for AP rows on graspnetAPI's labels (``ap.graspnet_ap``).
+    Returns the sweep summary (see ``sweep_summary``) plus "ap" and "calibration".
     """
     out_dir = Path(out_dir)
     check_sweep_out(out_dir)
     atomic.remove_stale_temporaries(out_dir)
     camera = str(preds["camera"])
     summary = sweep_summary(preds, cfg, choose_preds)
-    ap_res = ap_lib.graspnet_ap(preds, ap_filters(summary, cfg), views)
+    ap_res = ap_lib.graspnet_ap(preds, ap_filters(summary, cfg), views, data_root=data_root)
     rel = calibration.split_reliability(preds, tau_score=cfg.paper_point.tau_score, tau_mu=cfg.paper_point.tau_mu,
                                         friction=cfg.friction, n_bins=int(cfg.get("calibration_bins", 10)))
     summary["ap"], summary["calibration"] = ap_res, rel

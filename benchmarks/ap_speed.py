@@ -110,10 +110,13 @@ def main(argv=None) -> int:
         np.save(d / f"{v:04d}.npy", g.astype(np.float32), allow_pickle=False)
         n_grasps += len(g)
     res, wall, cpu, warm, warm_cpu = run_gsj(root, dump, [0])
+    from gsj.eval import ap as ap_lib
+
+    exact_ap = 100 * ap_lib.dump_ap(root, dump, "kinect", [0], labels_mode="exact")["ap"]   # physics-true labels
     V = len(views)
     figures = dict(views=V, grasps_dumped=n_grasps, gsj_ap=100 * res["ap"], gsj_ap_04=100 * res["ap_mu"][0.4],
                    gsj_ap_08=100 * res["ap_mu"][0.8], gsj_s_per_view=wall / V, gsj_cpu_s_per_view=cpu / V,
-                   gsj_s_per_view_warm=warm / V, gsj_cpu_s_per_view_warm=warm_cpu / V)
+                   gsj_s_per_view_warm=warm / V, gsj_cpu_s_per_view_warm=warm_cpu / V, gsj_ap_exact_labels=exact_ap)
     py = agreement.venv_python(args.venv)
     baseline, ratio = {"graspnetapi_s_per_view": None}, {}
     if py is None:
@@ -145,7 +148,8 @@ def main(argv=None) -> int:
               f"graspnetAPI {figures['graspnetapi_s_per_view_models_loaded']:.2f} s (CPU "
               f"{figures['graspnetapi_cpu_s_per_view_models_loaded']:.2f}) a view: "
               f"{ratio['graspnetapi_over_gsj_models_loaded']:.0f}x (CPU "
-              f"{ratio['graspnetapi_over_gsj_models_loaded_cpu']:.0f}x)", flush=True)
+              f"{ratio['graspnetapi_over_gsj_models_loaded_cpu']:.0f}x); the same protocol on gsj's exact labels: "
+              f"AP {exact_ap:.2f}", flush=True)
     rec = emit("ap_speed", figures, baseline, ratio)
     if args.json:
         with open(args.json + ".tmp", "w") as f:

@@ -365,8 +365,9 @@ def eval_dump_view(grasps: np.ndarray, view, meshes: dict, cfg, *, top_k: int = 
 
 
 def dump_ap(root, dump, camera: str, scenes, cfg=None, *, top_k: int = TOP_K, per_object: int = PER_OBJECT,
-            mu_list=MU_LADDER, progress=None) -> dict:
-    """graspnetAPI's eval_scene / eval_all on a dump folder, per-grasp labels in mode ``dexnet``.
+            mu_list=MU_LADDER, progress=None, labels_mode: str = "dexnet") -> dict:
+    """graspnetAPI's eval_scene / eval_all on a dump folder, per-grasp labels in mode ``dexnet``
+    (``labels_mode``: another labels mode, e.g. ``exact``, to see what physics-true labels give).
 
     Validates every view's dump file first (nothing is labelled before all are read). Returns
     dict(ap, ap_mu {mu: AP}, scenes {id: {ap, ap_mu, views: {v: {ap, ap_mu, precision_at_k (top_k,)
@@ -379,7 +380,8 @@ def dump_ap(root, dump, camera: str, scenes, cfg=None, *, top_k: int = TOP_K, pe
     from gsj.labels.config import resolve_config
 
     c = resolve_config(cfg)
-    c.mode = "dexnet"
+    c.mode = labels_mode
+    c = resolve_config(c)
     scenes = [int(s) for s in scenes]
     if not scenes:
         raise GsjError("no scenes to evaluate: give --scenes")
@@ -410,7 +412,7 @@ def dump_ap(root, dump, camera: str, scenes, cfg=None, *, top_k: int = TOP_K, pe
                           num_views=len(jobs), top_k=top_k, per_object=per_object, mu_list=mu_list)
     mus = [round(float(m), 6) for m in mu_list]
     out = dict(ap_summary(prec, mu_list), mu_list=mus, top_k=int(top_k), per_object=int(per_object),
-               camera=camera, labels_mode="dexnet")
+               camera=camera, labels_mode=c.mode)
     out["precision_at_k"] = prec.mean(axis=0)
     vs = np.array([s for s, _ in jobs])
     per_scene = {}

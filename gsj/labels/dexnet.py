@@ -83,6 +83,7 @@ class DexSdf(NamedTuple):
     resolution: float
     surface: np.ndarray       # (K, 3) int64 grid indices with |data| < surface_thresh (row-major order)
     padded: np.ndarray        # data with a zero layer past the high end of each axis, raveled (corner gathers)
+    near: np.ndarray          # (nx, ny, nz) bool: the cell at this low corner may hold |sdf| < surface_thresh
 
     @property
     def surface_thresh(self) -> float:
@@ -100,7 +101,14 @@ def make_sdf(data, origin, resolution) -> DexSdf:
     surface = np.stack(np.nonzero(np.abs(data) < thresh), axis=1).astype(np.int64)
     padded = np.zeros(tuple(d + 1 for d in data.shape))
     padded[:-1, :-1, :-1] = data
-    return DexSdf(data, origin, resolution, surface, padded.ravel())
+    # a trilinear value lies between its cell's smallest and largest corner value (the weights are
+    # convex), so a cell whose corners all lie beyond +-thresh holds no surface point (margin: rounding)
+    nx, ny, nz = data.shape
+    corners = [padded[cx:cx + nx, cy:cy + ny, cz:cz + nz] for cx, cy, cz in _CORNERS.tolist()]
+    lo, hi = np.minimum.reduce(corners), np.maximum.reduce(corners)
+    margin = thresh * 1e-9 + 1e-15
+    near = (lo < thresh + margin) & (hi > -thresh - margin)
+    return DexSdf(data, origin, resolution, surface, padded.ravel(), near)
 
 
 def _parse_values(body: bytes) -> np.ndarray:
@@ -184,15 +192,29 @@ def sdf_at(sdf: DexSdf, coords) -> np.ndarray:
             sd = sd + w * v
         out[inb] = sd
     if oob.any():
-        from scipy.spatial import cKDTree
-
         if len(sdf.surface) == 0:
             raise GsjError("SDF has no surface voxels (|value| < res sqrt(2)/2): not an object's SDF")
-        _, k = cKDTree(sdf.surface.astype(np.float64)).query(c[oob])
+        _, k = _surface_tree(sdf).query(c[oob])
         near = sdf.surface[k]
         out[oob] = (np.linalg.norm(grid_to_obj(sdf, near) - grid_to_obj(sdf, c[oob]), axis=1)
                     + sdf.data[near[:, 0], near[:, 1], near[:, 2]])
     return out.reshape(shape)
+
+
+_TREES: dict = {}
+
+
+def _surface_tree(sdf: DexSdf):
+    """A KD-tree of the SDF's surface voxels (grid coordinates), cached per SDF."""
+    from scipy.spatial import cKDTree
+
+    key = id(sdf.surface)
+    hit = _TREES.get(key)
+    if hit is None or hit[0] is not sdf.surface:
+        if len(_TREES) > 64:
+            _TREES.clear()
+        hit = _TREES[key] = (sdf.surface, cKDTree(sdf.surface.astype(np.float64)))
+    return hit[1]
 
 
 def _norm3(v: np.ndarray) -> np.ndarray:
@@ -300,8 +322,25 @@ def find_contacts(sdf: DexSdf, L: np.ndarray, n: np.ndarray):
     N, M = L.shape[:2]
     S = np.full((N, M), np.nan)
     valid = np.arange(M)[None, :] < n[:, None]
-    S[valid] = sdf_at(sdf, L[valid])
-    on = valid & (np.abs(S) < sdf.surface_thresh)
+    # exact values only where a sample may be on the surface (its cell, ``DexSdf.near``; off the grid:
+    # always) and at the neighbours find_contact reads around such a sample (i-2 .. i+2)
+    maybe = np.zeros((N, M), bool)
+    pts = L[valid]
+    dims = np.asarray(sdf.data.shape)
+    oob = np.any(pts < 0, axis=1) | np.any(pts >= dims, axis=1)
+    li = np.floor(np.clip(pts, 0, dims - 1)).astype(np.int64)
+    # off the grid the value is >= the distance to the grid's box less thresh (the nearest surface
+    # voxel lies inside the box; its |value| < thresh): on the surface only within 2 thresh of the box
+    box = np.linalg.norm(np.maximum(np.maximum(-pts, pts - (dims - 1)), 0), axis=1) * sdf.resolution
+    maybe[valid] = np.where(oob, box < 2 * sdf.surface_thresh * (1 + 1e-6) + 1e-12,
+                            sdf.near[li[:, 0], li[:, 1], li[:, 2]])
+    need = maybe.copy()
+    for sh in (1, 2):
+        need[:, sh:] |= maybe[:, :-sh]
+        need[:, :-sh] |= maybe[:, sh:]
+    need &= valid
+    S[need] = sdf_at(sdf, L[need])
+    on = need & maybe & (np.abs(S) < sdf.surface_thresh)
     rows, idx = np.nonzero(on)                  # candidate (line, sample) pairs, row-major
     last = idx == n[rows] - 1
     i0 = np.where(idx == 0, 0, np.where(last, idx - 2, idx - 1))

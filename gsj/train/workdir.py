@@ -32,9 +32,11 @@ FAMILIES = {
     "supervisor": ("gsj train", "configs/supervisor.py:kinect", ("model.mode", "data.tau_score", "data.crop_size")),
     "cgn": ("gsj cgn-train", "configs/cgn_train.py:quick", ("init", "model.centers", "data.data_root")),
     "detector": ("gsj detector-train", "configs/detector.py:1s3r", ("anchors", "targets", "data.input_mode")),
+    "graspnet6dof": ("gsj g6d-train", "configs/graspnet6dof_train.py:quick",
+                     ("network", "model.latent_size", "data.grasps_per_object")),
 }
 _WHAT = {"supervisor": "a supervisor config", "cgn": "a Contact-GraspNet training config",
-         "detector": "a rectangle-detector config"}
+         "detector": "a rectangle-detector config", "graspnet6dof": "a 6-DOF GraspNet training config"}
 
 
 def _flat(d, prefix: str = "") -> dict:

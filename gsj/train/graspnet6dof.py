@@ -1,0 +1,615 @@
+"""6-DOF GraspNet training: data from generated worlds, the pure steps of both networks, the loop.
+
+- **Data.** An item is one segmented object of one view of a training scene: its cloud from the
+  view's clean depth (``data.depth``: 'noisy' the sensor's, 'mixed' a fair coin per example),
+  ``model.num_points`` points (a random subset, or all then repeats) centred by their mean, as
+  the estimator feeds it. Its grasps come from the world's dense labels: a cell of GraspNet's grid
+  (grasp point x 300 views x 12 angles x 4 depths, graspnetAPI's loadGrasp frame) is GOOD when it
+  has force closure at friction <= ``data.mu`` (``0 < score <= mu``, float32) and no collision in
+  that scene (``collision_labels.npz``), BAD otherwise (no force closure, friction above mu, or a
+  collision: the paper's "random grasps near the object" with their exact label). Every grasp is
+  moved to the network's canonical depth ``model.depth`` along its approach (the fingertip line
+  t + depth * approach, where the labeller closed the jaws, stays where it was), then posed in
+  the view's camera frame. An object with fewer than ``data.min_object_points`` valid pixels or
+  without a good grasp is skipped and counted.
+  VAE examples: ``data.grasps_per_object`` good grasps of the object (control points, the
+  target). Evaluator examples: ``positive_fraction`` good grasps, the rest half bad cells and
+  half hard negatives: good grasps perturbed by a uniform translation within
+  +-``perturb_translation_m`` per axis and a rotation of at most ``perturb_rotation_deg`` about a
+  uniform axis, kept only when their control points lie farther than ``hard_negative_margin_m``
+  (mean L1 over the points, either finger order) from every good grasp of the object (4x
+  oversampled; short of those, bad cells fill in). Examples are a pure function of the step:
+  global row r = step * batch + i takes item perm_epoch[r % n] with the rng (seed, 1, r).
+- **Steps.** Pure ``(state, batch) -> (state, metrics)``, state = {params, opt_state, step, lr,
+  rng, first_bad}. VAE: per (cloud, grasp) the encoder, the reparameterised latent (noise keyed
+  by the example's global row, so jit and pmap draw the same) and the decoder; ``vae_loss``.
+  Evaluator: ``evaluator_loss`` on the logits of every (cloud, grasp). The batch loss is the
+  mean over the global batch (pmap: ``pmean`` of gradients and terms).
+- **Loop** (``train``): ``gsj.train.loop``'s pieces as ``gsj.train.cgn`` uses them (Parallel,
+  Adam with the lr schedule in the state, orbax checkpoints resumed on a rerun, metrics.jsonl +
+  TensorBoard, a progress bar; a non-finite loss stops the run with the last good checkpoint
+  kept); the inference export (``g6d.json`` + ``weights.npz``) is written with each checkpoint.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gsj import configlib
+from gsj.errors import GsjError
+from gsj.models import graspnet6dof as g6d
+from gsj.train import loop
+from gsj.train import checkpoints as ck
+from gsj.train import metrics as tmetrics
+from gsj.train import parallel as par
+from gsj.train import workdir as wd
+
+FAMILY = "graspnet6dof"
+NETWORKS = g6d.NETWORKS
+DEPTHS = ("clean", "noisy", "mixed")
+RESUMABLE_KEYS = loop.RESUMABLE_KEYS
+TRAIN_RULES = {
+    "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
+    "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "num_devices": "int>=0",
+    "model.num_points": "int>0", "model.nclusters": "int>0", "model.nsample": "int>0", "model.nclusters2": "int>0",
+    "model.nsample2": "int>0", "model.radius": ">0", "model.radius2": ">0", "model.scale": ">0", "model.fc": "int>0",
+    "model.latent_size": "int>0", "model.depth": ">0", "data.mu": ">0", "data.min_object_points": "int>0",
+    "data.grasps_per_object": "int>0", "data.positive_fraction": "[0,1]", "data.perturb_translation_m": ">=0",
+    "data.perturb_rotation_deg": ">=0", "data.hard_negative_margin_m": ">=0", "data.max_cells": "int>0",
+    "data.workers": "int>0", "loss.kl_weight": ">=0", "loss.confidence_weight": ">=0", "optim.lr": ">0",
+    "optim.decay_epochs": ">=0", "optim.decay_factor": "(0,1]", "optim.b1": "[0,1)", "optim.b2": "[0,1)",
+    "optim.eps": ">0", "optim.grad_clip_norm": ">=0",
+}
+
+
+# ----------------------------------------------------------------------------- config
+
+def model_config(cfg) -> g6d.G6dConfig:
+    """The networks' sizes of ``cfg.model`` with gsj's gripper (graspnetAPI's: depth_base 0.02 m,
+    control points opened to its max width 0.1 m)."""
+    from gsj.grasps.gripper import GripperModel
+
+    m, grip = cfg.model, GripperModel()
+    return g6d.G6dConfig(num_points=int(m.num_points), nclusters=int(m.nclusters), radius=float(m.radius),
+                         nsample=int(m.nsample), nclusters2=int(m.nclusters2), radius2=float(m.radius2),
+                         nsample2=int(m.nsample2), scale=float(m.scale), fc=int(m.fc),
+                         latent_size=int(m.latent_size), depth=float(m.depth), width=float(grip.max_width),
+                         depth_base=float(grip.depth_base))
+
+
+def check_config(cfg) -> None:
+    """Bad settings -> GsjError before anything is written."""
+    wd.require_family(cfg, FAMILY)
+    configlib.check_settings(cfg, TRAIN_RULES, "the g6d-train config")
+    if cfg.network not in NETWORKS:
+        raise GsjError(f"--config.network={cfg.network!r}: choose one of {', '.join(NETWORKS)} (one run per network)")
+    if cfg.data.depth not in DEPTHS:
+        raise GsjError(f"--config.data.depth={cfg.data.depth!r}: choose one of {', '.join(DEPTHS)}")
+    if cfg.parallel not in ("jit", "pmap"):
+        raise GsjError(f"--config.parallel={cfg.parallel!r}: choose jit or pmap")
+
+
+# ----------------------------------------------------------------------------- labels -> grasps
+
+_GRID: dict = {}
+
+
+def grid_rotations(num_views: int, num_angles: int) -> np.ndarray:
+    """(V, A, 3, 3) float64 rotations of the label grid (graspnetAPI's loadGrasp), cached."""
+    from gsj.labels import dense
+
+    key = (int(num_views), int(num_angles))
+    if key not in _GRID:
+        _GRID[key] = dense.grid_rotations(*key).astype(np.float64)
+    return _GRID[key]
+
+
+def cells_to_grasps(points, offsets_cells, pidx, vidx, aidx, grid, depth0: float):
+    """Model-frame grasps of label cells at the canonical depth: (R (k, 3, 3), t (k, 3)) float64.
+
+    points (Np, 3) grasp points; offsets_cells (k, 3) the cells' [angle, depth, width]; pidx, vidx,
+    aidx (k,) the cells' point, view and angle indices; grid (V, A, 3, 3)."""
+    R = grid[vidx, aidx]
+    d = np.asarray(offsets_cells, np.float64)[:, 1]
+    t = np.asarray(points, np.float64)[pidx] + (d - float(depth0))[:, None] * R[:, :, 0]
+    return R, t
+
+
+class _ObjectCells:
+    """One object's good and bad cells in one scene, model frame, at the canonical depth."""
+
+    def __init__(self, good_R, good_t, bad_R, bad_t):
+        self.good_R, self.good_t, self.bad_R, self.bad_t = good_R, good_t, bad_R, bad_t
+
+
+_SCENES: "collections.OrderedDict[tuple, list]" = collections.OrderedDict()
+_LOCK = threading.Lock()
+CACHE_SCENES = 16
+
+
+def scene_cells(root, scene: int, object_ids, *, mu: float, depth0: float, max_cells: int, seed: int = 0) -> list:
+    """Per object of the scene (view meta order): its good / bad cells as model-frame grasps
+    (``_ObjectCells``), at most ``max_cells`` of each (a subset seeded by (seed, scene, object)).
+    Cached per (root, scene, objects, mu, depth, max_cells); labels missing -> GsjError naming the
+    file and 'gsj world-labels'."""
+    from gsj.graspnet import collision_label_path, grasp_label_path
+
+    root = Path(root)
+    oids = tuple(int(i) for i in np.asarray(object_ids).tolist())
+    key = (str(root.resolve()), int(scene), oids, float(np.float32(mu)), float(depth0), int(max_cells), int(seed))
+    with _LOCK:
+        if key in _SCENES:
+            _SCENES.move_to_end(key)
+            return _SCENES[key]
+    coll_path = collision_label_path(root, scene)
+    if not coll_path.is_file():
+        raise GsjError(f"{coll_path}: collision labels of scene {int(scene)} are missing; run "
+                       f"'gsj world-labels --root {root}' (dense labels and collision labels)")
+    mu32 = np.float32(mu)
+    out = []
+    with np.load(coll_path, allow_pickle=False) as coll:
+        for i, oid in enumerate(oids):
+            path = grasp_label_path(root, oid)
+            if not path.is_file():
+                raise GsjError(f"{path}: dense grasp labels of object {oid} (scene {int(scene)}) are missing; "
+                               f"run 'gsj world-labels --root {root}'")
+            with np.load(path, allow_pickle=False) as f:
+                pts, off, s = f["points"], f["offsets"], np.asarray(f["scores"], np.float32)
+            c = np.asarray(coll[f"arr_{i}"], bool)
+            if c.shape != s.shape or s.ndim != 4:
+                raise GsjError(f"{coll_path}: arr_{i} (object {oid}) has shape {c.shape}, its labels {path.name} "
+                               f"{s.shape}; relabel with 'gsj world-labels --root {root}'")
+            good = (s <= mu32) & (s > 0) & ~c
+            rng = np.random.default_rng([int(seed), int(scene), int(oid)])
+            grid = grid_rotations(s.shape[1], s.shape[2])
+            per = []
+            for mask in (good, ~good):
+                flat = np.flatnonzero(mask.reshape(-1))
+                if flat.size > int(max_cells):
+                    flat = np.sort(rng.choice(flat, size=int(max_cells), replace=False))
+                p, v, a, _ = np.unravel_index(flat, s.shape)
+                per.append(cells_to_grasps(pts, off.reshape(-1, 3)[flat], p, v, a, grid, depth0))
+            out.append(_ObjectCells(per[0][0], per[0][1], per[1][0], per[1][1]))
+    with _LOCK:
+        _SCENES[key] = out
+        while len(_SCENES) > CACHE_SCENES:
+            _SCENES.popitem(last=False)
+    return out
+
+
+def posed(R, t, T):
+    """Grasps (R (k, 3, 3), t (k, 3)) moved by the rigid T (4, 4)."""
+    T = np.asarray(T, np.float64)
+    return np.einsum("ij,kjl->kil", T[:3, :3], R), t @ T[:3, :3].T + T[:3, 3]
+
+
+# ----------------------------------------------------------------------------- examples
+
+def control_points_np(R, t, cp) -> np.ndarray:
+    """NumPy transform_control_points: (k, 3, 3), (k, 3), (6, 3) -> (k, 6, 3) float64."""
+    return np.einsum("kij,pj->kpi", np.asarray(R, np.float64), np.asarray(cp, np.float64)) + np.asarray(t)[:, None, :]
+
+
+def random_rotations(rng: np.random.Generator, n: int, max_deg: float) -> np.ndarray:
+    """(n, 3, 3) rotations about uniform axes by angles uniform in [0, max_deg]."""
+    from scipy.spatial.transform import Rotation
+
+    axis = rng.normal(size=(n, 3))
+    axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+    ang = np.deg2rad(float(max_deg)) * rng.random(n)
+    return Rotation.from_rotvec(axis * ang[:, None]).as_matrix()
+
+
+def nearest_good_distance(cp, good_cp) -> np.ndarray:
+    """(k,) the mean-L1 control-point distance of each grasp cp (k, 6, 3) to its nearest good
+    grasp (either finger order); inf without good grasps. One KD-tree (L1 on the 18 coordinates)."""
+    from scipy.spatial import cKDTree
+
+    if len(good_cp) == 0:
+        return np.full(len(cp), np.inf)
+    both = np.concatenate([good_cp, good_cp[:, [0, 1, 3, 2, 5, 4]]]).reshape(-1, 18)
+    d, _ = cKDTree(both).query(np.asarray(cp).reshape(-1, 18), k=1, p=1)
+    return d / g6d.NUM_CONTROL_POINTS
+
+
+def sample_cloud(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Row indices (n,): a random subset in random order, or all then random repeats."""
+    m = len(points)
+    if m >= n:
+        return rng.permutation(m)[:n]
+    return np.concatenate([rng.permutation(m), rng.integers(0, m, n - m)])
+
+
+def object_example(cloud, good_R, good_t, bad_R, bad_t, network: str, d, cp, num_points: int,
+                   rng: np.random.Generator) -> dict:
+    """One example of fixed shapes from an object's camera-frame cloud (M, 3) and its good / bad
+    grasps (camera frame): points (num_points, 3) centred float32, cp (G, 6, 3) float32 grasp
+    control points in the centred frame, label (G,) float32 (1 good, 0 bad), centre (3,)."""
+    G = int(d.grasps_per_object)
+    pts = np.asarray(cloud, np.float64)[sample_cloud(cloud, num_points, rng)]
+    centre = pts.mean(axis=0)
+    ng = len(good_t)
+    if ng == 0:
+        raise GsjError("object_example: the object has no good grasp")
+    if network == "vae":
+        pick = rng.choice(ng, size=G, replace=ng < G)
+        R, t, label = good_R[pick], good_t[pick], np.ones(G)
+    else:
+        n_pos = int(round(G * float(d.positive_fraction)))
+        n_hard = (G - n_pos + 1) // 2
+        n_bad = G - n_pos - n_hard
+        pos = rng.choice(ng, size=n_pos, replace=ng < n_pos)
+        # hard negatives: perturbed good grasps far from every good grasp
+        k = 4 * n_hard
+        base = rng.choice(ng, size=k, replace=True)
+        dR = random_rotations(rng, k, float(d.perturb_rotation_deg))
+        dt = rng.uniform(-1, 1, size=(k, 3)) * float(d.perturb_translation_m)
+        pR = np.einsum("kij,kjl->kil", dR, good_R[base])
+        pt = good_t[base] + dt
+        good_cp = control_points_np(good_R, good_t, cp)
+        far = np.flatnonzero(nearest_good_distance(control_points_np(pR, pt, cp), good_cp)
+                             > float(d.hard_negative_margin_m))[:n_hard]
+        n_fill = n_hard - far.size + n_bad
+        nb = len(bad_t)
+        if nb:
+            bad = rng.choice(nb, size=n_fill, replace=nb < n_fill)
+            fR, ft, fl = bad_R[bad], bad_t[bad], np.zeros(n_fill)
+        else:   # no bad cell: positives fill in (the object is all good)
+            fill = rng.choice(ng, size=n_fill, replace=True)
+            fR, ft, fl = good_R[fill], good_t[fill], np.ones(n_fill)
+        R = np.concatenate([good_R[pos], pR[far], fR])
+        t = np.concatenate([good_t[pos], pt[far], ft])
+        label = np.concatenate([np.ones(n_pos), np.zeros(far.size), fl])
+    cps = control_points_np(R, t - centre, cp)
+    return dict(points=(pts - centre).astype(np.float32), cp=cps.astype(np.float32),
+                label=label.astype(np.float32), centre=centre.astype(np.float32))
+
+
+class WorldObjects:
+    """The (scene, camera, view, object index) items of a world's scenes with their clouds."""
+
+    def __init__(self, cfg, items: list, skipped: dict):
+        self.cfg, self.items, self.skipped = cfg, list(items), dict(skipped)
+        self.cp = model_config(cfg).control_points()
+        self._views: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self):
+        return len(self.items)
+
+    def _view(self, s, c, v):
+        from gsj import graspnet
+
+        key = (s, c, v)
+        with self._lock:
+            if key in self._views:
+                self._views.move_to_end(key)
+                return self._views[key]
+        view = graspnet.load_view(self.cfg.data.data_root, s, c, v)
+        with self._lock:
+            self._views[key] = view
+            while len(self._views) > 64:
+                self._views.popitem(last=False)
+        return view
+
+    def example(self, i: int, rng: np.random.Generator) -> dict:
+        d = self.cfg.data
+        s, c, v, k = self.items[i]
+        view = self._view(s, c, v)
+        kind = d.depth if d.depth != "mixed" else ("clean" if rng.random() < 0.5 else "noisy")
+        cloud = object_cloud(view, k, kind)
+        cells = scene_cells(d.data_root, s, view.object_ids, mu=float(d.mu), depth0=float(self.cfg.model.depth),
+                            max_cells=int(d.max_cells), seed=int(self.cfg.seed))[k]
+        gR, gt = posed(cells.good_R, cells.good_t, view.poses[k])
+        bR, bt = posed(cells.bad_R, cells.bad_t, view.poses[k])
+        ex = object_example(cloud, gR, gt, bR, bt, str(self.cfg.network), d, self.cp,
+                            int(self.cfg.model.num_points), rng)
+        ex.pop("centre")
+        return ex
+
+
+def object_cloud(view, k: int, kind: str = "clean") -> np.ndarray:
+    """Camera-frame points (M, 3) of the view's k-th object (meta order): its segmented pixels
+    with a valid reading in the ``kind`` depth ('clean' = the world's noise-free depth_clean)."""
+    from gsj import geometry
+    from gsj.graspnet import camera_dir
+
+    depth = view.depth_clean_m if kind == "clean" else view.depth_m
+    if depth is None:
+        raise GsjError(f"{camera_dir(view.root, view.scene, view.camera)}: view {view.view} has no depth_clean "
+                       "image; generate the world with 'gsj world' (real data has no clean depth: use "
+                       "--config.data.depth=noisy)")
+    mask = (view.label == int(view.object_ids[k]) + 1) & (depth > 0)
+    return geometry.backproject(np.asarray(depth, np.float64), view.K)[mask]
+
+
+def world_items(cfg, scenes, log=print) -> WorldObjects:
+    """Every (scene, camera, view, object) of ``scenes`` with enough points and a good grasp."""
+    from gsj import graspnet as gf
+
+    d = cfg.data
+    root = Path(d.data_root)
+    items, skipped = [], {"few_points": 0, "no_good_grasp": 0}
+    for s in scenes:
+        for c in d.cameras:
+            if not gf.camera_dir(root, s, c).is_dir():
+                continue
+            for v in [v for v in gf.view_ids(root, s, c) if not d.views or v in d.views]:
+                view = gf.load_view(root, s, c, v)
+                cells = scene_cells(root, s, view.object_ids, mu=float(d.mu), depth0=float(cfg.model.depth),
+                                    max_cells=int(d.max_cells), seed=int(cfg.seed))
+                kind = "clean" if d.depth in ("clean", "mixed") else "noisy"
+                depth = view.depth_clean_m if kind == "clean" else view.depth_m
+                if depth is None:
+                    object_cloud(view, 0, kind)   # raises, naming the file
+                counts = np.bincount(np.where(depth > 0, view.label, 0).reshape(-1),
+                                     minlength=int(view.object_ids.max(initial=0)) + 2)
+                for k, oid in enumerate(view.object_ids.tolist()):
+                    if counts[oid + 1] < int(d.min_object_points):
+                        skipped["few_points"] += 1
+                    elif len(cells[k].good_t) == 0:
+                        skipped["no_good_grasp"] += 1
+                    else:
+                        items.append((int(s), str(c), int(v), int(k)))
+    return WorldObjects(cfg, items, skipped)
+
+
+def world_sources(cfg, log=print):
+    """(train objects, validation objects or None) of ``cfg.data`` (cgn-train's scene split)."""
+    from gsj import graspnet as gf
+
+    d = cfg.data
+    if not d.data_root:
+        raise GsjError("--config.data.data_root is empty: give a generated world with dense labels "
+                       "('gsj world', then 'gsj world-labels')")
+    root = Path(d.data_root)
+    all_scenes = gf.scene_ids(root)
+    train, val, test = training_scenes(d, all_scenes)
+    missing = sorted(set(train + val) - set(all_scenes))
+    if missing:
+        raise GsjError(f"{root}: no scene(s) {missing} (config keys data.train_scenes / data.val_scenes)")
+    if test:
+        log(f"g6d-train: scenes by gsj prep's split rule: train {train}, val {val}, held out (test) {test}")
+    tr = world_items(cfg, train, log)
+    if len(tr) == 0:
+        raise GsjError(f"{root}: no training object (scenes {train}; skipped {tr.skipped['few_points']} with fewer "
+                       f"than {d.min_object_points} points, {tr.skipped['no_good_grasp']} without a good grasp)")
+    va = world_items(cfg, val, log) if val else None
+    return tr, (va if va is not None and len(va) else None)
+
+
+def training_scenes(d, all_scenes) -> tuple[list[int], list[int], list[int]]:
+    """(train, val, held-out test) scene ids: data.train_scenes / data.val_scenes as given, or
+    with train_scenes () gsj prep's split rule (``gsj.records.prep.split_scenes``), as cgn-train."""
+    val = [int(s) for s in d.val_scenes]
+    if d.train_scenes:
+        return [int(s) for s in d.train_scenes], val, []
+    from gsj.records.prep import split_scenes
+
+    split = split_scenes(dict(test_scenes=(), test_fraction=float(d.test_fraction), val_scenes=tuple(val),
+                              val_fraction=float(d.val_fraction)), all_scenes)
+    return split["train"], split["val"], split["test"]
+
+
+def step_rows(step: int, batch_size: int, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(item index (B,), global row (B,)) of 0-based step: rows step*B .. step*B+B-1, each epoch
+    of n rows in the permutation of (seed, epoch)."""
+    rows = step * batch_size + np.arange(batch_size)
+    idx = np.empty(batch_size, np.int64)
+    for e in np.unique(rows // n):
+        sel = rows // n == e
+        idx[sel] = np.random.default_rng([seed, int(e)]).permutation(n)[rows[sel] % n]
+    return idx, rows
+
+
+def step_batch(source, step: int, batch_size: int, seed: int, rows=slice(None)) -> dict:
+    """The host batch of 0-based ``step``: stacked examples."""
+    idx, r = step_rows(step, batch_size, len(source), seed)
+    exs = [source.example(int(i), np.random.default_rng([seed, 1, int(rr)])) for i, rr in zip(idx[rows], r[rows])]
+    return {k: np.stack([e[k] for e in exs]) for k in exs[0]}
+
+
+# ----------------------------------------------------------------------------- pure steps
+
+def init_state(cfg, network: str, mcfg: g6d.G6dConfig, tx, schedule) -> dict:
+    params = g6d.init_params(g6d.make_network(network, mcfg), mcfg, int(cfg.seed))
+    lr = schedule.state()
+    if lr["boundaries"].size == 0:   # no decay: one boundary never reached (orbax stores no empty array)
+        lr["boundaries"] = jnp.full((1,), np.iinfo(np.int32).max, jnp.int32)
+    return {"params": params, "opt_state": jax.jit(tx.init)(params), "step": jnp.zeros((), jnp.int32),
+            "lr": lr, "rng": jax.random.PRNGKey(int(cfg.seed) + 1),
+            "first_bad": jnp.full((), -1, jnp.int32)}
+
+
+def make_loss(network: str, mcfg: g6d.G6dConfig, *, kl_weight: float = 0.01, confidence_weight: float = 1.0):
+    """(params, batch, keys (B,)) -> (loss, terms): the network's loss on a batch (B clouds x G grasps)."""
+    module = g6d.make_network(network, mcfg)
+    cp = jnp.asarray(mcfg.control_points())
+
+    if network == "vae":
+        def one(params, points, cps, key):
+            eps = jax.random.normal(key, (cps.shape[0], mcfg.latent_size))
+            return jax.vmap(lambda c, e: module.apply({"params": params}, points, c, e))(cps, eps)
+
+        def loss(params, batch, keys):
+            out = jax.vmap(one, in_axes=(None, 0, 0, 0))(params, batch["points"], batch["cp"], keys)
+            return g6d.vae_loss(out, batch["cp"], cp, kl_weight=kl_weight, confidence_weight=confidence_weight)
+    else:
+        def one(params, points, cps):
+            return jax.vmap(lambda c: module.apply({"params": params}, points, c))(cps)
+
+        def loss(params, batch, keys):
+            logits = jax.vmap(one, in_axes=(None, 0, 0))(params, batch["points"], batch["cp"])
+            return g6d.evaluator_loss(logits, batch["label"])
+    return loss
+
+
+def make_train_step(network: str, mcfg, tx, loss_kw: dict, *, axis_name: str | None = None) -> Callable:
+    """The pure step ``(state, batch) -> (state, metrics)`` (module docstring)."""
+    loss_fn = make_loss(network, mcfg, **loss_kw)
+
+    def step(state, batch):
+        rng = jax.random.fold_in(state["rng"], state["step"])
+        n = batch["points"].shape[0]
+        first = jax.lax.axis_index(axis_name) * n if axis_name is not None else 0
+        keys = jax.vmap(lambda r: jax.random.fold_in(rng, r))(first + jnp.arange(n, dtype=jnp.int32))
+        (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], batch, keys)
+        if axis_name is not None:
+            grads, loss, terms = jax.lax.pmean((grads, loss, terms), axis_name)
+        updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
+        lr = loop.learning_rate(state["lr"], state["step"])
+        params = jax.tree_util.tree_map(lambda p, u: p - lr * u, state["params"], updates)
+        bad = ~jnp.isfinite(loss)
+        first_bad = jnp.where((state["first_bad"] < 0) & bad, state["step"] + 1, state["first_bad"])
+        return dict(state, params=params, opt_state=opt_state, step=state["step"] + 1, first_bad=first_bad), \
+            dict(terms, loss=loss, lr=lr)
+    return step
+
+
+def loss_settings(cfg) -> dict:
+    if cfg.network == "vae":
+        return dict(kl_weight=float(cfg.loss.kl_weight), confidence_weight=float(cfg.loss.confidence_weight))
+    return {}
+
+
+def format_terms(network: str, m: dict) -> str:
+    if network == "vae":
+        return (f"loss {m['loss']:.4f} (reconstruction {m['reconstruction']:.4f}, kl {m['kl']:.4f}, confidence "
+                f"{m['confidence']:.4f}; control-point L1 {m['l1_m']:.4f} m)")
+    return (f"loss {m['loss']:.4f} (accuracy {m['accuracy']:.3f}: positives {m['positive_accuracy']:.3f}, "
+            f"negatives {m['negative_accuracy']:.3f})")
+
+
+# ----------------------------------------------------------------------------- the loop
+
+def export(workdir, cfg, mcfg, params, step: int) -> None:
+    g6d.save_export(workdir, str(cfg.network), mcfg, params,
+                    {"step": int(step), "data": {"depth": str(cfg.data.depth), "mu": float(cfg.data.mu)}})
+
+
+def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> dict:
+    """Trains (or resumes) one network (``cfg.network``) in ``workdir``; returns a summary dict.
+
+    sources: (train, val or None) example sources instead of ``cfg.data``'s world (tests).
+    Errors (GsjError, before anything is written where possible): bad settings, a workdir of
+    another config (another network or size), a non-finite loss (the last good checkpoint kept).
+    """
+    workdir = Path(workdir)
+    check_config(cfg)
+    network = str(cfg.network)
+    n_dev = int(cfg.num_devices)
+    par_ = loop.Parallel(cfg.parallel, jax.local_devices()[:n_dev] if n_dev > 0 else None)
+    par.check_batch_size(int(cfg.batch_size), par_.n_devices)
+    log(f"devices: {par_.describe()}; global batch {cfg.batch_size} clouds x {cfg.data.grasps_per_object} grasps")
+    wd.check(workdir, cfg, FAMILY, RESUMABLE_KEYS)
+    train_src, val_src = sources if sources is not None else world_sources(cfg, log)
+    sk = getattr(train_src, "skipped", None)
+    log(f"data: {len(train_src)} training objects" + (f", {len(val_src)} validation objects" if val_src else "")
+        + (f" (skipped: {sk['few_points']} with fewer than {cfg.data.min_object_points} points, "
+           f"{sk['no_good_grasp']} without a good grasp)" if sk else ""))
+    wd.claim(workdir, cfg, FAMILY, RESUMABLE_KEYS, log=log)
+
+    mcfg = model_config(cfg)
+    steps_per_epoch = max(1, len(train_src) // int(cfg.batch_size))
+    tx, schedule = loop.make_optimizer(cfg.optim, steps_per_epoch)
+    state = init_state(cfg, network, mcfg, tx, schedule)
+    n_params = sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(state["params"]))
+    total = int(cfg.max_steps)
+    log(f"model: 6-DOF GraspNet {network}, {n_params:,} parameters, {mcfg.num_points} points; {total} steps")
+    manager, state, start, _ = loop.resume_or_start(workdir, cfg, state, True, log)
+    state = par_.put_state(state)
+    axis = par.DATA_AXIS if cfg.parallel == "pmap" else None
+    train_fn = par_.train_step(make_train_step(network, mcfg, tx, loss_settings(cfg), axis_name=axis))
+    loss_fn = make_loss(network, mcfg, **loss_settings(cfg))
+    eval_fn = jax.jit(loss_fn) if val_src is not None and int(cfg.eval_every_steps) > 0 else None
+    seed, bsz = int(cfg.seed), int(cfg.batch_size)
+
+    def host_state():
+        return jax.device_get(par_.host_state(state))
+
+    def check_finite(where: str) -> None:
+        bad = int(np.asarray(par_.scalars(state["first_bad"])))
+        if bad >= 0:
+            raise GsjError(f"the loss became NaN/inf at step {bad} ({ck.kept(manager)}; {where}); "
+                           "lower --config.optim.lr or set --config.optim.grad_clip_norm")
+
+    def save(step: int) -> None:
+        check_finite(f"not saving step {step}")
+        h = host_state()
+        ck.save(manager, step, h, {"step": int(step)}, force=True)
+        export(workdir, cfg, mcfg, h["params"], step)
+
+    def evaluate() -> dict:
+        h = host_state()
+        sums, n = None, 0
+        for s0 in range(0, len(val_src), bsz):
+            exs = [val_src.example(i, np.random.default_rng([seed, 2, i])) for i in range(s0, min(len(val_src), s0 + bsz))]
+            b = {k: np.stack([e[k] for e in exs]) for k in exs[0]}
+            keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.PRNGKey(seed + 2), r))(jnp.arange(len(exs)))
+            loss, terms = eval_fn(h["params"], b, keys)
+            t = {k: float(v) * len(exs) for k, v in dict(terms, loss=loss).items()}
+            sums = t if sums is None else {k: sums[k] + t[k] for k in t}
+            n += len(exs)
+        return {k: v / n for k, v in sums.items()}
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tqdm.auto import tqdm
+
+    writer = tmetrics.MetricWriter(workdir)
+    bar = tqdm(total=total, initial=start, unit="step", disable=not cfg.progress, dynamic_ncols=True)
+    say = log if bar.disable else bar.write
+    last, t0, t_window, window = {}, time.perf_counter(), time.perf_counter(), 0
+    # 0-based step s's batch trains step s + 1, built on a thread while the device computes
+    # (looked up at call time: tests replace step_batch)
+    pool = ThreadPoolExecutor(max_workers=int(cfg.data.workers))
+    ahead = collections.deque(pool.submit(globals()["step_batch"], train_src, s, bsz, seed)
+                              for s in range(start, min(total, start + int(cfg.data.workers))))
+    try:
+        for step in range(start + 1, total + 1):
+            batch = ahead.popleft().result()
+            nxt = step - 1 + int(cfg.data.workers)
+            if nxt < total:
+                ahead.append(pool.submit(globals()["step_batch"], train_src, nxt, bsz, seed))
+            state, metrics = train_fn(state, par_.put_batch(batch))
+            window += 1
+            bar.update(1)
+            if step % int(cfg.log_every_steps) == 0 or step == total:
+                m = {k: float(v) for k, v in par_.scalars(metrics).items()}
+                check_finite(f"logging step {step}")
+                sps = window * bsz / max(time.perf_counter() - t_window, 1e-9)
+                writer.write(step, {**{f"train/{k}": v for k, v in m.items()}, "perf/samples_per_s": sps})
+                bar.set_postfix(loss=f"{m['loss']:.4f}", clouds_per_s=f"{sps:.2f}")
+                say(f"step {step}: {format_terms(network, m)}")
+                last, t_window, window = m, time.perf_counter(), 0
+            if eval_fn is not None and (step % int(cfg.eval_every_steps) == 0 or step == total):
+                ev = evaluate()
+                writer.write(step, {f"val/{k}": v for k, v in ev.items()})
+                say(f"step {step}: validation {format_terms(network, ev)}")
+                last = dict(last, **{f"val_{k}": v for k, v in ev.items()})
+                t_window, window = time.perf_counter(), 0
+            every = int(cfg.checkpoint_every_steps)
+            if step < total and every > 0 and step % every == 0:
+                save(step)
+                say(f"saved checkpoint at step {step}")
+        if start < total:
+            save(total)
+            say(f"saved checkpoint at step {total}")
+        else:
+            say(f"the run had finished (checkpoint at step {start})")
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+        bar.close()
+        writer.close()
+        manager.close()
+    h = host_state()
+    return dict(step=int(h["step"]), seconds=time.perf_counter() - t0, start=start, params=h["params"],
+                network=network, **last)

@@ -18,14 +18,18 @@ jsll/pytorch_6dof-graspnet), rewritten for gsj's grasp frame:
   0.04 m, 128 neighbours, MLP 128-128-256), a global set abstraction (MLP 256-256-512, max over
   the 32 centres), then FC 1024-1024; every width times ``scale`` (the paper's ``model_scale``).
   Grouped messages are ``[features_j, pos_j - pos_centre]`` max-pooled over the valid ball members
-  (``cgn_ops.ball_query``'s rule, the first K by index; the data pipeline shuffles the points).
+  (``cgn_ops.ball_query``'s rule, the first K by index; the data pipeline shuffles the points);
+  coordinates enter in units of ``INPUT_UNIT_M`` (5 cm).
   Normalisation: per-example LayerNorm in the FC layers instead of the implementations'
   BatchNorm (no batch coupling, so jit over a Mesh and pmap give the same step bit for bit-ish,
   and the estimator needs no running statistics).
 - **VAE** (``GraspVAE``): the encoder sees the object cloud with the grasp's 18 control-point
   coordinates appended to every point (the PyTorch port appends the flattened 4x4 pose; the
-  control points carry the same pose in the units of the loss) -> mu, log-variance of a latent of
-  ``latent_size`` (paper: 2); the decoder sees the cloud with z appended to every point -> a unit
+  control points carry the same pose in the units of the loss), and once more beside the pooled
+  feature before the two heads (without it the tiny test VAE collapsed its posterior: the grasp, a
+  per-point constant, barely moved the pooled feature) -> mu, log-variance of a latent of
+  ``latent_size`` (paper: 2; the log-variance starts at ``LOGVAR_OFFSET``); the decoder sees the cloud with z appended to every point (and z once more beside its pooled
+  feature, for the same reason) -> a unit
   quaternion [w, x, y, z], a translation (the cloud's centred frame; the head's output times
   ``TRANSLATION_UNIT_M``) and a confidence logit.
 - **Losses** (``vae_loss``): mean over the control points of the L1 distance (summed over xyz)
@@ -58,6 +62,14 @@ STEM_M = 0.0753          # Panda: hand origin -> finger base (panda.npy control 
 # The decoder's translation head is read in units of 5 cm (an object's scale): with unit-variance
 # features its initial outputs are then centimetres from the cloud's centre, not metres.
 TRANSLATION_UNIT_M = 0.05
+# Coordinates enter the networks in the same unit (positions, offsets within a ball, control
+# points): without BatchNorm to rescale them, metres (a few cm across an object) give activations
+# so small that the VAE's encoder ignores the grasp (posterior collapse, measured on the box test).
+INPUT_UNIT_M = 0.05
+# The encoder's log-variance starts here (a bias of -4: sigma 0.14), so the decoder first sees
+# latents that tell the grasps apart; from sigma 1 it learns to ignore z before the encoder learns
+# to use it (posterior collapse on the box test at every KL weight tried, 1e-4 to 1e-2).
+LOGVAR_OFFSET = -4.0
 NUM_CONTROL_POINTS = 6
 PRECISION = jax.lax.Precision.HIGHEST
 
@@ -183,7 +195,7 @@ def set_abstraction(mlp, pos, feats, centre_idx, nb, valid):
     """Max over the valid ball members of mlp([feats_j, pos_j - pos_c]) -> (M, F)."""
     safe = jnp.where(valid, nb, 0)
     centres = pos[centre_idx]
-    msg = pos[safe] - centres[:, None, :]
+    msg = (pos[safe] - centres[:, None, :]) / INPUT_UNIT_M
     if feats is not None:
         msg = jnp.concatenate([feats[safe], msg], axis=-1)
     h = mlp(msg)
@@ -201,7 +213,7 @@ class PointNet2(nn.Module):
         x1, p1 = set_abstraction(PointMLP(c.widths(c.sa1), name="sa1"), pos, feats, i1, nb1, v1)
         i2, nb2, v2 = group(p1, c.nclusters2, c.radius2, c.nsample2)
         x2, p2 = set_abstraction(PointMLP(c.widths(c.sa2), name="sa2"), p1, x1, i2, nb2, v2)
-        x3 = jnp.max(PointMLP(c.widths(c.sa3), name="sa3")(jnp.concatenate([x2, p2], axis=-1)), axis=0)
+        x3 = jnp.max(PointMLP(c.widths(c.sa3), name="sa3")(jnp.concatenate([x2, p2 / INPUT_UNIT_M], axis=-1)), axis=0)
         f = c.widths((c.fc,))[0]
         for i in range(2):
             x3 = nn.Dense(f, precision=PRECISION, name=f"fc_{i}")(x3)
@@ -226,13 +238,16 @@ class GraspVAE(nn.Module):
         self.confidence = nn.Dense(1, precision=PRECISION)
 
     def encode(self, points, cp):
-        feats = jnp.concatenate([points, jnp.broadcast_to(cp.reshape(-1), (points.shape[0], cp.size))], axis=-1)
+        feats = jnp.concatenate([points, jnp.broadcast_to(cp.reshape(-1), (points.shape[0], cp.size))],
+                                axis=-1) / INPUT_UNIT_M
         h = self.encoder(points, feats)
-        return self.mu(h), self.logvar(h)
+        # the grasp once more beside the pooled cloud feature (see the module docstring)
+        h = jnp.concatenate([h, cp.reshape(-1) / INPUT_UNIT_M])
+        return self.mu(h), self.logvar(h) + LOGVAR_OFFSET
 
     def decode(self, points, z):
-        feats = jnp.concatenate([points, jnp.broadcast_to(z, (points.shape[0], z.shape[-1]))], axis=-1)
-        h = self.decoder(points, feats)
+        feats = jnp.concatenate([points / INPUT_UNIT_M, jnp.broadcast_to(z, (points.shape[0], z.shape[-1]))], axis=-1)
+        h = jnp.concatenate([self.decoder(points, feats), z])   # z once more beside the pooled feature
         q = self.q(h)
         q = q / jnp.maximum(jnp.linalg.norm(q), 1e-12)
         return q, TRANSLATION_UNIT_M * self.t(h), self.confidence(h)[0]
@@ -252,7 +267,7 @@ class GraspEvaluator(nn.Module):
     def __call__(self, points, cp):
         pos = jnp.concatenate([points, cp], axis=0)
         flag = jnp.concatenate([jnp.ones((points.shape[0], 1), points.dtype), jnp.zeros((cp.shape[0], 1), points.dtype)])
-        h = PointNet2(self.cfg, name="base")(pos, jnp.concatenate([pos, flag], axis=-1))
+        h = PointNet2(self.cfg, name="base")(pos, jnp.concatenate([pos / INPUT_UNIT_M, flag], axis=-1))
         return nn.Dense(1, precision=PRECISION, name="logit")(h)[0]
 
 

@@ -25,7 +25,8 @@ class Estimator(Protocol):
 # name -> factory(cfg) -> Estimator; factories are imported lazily by module path.
 _REGISTRY: dict[str, Callable] = {}
 _BUILTIN = {"antipodal": "gsj.estimators.antipodal", "file": "gsj.estimators.file",
-            "contact_graspnet": "gsj.estimators.contact_graspnet.estimator"}
+            "contact_graspnet": "gsj.estimators.contact_graspnet.estimator",
+            "graspnet6dof": "gsj.estimators.graspnet6dof"}
 
 
 def register_estimator(name: str):

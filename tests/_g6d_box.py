@@ -73,3 +73,30 @@ def labelled_batch(rng, R, t, cp, points, clouds: int = 4, per_cloud: int = 8):
         pts.append(points[rng.permutation(len(points))])
     return dict(points=np.stack(pts).astype(np.float32), cp=np.stack(cps).astype(np.float32),
                 label=np.stack(labels))
+
+
+class BoxSource:
+    """A training source (``len``, ``example(i, rng)``) of box clouds with the box's four good grasps
+    and perturbed ones 3-5 cm off as the bad cells, through gsj.train.graspnet6dof.object_example."""
+
+    def __init__(self, cfg, n: int = 4):
+        from gsj.train import graspnet6dof as T
+
+        self.cfg, self.n = cfg, n
+        self.cp = T.model_config(cfg).control_points()
+        self.R, self.t = box_grasps(float(cfg.model.depth))
+        self.bR, self.bt = perturb(np.random.default_rng(1), self.R.repeat(8, 0), self.t.repeat(8, 0),
+                                   (0.03, 0.05), (0.0, 10.0))
+
+    def __len__(self):
+        return self.n
+
+    def example(self, i: int, rng):
+        from gsj.train import graspnet6dof as T
+
+        cloud = box_cloud(300, seed=i) + np.float32(0.3) * np.array([0, 0, 1], np.float32)   # 30 cm off the camera
+        off = np.array([0, 0, 0.3])
+        ex = T.object_example(cloud, self.R, self.t + off, self.bR, self.bt + off, str(self.cfg.network),
+                              self.cfg.data, self.cp, int(self.cfg.model.num_points), rng)
+        ex.pop("centre")
+        return ex

@@ -21,21 +21,20 @@
   oversampled; short of those, bad cells fill in). Examples are a pure function of the step:
   global row r = step * batch + i takes item perm_epoch[r % n] with the rng (seed, 1, r).
 - **Steps.** Pure ``(state, batch) -> (state, metrics)``, state = {params, opt_state, step, lr,
-  rng, first_bad}. VAE: per (cloud, grasp) the encoder, the reparameterised latent (noise keyed
+  rng} (the trainer adds first_bad). VAE: per (cloud, grasp) the encoder, the reparameterised latent (noise keyed
   by the example's global row, so jit and pmap draw the same) and the decoder; ``vae_loss``.
   Evaluator: ``evaluator_loss`` on the logits of every (cloud, grasp). The batch loss is the
   mean over the global batch (pmap: ``pmean`` of gradients and terms).
-- **Loop** (``train``): ``gsj.train.loop``'s pieces as ``gsj.train.cgn`` uses them (Parallel,
-  Adam with the lr schedule in the state, orbax checkpoints resumed on a rerun, metrics.jsonl +
-  TensorBoard, a progress bar; a non-finite loss stops the run with the last good checkpoint
-  kept); the inference export (``g6d.json`` + ``weights.npz``) is written with each checkpoint.
+- **Loop** (``train``): a ``gsj.train.trainer.Family`` run by ``trainer.run`` (config guard,
+  orbax resume, the NaN policy, metrics.jsonl + TensorBoard, checkpoints, progress bar, jit over a
+  Mesh or pmap); Adam with the lr schedule in the state (``gsj.train.loop``); ``on_save`` writes
+  the inference export (``g6d.json`` + ``weights.npz``) beside each checkpoint.
 """
 
 from __future__ import annotations
 
 import collections
 import threading
-import time
 from pathlib import Path
 from typing import Callable
 
@@ -47,8 +46,6 @@ from gsj import configlib
 from gsj.errors import GsjError
 from gsj.models import graspnet6dof as g6d
 from gsj.train import loop
-from gsj.train import checkpoints as ck
-from gsj.train import metrics as tmetrics
 from gsj.train import parallel as par
 from gsj.train import workdir as wd
 
@@ -425,8 +422,7 @@ def init_state(cfg, network: str, mcfg: g6d.G6dConfig, tx, schedule) -> dict:
     if lr["boundaries"].size == 0:   # no decay: one boundary never reached (orbax stores no empty array)
         lr["boundaries"] = jnp.full((1,), np.iinfo(np.int32).max, jnp.int32)
     return {"params": params, "opt_state": jax.jit(tx.init)(params), "step": jnp.zeros((), jnp.int32),
-            "lr": lr, "rng": jax.random.PRNGKey(int(cfg.seed) + 1),
-            "first_bad": jnp.full((), -1, jnp.int32)}
+            "lr": lr, "rng": jax.random.PRNGKey(int(cfg.seed) + 1)}
 
 
 def make_loss(network: str, mcfg: g6d.G6dConfig, *, kl_weight: float = 0.01, confidence_weight: float = 1.0):
@@ -467,10 +463,7 @@ def make_train_step(network: str, mcfg, tx, loss_kw: dict, *, axis_name: str | N
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
         lr = loop.learning_rate(state["lr"], state["step"])
         params = jax.tree_util.tree_map(lambda p, u: p - lr * u, state["params"], updates)
-        bad = ~jnp.isfinite(loss)
-        first_bad = jnp.where((state["first_bad"] < 0) & bad, state["step"] + 1, state["first_bad"])
-        return dict(state, params=params, opt_state=opt_state, step=state["step"] + 1, first_bad=first_bad), \
-            dict(terms, loss=loss, lr=lr)
+        return dict(state, params=params, opt_state=opt_state, step=state["step"] + 1), dict(terms, loss=loss, lr=lr)
     return step
 
 
@@ -496,17 +489,20 @@ def export(workdir, cfg, mcfg, params, step: int) -> None:
 
 
 def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> dict:
-    """Trains (or resumes) one network (``cfg.network``) in ``workdir``; returns a summary dict.
+    """Trains (or resumes) one network (``cfg.network``) in ``workdir`` on ``gsj.train.trainer``;
+    returns a summary dict (step, seconds, start, params, network, the last logged terms).
 
     sources: (train, val or None) example sources instead of ``cfg.data``'s world (tests).
     Errors (GsjError, before anything is written where possible): bad settings, a workdir of
     another config (another network or size), a non-finite loss (the last good checkpoint kept).
     """
+    from gsj.train import trainer
+
     workdir = Path(workdir)
     check_config(cfg)
     network = str(cfg.network)
     n_dev = int(cfg.num_devices)
-    par_ = loop.Parallel(cfg.parallel, jax.local_devices()[:n_dev] if n_dev > 0 else None)
+    par_ = trainer.Parallel(cfg.parallel, jax.local_devices()[:n_dev] if n_dev > 0 else None)
     par.check_batch_size(int(cfg.batch_size), par_.n_devices)
     log(f"devices: {par_.describe()}; global batch {cfg.batch_size} clouds x {cfg.data.grasps_per_object} grasps")
     wd.check(workdir, cfg, FAMILY, RESUMABLE_KEYS)
@@ -515,101 +511,49 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     log(f"data: {len(train_src)} training objects" + (f", {len(val_src)} validation objects" if val_src else "")
         + (f" (skipped: {sk['few_points']} with fewer than {cfg.data.min_object_points} points, "
            f"{sk['no_good_grasp']} without a good grasp)" if sk else ""))
-    wd.claim(workdir, cfg, FAMILY, RESUMABLE_KEYS, log=log)
+    trainer.claim(workdir, cfg, FAMILY, RESUMABLE_KEYS, log=log)
 
     mcfg = model_config(cfg)
     steps_per_epoch = max(1, len(train_src) // int(cfg.batch_size))
     tx, schedule = loop.make_optimizer(cfg.optim, steps_per_epoch)
     state = init_state(cfg, network, mcfg, tx, schedule)
     n_params = sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(state["params"]))
-    total = int(cfg.max_steps)
+    total, seed, bsz = int(cfg.max_steps), int(cfg.seed), int(cfg.batch_size)
     log(f"model: 6-DOF GraspNet {network}, {n_params:,} parameters, {mcfg.num_points} points; {total} steps")
-    manager, state, start, _ = loop.resume_or_start(workdir, cfg, state, True, log)
-    state = par_.put_state(state)
-    axis = par.DATA_AXIS if cfg.parallel == "pmap" else None
-    train_fn = par_.train_step(make_train_step(network, mcfg, tx, loss_settings(cfg), axis_name=axis))
-    loss_fn = make_loss(network, mcfg, **loss_settings(cfg))
-    eval_fn = jax.jit(loss_fn) if val_src is not None and int(cfg.eval_every_steps) > 0 else None
-    seed, bsz = int(cfg.seed), int(cfg.batch_size)
+    loss_kw = loss_settings(cfg)
+    eval_fn = jax.jit(make_loss(network, mcfg, **loss_kw)) if val_src is not None and int(cfg.eval_every_steps) > 0 \
+        else None
 
-    def host_state():
-        return jax.device_get(par_.host_state(state))
-
-    def check_finite(where: str) -> None:
-        bad = int(np.asarray(par_.scalars(state["first_bad"])))
-        if bad >= 0:
-            raise GsjError(f"the loss became NaN/inf at step {bad} ({ck.kept(manager)}; {where}); "
-                           "lower --config.optim.lr or set --config.optim.grad_clip_norm")
-
-    def save(step: int) -> None:
-        check_finite(f"not saving step {step}")
-        h = host_state()
-        ck.save(manager, step, h, {"step": int(step)}, force=True)
-        export(workdir, cfg, mcfg, h["params"], step)
-
-    def evaluate() -> dict:
-        h = host_state()
+    def evaluate(dev_state, step: int):
+        params = jax.device_get(par_.host_state(dev_state))["params"]
         sums, n = None, 0
         for s0 in range(0, len(val_src), bsz):
             exs = [val_src.example(i, np.random.default_rng([seed, 2, i])) for i in range(s0, min(len(val_src), s0 + bsz))]
             b = {k: np.stack([e[k] for e in exs]) for k in exs[0]}
             keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.PRNGKey(seed + 2), r))(jnp.arange(len(exs)))
-            loss, terms = eval_fn(h["params"], b, keys)
+            loss, terms = eval_fn(params, b, keys)
             t = {k: float(v) * len(exs) for k, v in dict(terms, loss=loss).items()}
             sums = t if sums is None else {k: sums[k] + t[k] for k in t}
             n += len(exs)
-        return {k: v / n for k, v in sums.items()}
+        ev = {k: v / n for k, v in sums.items()}
+        return ev, f"step {step}: validation {format_terms(network, ev)}"
 
-    from concurrent.futures import ThreadPoolExecutor
-
-    from tqdm.auto import tqdm
-
-    writer = tmetrics.MetricWriter(workdir)
-    bar = tqdm(total=total, initial=start, unit="step", disable=not cfg.progress, dynamic_ncols=True)
-    say = log if bar.disable else bar.write
-    last, t0, t_window, window = {}, time.perf_counter(), time.perf_counter(), 0
-    # 0-based step s's batch trains step s + 1, built on a thread while the device computes
-    # (looked up at call time: tests replace step_batch)
-    pool = ThreadPoolExecutor(max_workers=int(cfg.data.workers))
-    ahead = collections.deque(pool.submit(globals()["step_batch"], train_src, s, bsz, seed)
-                              for s in range(start, min(total, start + int(cfg.data.workers))))
-    try:
-        for step in range(start + 1, total + 1):
-            batch = ahead.popleft().result()
-            nxt = step - 1 + int(cfg.data.workers)
-            if nxt < total:
-                ahead.append(pool.submit(globals()["step_batch"], train_src, nxt, bsz, seed))
-            state, metrics = train_fn(state, par_.put_batch(batch))
-            window += 1
-            bar.update(1)
-            if step % int(cfg.log_every_steps) == 0 or step == total:
-                m = {k: float(v) for k, v in par_.scalars(metrics).items()}
-                check_finite(f"logging step {step}")
-                sps = window * bsz / max(time.perf_counter() - t_window, 1e-9)
-                writer.write(step, {**{f"train/{k}": v for k, v in m.items()}, "perf/samples_per_s": sps})
-                bar.set_postfix(loss=f"{m['loss']:.4f}", clouds_per_s=f"{sps:.2f}")
-                say(f"step {step}: {format_terms(network, m)}")
-                last, t_window, window = m, time.perf_counter(), 0
-            if eval_fn is not None and (step % int(cfg.eval_every_steps) == 0 or step == total):
-                ev = evaluate()
-                writer.write(step, {f"val/{k}": v for k, v in ev.items()})
-                say(f"step {step}: validation {format_terms(network, ev)}")
-                last = dict(last, **{f"val_{k}": v for k, v in ev.items()})
-                t_window, window = time.perf_counter(), 0
-            every = int(cfg.checkpoint_every_steps)
-            if step < total and every > 0 and step % every == 0:
-                save(step)
-                say(f"saved checkpoint at step {step}")
-        if start < total:
-            save(total)
-            say(f"saved checkpoint at step {total}")
-        else:
-            say(f"the run had finished (checkpoint at step {start})")
-    finally:
-        pool.shutdown(wait=False, cancel_futures=True)
-        bar.close()
-        writer.close()
-        manager.close()
-    h = host_state()
-    return dict(step=int(h["step"]), seconds=time.perf_counter() - t0, start=start, params=h["params"],
-                network=network, **last)
+    every, ev_every = int(cfg.checkpoint_every_steps), int(cfg.eval_every_steps)
+    family = trainer.Family(
+        name=FAMILY, resumable=RESUMABLE_KEYS, state=state,
+        make_step=lambda axis: make_train_step(network, mcfg, tx, loss_kw, axis_name=axis),
+        # looked up at call time: tests replace step_batch
+        batches=trainer.StepBatches(lambda s: globals()["step_batch"](train_src, s, bsz, seed), total,
+                                    int(cfg.data.workers)),
+        total_steps=total, batch_size=bsz, log_every=int(cfg.log_every_steps), keep=int(cfg.keep_checkpoints),
+        save_at=lambda s: every > 0 and s % every == 0,
+        log_line=lambda step, m: f"step {step}: " + format_terms(
+            network, {k.split("/", 1)[1]: v for k, v in m.items() if k.startswith("train/")}),
+        evaluate=evaluate if eval_fn is not None else None,
+        eval_at=lambda s: ev_every > 0 and (s % ev_every == 0 or s == total),
+        on_save=lambda h, step: export(workdir, cfg, mcfg, h["params"], step),
+        desc=f"g6d-train {network}")
+    out = trainer.run(family, cfg, workdir, par_, log=log)
+    last = {k.split("/", 1)[1]: v for k, v in out["last"].items() if k.startswith("train/")}
+    return dict(step=out["step"], seconds=out["seconds"], start=out["start"], params=out["state"]["params"],
+                network=network, **last, **{f"val_{k}": v for k, v in out["last_eval"].items()})

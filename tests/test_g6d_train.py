@@ -60,6 +60,10 @@ def test_evaluator_examples_hold_good_bad_and_hard_negatives():
     shift = centre_shift[0, 0]
     d = T.nearest_good_distance(ex["cp"][4:] - shift, good)
     assert np.all(d > float(cfg.data.hard_negative_margin_m)), d
+    # slots 4-5 are hard negatives (perturbed positives), not the source's bad cells (6-7 are)
+    bad = T.control_points_np(src.bR, src.bt, src.cp)
+    db = T.nearest_good_distance(ex["cp"][4:] - shift, bad)
+    assert np.all(db[:2] > 1e-3) and np.all(db[2:] < 1e-5), db
 
 
 @pytest.mark.slow   # compiles both networks twice: 90 s on the loaded 2-core box

@@ -65,7 +65,7 @@ def _has(d: dict, key: str) -> bool:
 
 
 def config_family(cfg) -> str | None:
-    """'supervisor', 'cgn' or 'detector': the family whose marker keys ``cfg`` (ConfigDict or dict) has; None."""
+    """'supervisor', 'cgn', 'detector' or 'graspnet6dof': the family whose marker keys ``cfg`` (ConfigDict or dict) has; None."""
     d = _as_dict(cfg)
     found = [f for f, (_, _, keys) in FAMILIES.items() if all(_has(d, k) for k in keys)]
     return found[0] if len(found) == 1 else None

@@ -63,8 +63,12 @@ def main() -> int:
     args = ap.parse_args()
     ests = estimators(args)
     rows = {}
-    for cam in args.cameras:
-        for kind in args.depths:
+    fmt = lambda x, f: "n/a" if x is None else format(x, f)  # noqa: E731
+    head = ("| estimator | camera | depth | views | top-50 good | AP | overconfident (> 0.4) | of which collide "
+            "| views/s |\n|---|---|---|---|---|---|---|---|---|")
+    print(head, flush=True)
+    for kind in args.depths:
+        for cam in args.cameras:
             per = {k: dict(top=[], score=[], lad=[], view=[], obj=[], over=0, over_coll=0, n_hi=0, secs=0.0)
                    for k in ests}
             vi = 0
@@ -100,12 +104,10 @@ def main() -> int:
                     overconfident=(p["over"] / p["n_hi"]) if p["n_hi"] else None,
                     collision_share=(p["over_coll"] / p["over"]) if p["over"] else None,
                     views_per_s=vi / max(p["secs"], 1e-9))
-    print(f"| estimator | camera | depth | views | top-50 good | AP | overconfident (> 0.4) | of which collide | views/s |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    fmt = lambda x, f: "n/a" if x is None else format(x, f)  # noqa: E731
-    for (name, cam, kind), r in rows.items():
-        print(f"| {name} | {cam} | {kind} | {r['views']} | {r['top50_good']:.3f} | {r['ap']:.1f} | "
-              f"{fmt(r['overconfident'], '.3f')} | {fmt(r['collision_share'], '.3f')} | {r['views_per_s']:.2f} |")
+                r = rows[(name, cam, kind)]
+                print(f"| {name} | {cam} | {kind} | {r['views']} | {r['top50_good']:.3f} | {r['ap']:.1f} | "
+                      f"{fmt(r['overconfident'], '.3f')} | {fmt(r['collision_share'], '.3f')} | {r['views_per_s']:.2f} |",
+                      flush=True)
     print(json.dumps({"label": args.label, "rows": {"/".join(k): v for k, v in rows.items()}}))
     return 0
 

@@ -67,6 +67,16 @@ def test_gsj_estimate_writes_graspnetapi_grasps(world_root, exports, tmp_path, c
     close = (d < 0.03) & (np.degrees(np.arccos(cos)) < 30.0)
     np.fill_diagonal(close, False)
     assert not close.any()
+    assert "skipped" not in line
+    # objects with too few segmented points are skipped and counted in the output line
+    v = graspnet.load_view(world_root, 0, "kinect", 0)
+    seg = np.where(np.isfinite(v.depth_m) & (v.depth_m > 0), v.label, 0)
+    view_objects = len(np.unique(seg[seg > 0]))      # every object with a valid depth pixel
+    rc = main(["estimate", "--config", CONFIG, "--data-root", str(world_root), "--camera", "kinect", "--scene", "0",
+               "--view", "0", "--out", str(tmp_path / "none.npy"), f"--config.graspnet6dof.vae={exports / 'vae'}",
+               f"--config.graspnet6dof.evaluator={exports / 'evaluator'}", "--config.graspnet6dof.min_object_points=10000000"])
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert rc == 0 and ": 0 grasps on 0 objects" in line and f"; {view_objects} objects skipped (too few points)" in line
 
 
 def test_scores_are_the_evaluators_probability_and_seeded(world_root, exports):

@@ -64,5 +64,6 @@ def run(args: argparse.Namespace) -> int:
     n_obj = len(set(grasp_object_ids(g).tolist()) - {-1})
     print(f"scene {args.scene} camera {args.camera} view {args.view}: {len(g)} grasps on {n_obj} objects "
           f"(est score > 0.4: {int((g[:, 0] > 0.4).sum())}) in {dt:.2f} s -> {args.out}"
-          + (f", {args.plot}" if args.plot else ""))
+          + (f", {args.plot}" if args.plot else "")
+          + (f"; {est.last_skipped} objects skipped (too few points)" if getattr(est, "last_skipped", 0) else ""))
     return 0

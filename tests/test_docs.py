@@ -101,7 +101,7 @@ def test_every_command_has_a_row_linking_its_reference():
 
     text = (REPO / "README.md").read_text()
     rows = {m.group(1): m.group(2) for m in
-            re.finditer(r"^\| `gsj ([a-z-]+)` \|[^\n]*\[docs/[^\]]*\]\((docs/[^)]+\.md)\) \|$", text, re.M)}
+            re.finditer(r"^\| `gsj ([a-z0-9-]+)` \|[^\n]*\[docs/[^\]]*\]\((docs/[^)]+\.md)\) \|$", text, re.M)}
     assert sorted(rows) == sorted(COMMANDS)
     for name, doc in rows.items():
         assert (REPO / doc).is_file(), (name, doc)

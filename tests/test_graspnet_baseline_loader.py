@@ -35,7 +35,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("graspnet_baseline_loade
 HERE = REPO / "experiments" / "graspnet-baseline-loader"
 VENV = os.environ.get("GSJ_GRASPNET_BASELINE_VENV", str(REPO / ".venv-graspnet-baseline"))
 COMMIT = "280c215129f759ed8649cb4e89fc5dfee55f4f80"
-SPACING = 0.04   # world-labels' grasp-point spacing: a few to ~60 points a model, seconds a model
+SPACING = 0.025  # world-labels' tiny preset: 2,992 grasp points for the 88 models (the figures below)
 NUM_POINTS = 20000
 
 
@@ -72,11 +72,11 @@ def loaded(tmp_path_factory):
     return root, tmp / "work", dict(np.load(out)), info
 
 
-def _view(root, b):
+def _view(root, b, depth_dir="depth"):
     """The view's own files: meta, depth back-projected (GraspNet's convention), rgb, label."""
     d = root / "scenes" / "scene_0000" / "kinect"
     meta = scio.loadmat(d / "meta" / f"{b:04d}.mat")
-    depth = np.array(Image.open(d / "depth" / f"{b:04d}.png"))
+    depth = np.array(Image.open(d / depth_dir / f"{b:04d}.png"))
     K = meta["intrinsic_matrix"]
     v, u = np.nonzero(depth > 0)
     z = depth[v, u] / float(np.asarray(meta["factor_depth"]).ravel()[0])
@@ -84,6 +84,19 @@ def _view(root, b):
     rgb = np.array(Image.open(d / "rgb" / f"{b:04d}.png"))[v, u] / 255.0
     label = np.array(Image.open(d / "label" / f"{b:04d}.png"))[v, u]
     return meta, pts, rgb, label
+
+
+def _clean_depth(root, b, meta):
+    d = root / "scenes" / "scene_0000" / "kinect" / "depth_clean" / f"{b:04d}.png"
+    return np.array(Image.open(d)) / float(np.asarray(meta["factor_depth"]).ravel()[0])
+
+
+def _on_surface(p, depth, K, tol=0.002):
+    """Per camera-frame point: the noise-free depth at its pixel is its own z (within tol): it is the
+    surface the camera sees (a pose or label-frame error puts points in the air or inside others)."""
+    u = np.clip(np.rint(p[:, 0] * K[0, 0] / p[:, 2] + K[0, 2]).astype(int), 0, depth.shape[1] - 1)
+    v = np.clip(np.rint(p[:, 1] * K[1, 1] / p[:, 2] + K[1, 2]).astype(int), 0, depth.shape[0] - 1)
+    return np.abs(depth[v, u] - p[:, 2]) < tol
 
 
 def _labels(root, work, model):
@@ -131,9 +144,10 @@ def test_batch_is_the_views_data(loaded):
     """Every entry of the batch recomputed from the world's files (see the module docstring)."""
     root, work, batch, info = loaded
     per = info["batch"]["grasp_points_list"]["per_sample"]
-    figures = dict(label_points=0, visible=0, dists=[])
+    figures = dict(label_points=0, visible=0, dists=[], on_surface=[])
     for b in range(2):
         meta, pts, rgb, label = _view(root, b)
+        clean = _clean_depth(root, b, meta)
         ids = meta["cls_indexes"].ravel().astype(int)                # model id + 1, meta's order
         poses = meta["poses"]                                        # (3, 4, n) T_cam_obj
         cloud = batch["point_clouds"][b].astype(np.float64)
@@ -184,9 +198,16 @@ def test_batch_is_the_views_data(loaded):
             figures["label_points"] += len(P)
             figures["visible"] += len(visible)
             figures["dists"].append(cKDTree(pts[idx]).query(Pc[rows])[0])
+            figures["on_surface"].append(_on_surface(Pc[rows], clean, meta["intrinsic_matrix"]))
     d = np.concatenate(figures["dists"])
     frac = figures["visible"] / figures["label_points"]
+    surf = np.concatenate(figures["on_surface"]).mean()
     print(f"\ngraspnet-baseline loader: {figures['visible']} of {figures['label_points']} label points visible "
           f"({100 * frac:.1f}%), grasp points {1000 * d.mean():.2f} mm (median {1000 * np.median(d):.2f}) "
-          f"from the cloud; label RSS {info['rss_after_labels'] - info['rss_before_labels']:,} B")
-    assert 0 < frac < 1 and d.max() < 0.01
+          f"from the cloud, {100 * surf:.1f}% on the noise-free depth's surface; "
+          f"label RSS {info['rss_after_labels'] - info['rss_before_labels']:,} B")
+    assert d.max() < 0.01                                                # its visibility rule
+    # gsj's label points, meta poses and rendered depth agree: measured on this world 72.1% visible,
+    # median 2.72 mm, 60.3% on the noise-free surface (the issue: 73% / 2.7 mm on another world);
+    # meta's poses planted 1 cm off in x: 63.6%, 3.70 mm, 26.1%
+    assert 0.6 < frac < 0.85 and np.median(d) < 0.0032 and surf > 0.45, (frac, np.median(d), surf)

@@ -73,6 +73,9 @@ def main():
     ap.add_argument("--src", default=os.path.join(sys.prefix, "graspnet-baseline"),
                     help="graspnet-baseline files (default: VENV/graspnet-baseline)")
     ap.add_argument("--num-workers", type=int, default=2, help="its tolerance script's --num_workers")
+    ap.add_argument("--tolerance-from", default=None,
+                    help="a folder of its %%03d_tolerance.npy made by its script for ROOT's grasp_label/ "
+                         "(a previous run's WORK/graspnet-baseline/dataset/tolerance): copied, not remade")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     root = os.path.abspath(args.root)
@@ -86,12 +89,17 @@ def main():
 
     # 1. its tolerance labels, by its own script (writes ./tolerance/%03d_tolerance.npy)
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "generate_tolerance_label.py", "--dataset_root", over,
-                        "--num_workers", str(args.num_workers)], cwd=os.path.join(code, "dataset"),
-                       capture_output=True, text=True)
+    if args.tolerance_from:
+        shutil.copytree(args.tolerance_from, os.path.join(code, "dataset", "tolerance"))
+        r = subprocess.CompletedProcess([], 0, "", "")
+    else:
+        r = subprocess.run([sys.executable, "generate_tolerance_label.py", "--dataset_root", over,
+                            "--num_workers", str(args.num_workers)], cwd=os.path.join(code, "dataset"),
+                           capture_output=True, text=True)
     made = sorted(os.listdir(os.path.join(code, "dataset", "tolerance"))) if os.path.isdir(
         os.path.join(code, "dataset", "tolerance")) else []
     info["tolerance_seconds"] = time.perf_counter() - t0
+    info["tolerance_copied_from"] = args.tolerance_from
     info["tolerance_files"] = len(made)
     if r.returncode != 0 or len(made) != 88:
         sys.stderr.write(r.stderr[-3000:])

@@ -9,8 +9,11 @@ and multiplies by the bytes a grasp point costs in graspnet-baseline's loader, m
 run_loader.py in its venv on ROOT's labels (--loader-json: its label arrays' bytes and RSS growth
 over load_grasp_labels, divided by the points it loaded). Its loader holds, for the 87 models it
 knows, points (3) + offsets (300x12x4x3) + scores (300x12x4) float32 + tolerance (300x12x4) float32
-a point; GraspNetDataset(split='train') adds the collision labels of scenes 0-99 (300x12x4 bool per
-point of each object in each scene), projected here from the world's mean objects a scene.
+a point, once (train.py's two datasets share them); each GraspNetDataset adds the collision labels
+of its scenes (300x12x4 bool per point of each object in each scene): train.py makes split='train'
+(scenes 0-99) and 'test_seen' (100-129), 130 scenes, projected here from --objects-per-scene
+objects of the mean model's points. Its DataLoader workers are forked and only read the arrays
+(copy-on-write: not counted again; not measured here).
 Prints one row per spacing; --json writes them.
 """
 
@@ -35,6 +38,8 @@ def main():
     ap.add_argument("--seed", type=int, default=0, help="world-labels' config seed")
     ap.add_argument("--objects-per-scene", type=float, default=7.5,
                     help="mean objects a train scene (graspnet preset: 5-10)")
+    ap.add_argument("--scenes", type=int, default=130, help="scenes whose collision labels are held "
+                    "(train.py: train 0-99 + test_seen 100-129)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     info = json.load(open(args.loader_json))
@@ -52,17 +57,17 @@ def main():
                                                     seed=args.seed * 1000 + i)) for i in known}
         n = sum(counts.values())
         grasp = n * per_point_rss
-        coll = 100 * args.objects_per_scene * (n / len(known)) * GRID      # bool, 1 B a grasp
+        coll = args.scenes * args.objects_per_scene * (n / len(known)) * GRID      # bool, 1 B a grasp
         rows.append(dict(spacing_m=s, models=len(known), points=n, grasp_labels_gib=grasp / 2**30,
-                         collision_100_scenes_gib=coll / 2**30, total_gib=(grasp + coll) / 2**30,
+                         collision_gib=coll / 2**30, total_gib=(grasp + coll) / 2**30,
                          seconds=time.perf_counter() - t0))
         r = rows[-1]
         print(f"{s * 1000:5.1f} mm: {n:7,} points, grasp labels {r['grasp_labels_gib']:6.1f} GiB, "
-              f"+ 100 scenes' collision labels {r['collision_100_scenes_gib']:5.1f} GiB "
+              f"+ {args.scenes} scenes' collision labels {r['collision_gib']:5.1f} GiB "
               f"= {r['total_gib']:6.1f} GiB", flush=True)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(dict(per_point_arrays=per_point_arrays, per_point_rss=per_point_rss, rows=rows), f, indent=1)
+            json.dump(dict(scenes=args.scenes, objects_per_scene=args.objects_per_scene, per_point_arrays=per_point_arrays, per_point_rss=per_point_rss, rows=rows), f, indent=1)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@ per scene, then prints a summary line such as
   world labels: 30 objects (4,126 grasp points, 59.4 M grasps), 8 scenes -> runs/world_quick (...)
 Presets:
   quick     grasp points every 10 mm of surface (the quick world and the demo)
-  graspnet  every 5 mm (GraspNet-1Billion's density is of this order)
+  graspnet  every 5 mm (GraspNet-1Billion's density is of this order; graspnet-baseline's loader then
+            holds ~35 GiB for 87 models and train.py's 130 scenes: 7.5 mm fits 24 GiB, ~15 GiB;
+            experiments/graspnet-baseline-loader/README.md)
   tiny      every 25 mm (unit tests)
 The grid is graspnetAPI's: 300 views (generate_views), 12 angles, depths 0.01-0.04 m; the
 scene points and gripper are the per-view labeller's (gsj.labels.config) in its mode

@@ -72,11 +72,11 @@ def loaded(tmp_path_factory):
     return root, tmp / "work", dict(np.load(out)), info
 
 
-def _view(root, b, depth_dir="depth"):
+def _view(root, b):
     """The view's own files: meta, depth back-projected (GraspNet's convention), rgb, label."""
     d = root / "scenes" / "scene_0000" / "kinect"
     meta = scio.loadmat(d / "meta" / f"{b:04d}.mat")
-    depth = np.array(Image.open(d / depth_dir / f"{b:04d}.png"))
+    depth = np.array(Image.open(d / "depth" / f"{b:04d}.png"))
     K = meta["intrinsic_matrix"]
     v, u = np.nonzero(depth > 0)
     z = depth[v, u] / float(np.asarray(meta["factor_depth"]).ravel()[0])

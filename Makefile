@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean-venv graspnetapi-venv
+.PHONY: demo test test-slow test-all bench clean-venv graspnetapi-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,8 +16,16 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/gsj demo --out runs/demo --readme README.md
 
+# make test: every test not marked slow; make test-slow: the multi-minute end-to-end ones (SIGKILL
+# resumes, several processes, reference implementations in their own venvs); CI runs both (test-all).
+# pytest exits 5 when a selection collects no test: make fails on it.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=30 tests
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=30 -m "not slow" tests
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=30 -m slow tests
+
+test-all: test test-slow
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py --write-docs

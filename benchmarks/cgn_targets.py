@@ -70,7 +70,7 @@ def main() -> None:
     import numpy as np
 
     from gsj.estimators.contact_graspnet import targets
-    from gsj.estimators.contact_graspnet.model import CgnConfig, ContactGraspNet, group_points
+    from gsj.models.cgn import CgnConfig, ContactGraspNet, group_points
     from gsj import graspnet
 
     with tempfile.TemporaryDirectory() as tmp:

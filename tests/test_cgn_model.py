@@ -18,7 +18,7 @@ import pytest
 
 from gsj.estimators.contact_graspnet import convert
 from gsj.estimators.contact_graspnet.estimator import network_fn
-from gsj.estimators.contact_graspnet.model import CgnConfig
+from gsj.models.cgn import CgnConfig
 
 SMALL = CgnConfig(radii=((0.03, 0.08), (0.06, 0.12), (0.12, 0.24)), centers=(96, 32, 12),
                   mlps=(((8, 16), (8, 8, 16)), ((16, 24), (16, 16)), ((16, 16), (24, 16))),
@@ -206,8 +206,8 @@ def test_point_conv_self_loop_quirk_known_answer():
     its ball and added back as the loop: [200, 0, 0, 0]. Without the quirk (self_loop 'centre'):
     centre 0 = [300, 0, 0, 0].
     """
-    from gsj.estimators.contact_graspnet import ops
-    from gsj.estimators.contact_graspnet.model import point_conv_max
+    from gsj.models import cgn_ops as ops
+    from gsj.models.cgn import point_conv_max
     pos = np.array([[0.0, 0, 0], [5, 0, 0], [-10, 0, 0], [3, 0, 0]], np.float32)
     x = np.array([[1000.0], [200], [300], [400]], np.float32)
     (idx, valid), = ops.ball_query(pos, pos[[2, 1]], (1.0,), 4)
@@ -222,8 +222,8 @@ def test_point_conv_self_loop_quirk_known_answer():
 def test_port_self_loop_quirk_on_the_network_weights(small_net):
     """The port's level-0 conv (sa_0_0, converted weights) equals the NumPy reference, and moving
     only a far point i changes centre i's features (the quirk), none of the far centres'."""
-    from gsj.estimators.contact_graspnet import ops
-    from gsj.estimators.contact_graspnet.model import SharedMLP, point_conv_max
+    from gsj.models import cgn_ops as ops
+    from gsj.models.cgn import SharedMLP, point_conv_max
     sd, variables, _ = small_net
     pts = scene_cloud(3)
     idx = np.asarray(ops.farthest_point_sampling(pts, SMALL.centers[0], 0))

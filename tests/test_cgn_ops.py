@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gsj.estimators.contact_graspnet import ops
+from gsj.models import cgn_ops as ops
 
 
 def fps_reference(points, k, start):

@@ -23,7 +23,7 @@ from gsj import configlib
 from gsj.cli import main
 from gsj.errors import GsjError
 from gsj.estimators.contact_graspnet import losses as cl
-from gsj.estimators.contact_graspnet.model import build_6d_grasps
+from gsj.models.cgn import build_6d_grasps
 from gsj.train import cgn, loop
 from gsj.train import checkpoints as ck
 from gsj.train import metrics as tmetrics
@@ -244,7 +244,7 @@ def test_cloud_batch_norm_is_the_running_network_with_the_cloud_s_own_statistics
     network once those averages are replaced by the cloud's statistics, read back from the
     training-mode update (new = m * old + (1 - m) * cloud, from old = 0)."""
     from gsj.estimators.contact_graspnet.estimator import network_fn
-    from gsj.estimators.contact_graspnet.model import BN_MOMENTUM
+    from gsj.models.cgn import BN_MOMENTUM
 
     cfg = tiny_cfg()
     model, _, state = _fresh(cfg)

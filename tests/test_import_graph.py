@@ -21,8 +21,8 @@ GSJ = Path(__file__).resolve().parents[1] / "gsj"
 #: The layers, top (imported by everything below) to bottom (imports what is above it); a
 #: package imports only from the packages above it in this list (DESIGN.md's "Layout").
 #: UTILITIES may be imported from any layer and import only each other.
-LAYERS = ("geometry", "graspnet", "world", "grasps", "labels", "estimators", "rects", "labelling",
-          "records", "models", "train", "eval", "supervise", "cli", "demo")
+LAYERS = ("geometry", "graspnet", "world", "grasps", "labels", "models", "estimators", "rects", "labelling",
+          "records", "train", "eval", "supervise", "cli", "demo")
 UTILITIES = ("gsj", "errors", "atomic", "configlib", "beamlib", "testhooks", "commands")
 #: Modules that may import gsj.cli: the CLI itself and the demo (the one layer above it).
 CLI_IMPORTERS = ("gsj.cli", "gsj.demo")

@@ -49,7 +49,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from gsj.estimators.contact_graspnet import ops
+from gsj.models import cgn_ops as ops
 
 BN_EPS = 1e-5  # torch BatchNorm1d default
 # Full float32 matmuls (no TF32 / bf16 passes on accelerators): near-zero BatchNorm variances

@@ -45,7 +45,7 @@ from gsj.errors import GsjError
 from gsj.estimators.contact_graspnet import convert, targets
 from gsj.estimators.contact_graspnet import losses as cl
 from gsj.estimators.contact_graspnet.estimator import BATCH_NORMS
-from gsj.estimators.contact_graspnet.model import CgnConfig, ContactGraspNet, group_points
+from gsj.models.cgn import CgnConfig, ContactGraspNet, group_points
 from gsj.estimators.contact_graspnet.targets import LABEL_CHOICES
 from gsj.train import budget, loop
 from gsj.train import checkpoints as ck

@@ -235,7 +235,7 @@ def network_fn(cfg, batch_norm: str = "running"):
     if key not in _NETWORKS:
         import jax
 
-        from gsj.estimators.contact_graspnet.model import ContactGraspNet, group_points
+        from gsj.models.cgn import ContactGraspNet, group_points
         if batch_norm == "cloud":
             module = ContactGraspNet(cfg, head_dropout=(0.0,) * len(cfg.out_dims))
 

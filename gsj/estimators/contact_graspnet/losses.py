@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gsj.estimators.contact_graspnet.model import PRECISION, build_6d_grasps
+from gsj.models.cgn import PRECISION, build_6d_grasps
 
 # cgn-pytorch 0.4.3 gripper/control_points/panda.npy (20 rows, x y z 1), read as mesh_utils'
 # ``get_control_point_tensor`` does: [0, 0, 0], rows 0, 1, -2, -1 (convex-hull model). Metres,

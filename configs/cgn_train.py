@@ -24,6 +24,14 @@ initialisation from `seed`).
 
 import ml_collections
 
+# NVlabs contact_graspnet config.yaml DATA.labels: offset_bins (metres) and bin_weights
+# (= gsj.models.cgn.NVLABS_WIDTH_BINS, gsj.estimators.contact_graspnet.losses.NVLABS_BIN_WEIGHTS;
+# written out so that loading a config imports no JAX).
+NVLABS_WIDTH_BINS = (0.0, 0.00794435329, 0.0158887021, 0.0238330509, 0.0317773996, 0.0397217484, 0.0476660972,
+                     0.055610446, 0.0635547948, 0.0714991435, 0.08)
+NVLABS_BIN_WEIGHTS = (0.16652107, 0.21488856, 0.37031708, 0.55618503, 0.75124664, 0.93943357, 1.07824539,
+                      1.19423112, 1.55731375, 3.17161779)
+
 # The imported network's shape (cgn-pytorch 0.4.3 config.yaml, = model.CgnConfig()).
 _RADII = ((0.02, 0.04, 0.08), (0.04, 0.08, 0.16), (0.08, 0.16, 0.32))
 _MLPS = (((32, 32, 64), (64, 64, 128), (64, 96, 128)),
@@ -75,11 +83,14 @@ def get_config(preset=None):
     # model, 400 steps: with the quirk the 10 most confident contacts lie 6-9 cm off, without
     # it all within 5 mm, as in training mode).
     m.self_loop = "centre"
-    # Drop rates of the confidence, z1, z2, width heads: cgn-pytorch's multi.ps. (NVlabs' heads
-    # use keep_prob 0.5 / 0.7 / 0.7, i.e. drop 0.5 / 0.3 / 0.3, which cgn-pytorch's 0.7 looks
-    # like a misreading of; measured: (0.5, 0.3, 0.3, 0) gave 4.8% top-50 good on validation
-    # scene 5 against 6.6% with these, quick, 200 steps: not adopted.)
-    m.head_dropout = (0.5, 0.7, 0.7, 0.0)
+    # Drop rates of the confidence, z1, z2, width heads: NVlabs' (keep_prob 0.5 / 0.7 / 0.7 of its
+    # conf / dir / approach heads, none on its width bins; cgn-pytorch's multi.ps 0.5 / 0.7 / 0.7
+    # reads keep as drop).
+    m.head_dropout = (0.5, 0.3, 0.3, 0.0)
+    # NVlabs' width classification: the bin edges (config.yaml DATA.labels.offset_bins, 10 bins of
+    # 0-8 cm); the width is the most likely bin's value (midpoint; the last bin's upper edge) and
+    # carries no ADD-S gradient. () = cgn-pytorch's regression head (width_scale, loss.width_unit).
+    m.width_bins = NVLABS_WIDTH_BINS
 
     d = c.data = ml_collections.ConfigDict()
     d.data_root = ""               # a world with dense labels (gsj world + gsj world-labels) or GraspNet-1Billion
@@ -93,7 +104,10 @@ def get_config(preset=None):
     d.test_fraction = 0.25
     d.val_fraction = 0.15
     d.views = ()                   # () = every view
-    d.depth = "noisy"              # observed cloud: 'noisy' (the sensor's depth) or 'clean'
+    # Observed cloud: 'clean' (the generated views' noise-free depth_clean/: the paper's estimators
+    # were trained on synthetic noise-free data), 'noisy' (the simulated sensor's depth) or
+    # 'mixed' (each example one of the two, 50/50 by its rng): the ablations.
+    d.depth = "clean"
     # The observed cloud cropped to the points within this of a segmented object (the view's
     # label image), as CGN's inference crops local regions around segments; 0 = the whole view
     # (CGN's training). The quick world's views are mostly table: uncropped, 43 of the quick
@@ -116,6 +130,20 @@ def get_config(preset=None):
     # 'view' makes neighbouring positives' approaches agree (median cos 0.96 vs 0.81-0.84, W scene
     # 0) but trained no better: quick, 200 steps, validation scene 5 top-50 good 6.0% vs 6.6%.
     d.label_choice = "nearest"
+    # Consistent targets (issue 27): the contact rows of a scene drawn ONCE, seeded by (label_seed,
+    # scene) ('step': CGN's fresh draw per example, so a point's label grasp changed every step);
+    # a point is positive iff a row within the radius, rebuilt as the estimator rebuilds grasps
+    # (config section inference, its width's bin value), is good under gsj's ground truth
+    # ('contact': CGN's "near a good contact", of which 24-30% rebuilt a bad grasp); and each
+    # point keeps up to `candidates` such rows, the ADD-S minimum runs over them (loss.adds_gt).
+    d.grasp_draw = "scene"
+    d.label_seed = 0
+    d.positives = "rebuilt"
+    # ... and at the network's own prediction points (the FPS centres of each training cloud) the
+    # label grasp rebuilt AT the centre must be good too (the 0-5 mm from the row's contact to the
+    # centre turned 15-30% of them bad: experiments/cgn-recipe/recipe_oracle.py).
+    d.check_centres = True
+    d.candidates = 16
     d.mu = 0.4                     # good = force closure at friction <= mu, no collision
     d.gripper_depth = 0.1034
 
@@ -134,10 +162,18 @@ def get_config(preset=None):
     # CGN's dir-cosine term (its configs: weight 0). gsj: 1. Under the symmetric gripper of the
     # ADD-S loss a baseline pointing away from the other jaw is the same pose once the width is
     # 0, a minimum the ADD-S gradient cannot leave (half the tiny net's baselines end there).
-    lo.baseline = 1.0
+    # NVlabs: 0 (pred_contact_base false). The minimum it was set against (baselines pointing away
+    # from the other jaw at width 0) needed the negative widths that width_min 0 and the bins remove.
+    lo.baseline = 0.0
     lo.approach = 0.0
+    lo.bin_weights = NVLABS_BIN_WEIGHTS   # NVlabs DATA.labels.bin_weights: per-bin cross-entropy weights
+    # The ADD-S mean: 'points' over all M centres (CGN), 'positives' per positive centre.
+    lo.adds_divisor = "points"
     lo.topk = 512                  # hard-negative mining: mean of the 512 largest confidence losses
-    lo.adds_gt = "points"          # 'points' (CGN: the positive points' label grasps) or 'view'
+    # 'candidates': per centre the nearest of ITS good grasps within the radius (data.candidates,
+    # rebuilt at the centre), the width / baseline / approach terms against the same grasp;
+    # 'points' (CGN: any positive centre's one label grasp) or 'view' (the view's grasps).
+    lo.adds_gt = "candidates"
     # The label of the width / baseline / approach terms at a positive point: 'point' (CGN: its
     # own label grasp, one arbitrary good grasp of its nearest contact) or 'matched' (the label
     # grasp the ADD-S term matched it to, so all terms pull towards one grasp). 'matched' trained
@@ -154,6 +190,11 @@ def get_config(preset=None):
     inf = c.inference = ml_collections.ConfigDict()
     inf.depth_m = 0.04
     inf.tip_offset_m = 0.0
+    # Jaw clearances (gsj.estimators.contact_graspnet.placement): the near jaw this far outside the
+    # observed contact, the far jaw this far outside the predicted far contact, so a width a few mm
+    # off (a bin is 8 mm wide) opens past the far contact instead of closing on the object.
+    inf.near_clearance_m = 0.005
+    inf.far_clearance_m = 0.010
     # BatchNorm at inference: 'cloud' = each cloud's own statistics, as training normalises every
     # cloud (per cloud, vmapped; dropout off); 'running' = the running averages (cgn's inference).
     # Per-cloud statistics vary far more between views (how much of the cloud is table) than the

@@ -388,3 +388,107 @@ def test_label_grasps_rebuilt_at_the_trained_placement_stay_good(box_world):
 
     trained, panda = good(float(inf.tip_offset_m), float(inf.depth_m)), good(0.0088, 0.02)
     assert trained >= 0.75 and trained >= panda + 0.2, (trained, panda)
+
+
+# ------------------------------------------------------------------ issue 27: the recipe's targets
+def _recipe(**over):
+    from gsj import configlib
+    from gsj.train import cgn
+    from world_fixtures import REPO
+
+    cfg = configlib.load_config(str(REPO / "configs" / "cgn_train.py") + ":quick")
+    cfg = configlib.apply_overrides(cfg, {"data.num_points": "2048", "model.centers": "(256, 64, 16)",
+                                          **{k: str(v) for k, v in over.items()}})
+    return cfg, dict(cfg.data.to_dict(), width_bins=tuple(cfg.model.width_bins)), cgn.placement_of(cfg)
+
+
+def test_perfect_targets_rebuilt_as_the_estimator_rebuilds_them_are_good(box_world):
+    """The training targets as cgn-train builds them (``cgn.WorldViews``: rows drawn once per
+    scene, rebuilt-good positives, the FPS centres checked): a network predicting them exactly at
+    its centres, its grasps placed by the estimator's ``place_grasps`` with the settings the
+    checkpoint exports (cgn.json inference: depth 0.04, tip 0, jaw clearances 5 / 10 mm, the
+    width's bin value), is good under gsj's ground truth for >= 85% of its positive centres
+    (by construction all, unless the pipeline's centres, placement or widths differ from the
+    step's and the estimator's). At every cloud point (rows checked at their own contacts only)
+    the 0-5 mm from the row's contact to the point still breaks some (box: ~70% good, ~12%
+    collide; a 2 mm radius: ~89%), fewer than CGN's old targets (contact positives, exact width,
+    5 mm either side: ~55%, 32% collide)."""
+    import jax.numpy as jnp
+
+    from gsj.estimators.contact_graspnet.placement import place_grasps
+    from gsj.grasps.array import make_grasps
+    from gsj.models import cgn_ops
+    from gsj.train import cgn
+
+    cfg, _, _ = _recipe(**{"data.data_root": str(box_world)})
+    keys = [(0, cam, v) for cam in ("kinect", "realsense") for v in (0, 1)]
+    src = cgn.WorldViews(cfg, keys)
+    inf = {"depth_m": float(cfg.inference.depth_m), "tip_offset_m": float(cfg.inference.tip_offset_m),
+           "near_clearance_m": float(cfg.inference.near_clearance_m),
+           "far_clearance_m": float(cfg.inference.far_clearance_m), "opening_m": 0.0}
+    goods = []
+    for i, key in enumerate(keys):
+        raw = targets.view_example(box_world, *key, dict(cfg.data.to_dict(), width_bins=tuple(cfg.model.width_bins)),
+                                   np.random.default_rng(i), placement=cgn.placement_of(cfg))
+        ex = src.example(i, np.random.default_rng(i))       # the same draw, centred and checked
+        centre = raw["points"].astype(np.float64).mean(0)
+        fps = np.asarray(cgn_ops.farthest_point_sampling(jnp.asarray(ex["points"]), int(cfg.model.centers[0]), 0))
+        pos = fps[ex["contact"][fps] > 0]
+        width = targets.network_widths(ex["width"][pos], tuple(cfg.model.width_bins))
+        R, t, op = place_grasps(ex["points"][pos] + centre, ex["approach"][pos], ex["baseline"][pos], width, inf)
+        good, _ = targets.judge_grasps(graspnet.load_view(box_world, *key), make_grasps(R, t, op, depths=0.04))
+        goods.append(good)
+    good = np.concatenate(goods)
+    assert good.size >= 20 and good.mean() >= 0.85, (good.size, good.mean())
+
+    fractions = {}
+    for name, over in (("issue27", {}), ("old", {"data.positives": "contact", "data.grasp_draw": "step",
+                                                 "data.candidates": 1, "inference.far_clearance_m": 0.005,
+                                                 "model.width_bins": "()"})):
+        cfg, data, placement = _recipe(**over)
+        goods, cols = [], []
+        for key in keys:
+            ex = targets.view_example(box_world, *key, data, np.random.default_rng(key[2]), placement=placement)
+            pos = ex["contact"] > 0
+            g = targets.perfect_grasps(ex["points"][pos], {k: ex[k][pos] for k in ("baseline", "approach", "width")},
+                                       placement, tuple(cfg.model.width_bins))
+            good, col = targets.judge_grasps(graspnet.load_view(box_world, *key), g)
+            goods.append(good)
+            cols.append(col)
+        good, col = np.concatenate(goods), np.concatenate(cols)
+        fractions[name] = (float(good.mean()), float(col.mean()), int(good.size))
+    print("every point: rebuilt good / collide / positives:", fractions)
+    assert fractions["issue27"][0] > fractions["old"][0] + 0.1, fractions
+
+
+def test_a_memoriser_of_the_targets_has_adds_near_zero(box_world):
+    """A network that memorises location -> label (at each point of one draw, the label of the
+    nearest positive point of ANOTHER draw of the view, another cloud subset) has a candidate
+    ADD-S (the nearest good grasp within 5 mm of the point) of a few mm at most under the issue-27
+    targets (rows drawn once per scene, all good rows within the radius), and several times that
+    under CGN's (a fresh grasp draw per example, one label per point): the targets stop moving."""
+    import jax.numpy as jnp
+    from scipy.spatial import cKDTree
+
+    from gsj.estimators.contact_graspnet import losses as cl
+
+    adds = {}
+    for name, over in (("issue27", {}), ("old", {"data.grasp_draw": "step", "data.candidates": 1})):
+        cfg, data, placement = _recipe(**over)
+        data["label_rows"] = 1000      # a subset of the box's good grasps, as a scene of many objects has
+        bins = tuple(cfg.model.width_bins)
+        d1 = targets.view_example(box_world, 0, "kinect", 0, data, np.random.default_rng(1), placement=placement)
+        d2 = targets.view_example(box_world, 0, "kinect", 0, data, np.random.default_rng(2), placement=placement)
+        p1, pos = np.flatnonzero(d1["contact"] > 0), d2["contact"] > 0
+        _, j = cKDTree(d1["points"][p1]).query(d2["points"][pos])
+        mem = {k: d1[k][p1[j]] for k in ("baseline", "approach", "width")}
+        c = jnp.asarray(d2["points"][pos])
+        pose = cl.label_poses(c, jnp.asarray(mem["baseline"]), jnp.asarray(mem["approach"]),
+                              jnp.asarray(targets.network_widths(mem["width"], bins)), targets.GRIPPER_DEPTH)
+        cand = {k: jnp.asarray(d2[k][pos]) for k in cl.CANDIDATE_KEYS}
+        cand["cand_width"] = jnp.asarray(targets.network_widths(d2["cand_width"][pos], bins))
+        d, _, _ = cl.candidate_adds(pose, c, cand["cand_baseline"], cand["cand_approach"], cand["cand_width"],
+                                    cand["cand_valid"], targets.GRIPPER_DEPTH)
+        adds[name] = float(np.mean(np.asarray(d)))
+    print("memoriser ADD-S (m):", adds)
+    assert adds["issue27"] <= 0.005 and adds["old"] >= 3 * adds["issue27"], adds

@@ -56,17 +56,18 @@ from gsj.train.workdir import require_family
 
 INITS = ("imported", "scratch")
 SELF_LOOPS = ("cgn", "centre")
-DEPTHS = ("noisy", "clean")
+DEPTHS = targets.DEPTH_KINDS   # 'noisy', 'clean', 'mixed' (each example one of the two, by its rng)
 # The fields of CgnConfig that decide the parameters' shapes (a checkpoint must agree on them).
 SHAPE_FIELDS = ("mlps", "sa_final", "fp_mlps", "head_hidden", "out_dims")
-PER_POINT = ("points", "contact", "baseline", "approach", "width")
+PER_POINT = ("points", "contact", "baseline", "approach", "width") + cl.CANDIDATE_KEYS
 TRAIN_RULES = {
     "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
     "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "num_devices": "int>=0", "data.num_points": "int>0", "data.max_grasps": "int>0",
     "data.workers": "int>0",
     "data.radius": ">0", "data.crop_margin": ">=0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
     "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.width_scale": ">0", "model.head_dropout": "[0,1)",
-    "inference.depth_m": ">0", "inference.tip_offset_m": ">=0", "loss.confidence": ">=0",
+    "inference.depth_m": ">0", "inference.tip_offset_m": ">=0", "inference.near_clearance_m": ">=0",
+    "inference.far_clearance_m": ">=0", "data.candidates": "int>0", "loss.confidence": ">=0",
     "loss.adds": ">=0", "loss.width": ">=0", "loss.width_unit": ">0", "loss.baseline": ">=0", "loss.approach": ">=0", "loss.topk": "int>0",
     "optim.lr": ">0", "optim.decay_epochs": ">=0", "optim.decay_factor": "(0,1]", "optim.b1": "[0,1)",
     "optim.b2": "[0,1)", "optim.eps": ">0", "optim.grad_clip_norm": ">=0",
@@ -87,7 +88,8 @@ def model_config(cfg) -> CgnConfig:
     return CgnConfig(**kw, head_hidden=int(m.head_hidden), max_neighbours=int(m.max_neighbours),
                      gripper_depth=float(m.gripper_depth), gripper_width=float(m.gripper_width),
                      width_min=None if m.get("width_min") is None else float(m.width_min),
-                     width_scale=float(m.get("width_scale", 1.0)), self_loop=str(m.get("self_loop", "cgn")))
+                     width_scale=float(m.get("width_scale", 1.0)), self_loop=str(m.get("self_loop", "cgn")),
+                     width_bins=tuple(float(e) for e in (m.get("width_bins") or ())))
 
 
 def make_model(cfg) -> ContactGraspNet:
@@ -121,7 +123,7 @@ def check_config(cfg) -> None:
     pose_targets = cfg.loss.get("pose_targets", "point")
     if pose_targets not in cl.POSE_TARGETS:
         raise GsjError(f"--config.loss.pose_targets={pose_targets!r}: choose one of {', '.join(cl.POSE_TARGETS)}")
-    if pose_targets == "matched" and cfg.loss.adds_gt != "points":
+    if pose_targets == "matched" and cfg.loss.adds_gt == "view":
         raise GsjError("--config.loss.pose_targets=matched needs --config.loss.adds_gt=points (the matched grasp is a "
                        "prediction point's label grasp)")
     c = model_config(cfg)
@@ -134,6 +136,20 @@ def check_config(cfg) -> None:
         raise GsjError(f"--config.model.self_loop={cfg.model.self_loop!r}: choose one of {', '.join(SELF_LOOPS)}")
     if len(cfg.model.head_dropout) != 4:
         raise GsjError("--config.model.head_dropout: four drop rates (confidence, z1, z2, width heads)")
+    bins = list(c.width_bins)
+    if bins and (len(bins) < 3 or any(b <= a for a, b in zip(bins, bins[1:])) or bins[0] < 0):
+        raise GsjError(f"--config.model.width_bins={bins}: increasing bin edges in metres, at least 3 (2 bins), "
+                       "from >= 0 (() = one regression output)")
+    bw = cfg.loss.get("bin_weights") or ()
+    if bins and bw and len(bw) != len(bins) - 1:
+        raise GsjError(f"--config.loss.bin_weights: {len(bw)} weights for the {len(bins) - 1} bins of "
+                       "config key model.width_bins")
+    for key, allowed in (("grasp_draw", targets.GRASP_DRAWS), ("positives", targets.POSITIVES)):
+        if cfg.data.get(key, allowed[0]) not in allowed:
+            raise GsjError(f"--config.data.{key}={cfg.data[key]!r}: choose one of {', '.join(allowed)}")
+    if cfg.loss.get("adds_divisor", "points") not in cl.ADDS_DIVISORS:
+        raise GsjError(f"--config.loss.adds_divisor={cfg.loss.adds_divisor!r}: choose one of "
+                       f"{', '.join(cl.ADDS_DIVISORS)}")
     if cfg.inference.get("batch_norm", "running") not in BATCH_NORMS:
         raise GsjError(f"--config.inference.batch_norm={cfg.inference.batch_norm!r}: choose one of "
                        f"{', '.join(BATCH_NORMS)}")
@@ -149,7 +165,8 @@ def centre_example(ex: dict, rng: np.random.Generator) -> dict:
     order = rng.permutation(n)
     out = dict(ex)
     for k in PER_POINT:
-        out[k] = ex[k][order]
+        if k in ex:
+            out[k] = ex[k][order]
     centre = ex["points"].astype(np.float64).mean(axis=0)
     out["points"] = (ex["points"][order] - centre).astype(np.float32)
     if "gt_poses" in ex:
@@ -185,8 +202,53 @@ class WorldViews:
 
     def example(self, i: int, rng: np.random.Generator) -> dict:
         s, c, v = self.keys[i]
-        ex = targets.view_example(self.cfg.data.data_root, s, c, v, self.cfg.data, rng)
-        return centre_example(ex, rng)
+        data = dict(self.cfg.data.to_dict(), width_bins=tuple(self.cfg.model.get("width_bins") or ()))
+        ex = targets.view_example(self.cfg.data.data_root, s, c, v, data, rng, placement=placement_of(self.cfg))
+        out = centre_example(ex, rng)
+        if self.cfg.data.get("check_centres", False):
+            from gsj import graspnet as gf
+
+            out = check_centres(out, ex["points"].astype(np.float64).mean(axis=0), gf.load_view(self.cfg.data.data_root, s, c, v),
+                                self.cfg)
+        return out
+
+
+def check_centres(ex: dict, centre, view, cfg) -> dict:
+    """The confidence target of issue 27 at the network's prediction points: the FPS centres the
+    step will compute (the same ``farthest_point_sampling`` of the centred cloud from index 0)
+    stay positive only where their label grasp, rebuilt AT the centre as the estimator rebuilds a
+    prediction (``placement_of``, the width's bin value), is good under gsj's ground truth; the
+    others become negatives (contact 0, no ADD-S candidates)."""
+    from gsj.models import cgn_ops
+
+    n = int(cfg.model.centers[0])
+    fps = np.asarray(cgn_ops.farthest_point_sampling(jnp.asarray(ex["points"]), n, 0))
+    pos = fps[ex["contact"][fps] > 0]
+    if pos.size == 0:
+        return ex
+    lab = {k: ex[k][pos] for k in ("baseline", "approach", "width")}
+    g = targets.perfect_grasps(ex["points"][pos].astype(np.float64) + centre, lab, placement_of(cfg),
+                               tuple(cfg.model.get("width_bins") or ()))
+    good, _ = targets.judge_grasps(view, g, float(cfg.data.mu))
+    bad = pos[~good]
+    out = dict(ex, contact=ex["contact"].copy())
+    out["contact"][bad] = 0.0
+    if "cand_valid" in out:
+        out["cand_valid"] = out["cand_valid"].copy()
+        out["cand_valid"][bad] = False
+    return out
+
+
+def placement_of(cfg) -> dict:
+    """How the estimator will rebuild the trained network's grasps (config section ``inference``,
+    written to cgn.json): the placement the training targets are checked with (``positives
+    'rebuilt'``)."""
+    inf = cfg.inference
+    out = {"depth_m": float(inf.depth_m), "tip_offset_m": float(inf.tip_offset_m), "opening_m": 0.0,
+           "width_margin_m": float(inf.get("width_margin_m", 0.01))}
+    if inf.get("near_clearance_m") is not None and inf.get("far_clearance_m") is not None:
+        out.update(near_clearance_m=float(inf.near_clearance_m), far_clearance_m=float(inf.far_clearance_m))
+    return out
 
 
 def training_scenes(d, all_scenes) -> tuple[list[int], list[int], list[int]]:
@@ -225,6 +287,8 @@ def world_sources(cfg, log=print) -> tuple[WorldViews, WorldViews | None]:
     if set(train) & set(val):
         raise GsjError(f"config keys data.train_scenes and data.val_scenes share scenes {sorted(set(train) & set(val))}")
 
+    skipped = []
+
     def keys_of(scenes):
         keys = []
         for s in scenes:
@@ -237,14 +301,24 @@ def world_sources(cfg, log=print) -> tuple[WorldViews, WorldViews | None]:
                                       max_grasps=2)   # reads every object's labels; casts one grasp
                 except GsjError as e:
                     log(f"cgn-train: warning: skipping scene {s} ({c}): {e}")
+                    skipped.append(str(e))
                     continue
                 keys.extend((s, c, v) for v in views)
         return keys
 
     tk = keys_of(train)
+    if not tk and skipped:   # the first missing file, and the command that makes it
+        raise GsjError(f"no training views with dense labels: {skipped[0]}")
     if not tk:
         raise GsjError(f"{root}: no training views with labels (scenes {train}, cameras {list(d.cameras)}); "
-                       "run gsj world-labels on it first")
+                       f"run 'gsj world-labels --root {root}' on it first")
+    if str(d.depth) != "noisy":
+        s0, c0, v0 = tk[0]
+        clean = gf.image_path(root, s0, c0, "depth_clean", v0)
+        if not clean.is_file():
+            raise GsjError(f"{clean}: missing (the noise-free depth --config.data.depth={d.depth} trains on; "
+                           "a GraspNet-1Billion copy has none); make the world with 'gsj world' (it writes "
+                           "depth_clean/), or train with --config.data.depth=noisy")
     vk = keys_of(val) if val else []
     return WorldViews(cfg, tk), (WorldViews(cfg, vk) if vk else None)
 
@@ -322,8 +396,13 @@ def init_variables(cfg, model: ContactGraspNet, log=print, imported=None) -> tup
     ``load_imported``, loaded here if None) or flax's init from ``seed``."""
     if cfg.init == "imported":
         variables, meta = imported if imported is not None else load_imported(cfg, log)
-        return rescale_width_head(variables["params"], float(meta.get("model", {}).get("width_scale", 1.0)),
-                                  float(model.cfg.width_scale)), variables["batch_stats"]
+        params = rescale_width_head(variables["params"], float(meta.get("model", {}).get("width_scale", 1.0)),
+                                    float(model.cfg.width_scale))
+        if model.cfg.width_bins:   # the imported regression output -> the bins' logits, freshly initialised
+            fresh = nn_dense_init(int(model.cfg.head_hidden), len(model.cfg.width_bins) - 1, int(cfg.seed))
+            params = dict(params, head_3_conv_1=fresh)
+            log(f"init: width head's last layer re-initialised for {len(model.cfg.width_bins) - 1} width bins")
+        return params, variables["batch_stats"]
     n = int(model.cfg.centers[0])
     pts = jax.random.uniform(jax.random.PRNGKey(int(cfg.seed)), (n, 3), jnp.float32, -0.2, 0.2)
 
@@ -333,6 +412,13 @@ def init_variables(cfg, model: ContactGraspNet, log=print, imported=None) -> tup
     v = init(jax.random.PRNGKey(int(cfg.seed)), pts)
     log(f"init: from scratch (seed {cfg.seed})")
     return v["params"], v["batch_stats"]
+
+
+def nn_dense_init(fan_in: int, features: int, seed: int) -> dict:
+    """Flax's default Dense initialisation (lecun normal kernel, zero bias) of one layer."""
+    import flax.linen as nn
+
+    return dict(nn.Dense(features).init(jax.random.PRNGKey(seed), jnp.zeros((1, fan_in), jnp.float32))["params"])
 
 
 def rescale_width_head(params: dict, have: float, want: float) -> dict:
@@ -358,9 +444,13 @@ def init_state(cfg, model, tx, schedule, log=print, imported=None) -> dict:
 
 def loss_settings(cfg) -> dict:
     lo = cfg.loss
+    bins = tuple(float(e) for e in (cfg.model.get("width_bins") or ()))
+    bw = lo.get("bin_weights") or None
     return dict(weights={k: float(lo[k]) for k in cl.DEFAULT_WEIGHTS}, topk=int(lo.topk), adds_gt=str(lo.adds_gt),
                 gripper_depth=float(cfg.model.gripper_depth), width_unit=float(lo.get("width_unit", 1.0)),
-                pose_targets=str(lo.get("pose_targets", "point")))
+                pose_targets=str(lo.get("pose_targets", "point")), width_bins=bins,
+                bin_weights=None if bw is None else tuple(float(x) for x in bw),
+                adds_divisor=str(lo.get("adds_divisor", "points")))
 
 
 # ----------------------------------------------------------------------------- pure steps
@@ -435,6 +525,7 @@ def export_weights(workdir: Path, cfg, mcfg: CgnConfig, params, batch_stats, ste
     meta = {"source": "gsj cgn-train", "step": int(step), "init": str(cfg.init), "model": mcfg.to_dict(),
             INFERENCE: {"frame": "camera", "num_points": int(cfg.data.num_points),
                         "gripper_depth_m": float(mcfg.gripper_depth), "gripper_width_m": float(mcfg.gripper_width),
+                        **{k: v for k, v in placement_of(cfg).items() if k.endswith("clearance_m")},
                         "depth_m": float(cfg.inference.depth_m), "tip_offset_m": float(cfg.inference.tip_offset_m),
                         "batch_norm": str(cfg.inference.get("batch_norm", "running")),
                         "crop_margin_m": float(cfg.data.get("crop_margin", 0.0))}}

@@ -42,7 +42,10 @@ import numpy as np
 from gsj.errors import GsjError
 from gsj.estimators.base import register_estimator
 from gsj.estimators.contact_graspnet import convert
+from gsj.estimators.contact_graspnet.placement import place_grasps
 from gsj.estimators.contact_graspnet.targets import crop_near_objects
+
+__all__ = ["ContactGraspNetEstimator", "place_grasps", "load_trained", "network_fn", "default_settings"]
 
 FRAMES = ("table", "camera")
 # BatchNorm at inference: 'running' = the running averages (cgn's inference, the imported
@@ -50,7 +53,7 @@ FRAMES = ("table", "camera")
 # in training (per cloud, vmapped), dropout off.
 BATCH_NORMS = ("running", "cloud")
 # cgn.json "inference" keys that set the graspnetAPI placement (and BatchNorm) of a trained checkpoint
-PLACEMENT_KEYS = ("depth_m", "tip_offset_m", "batch_norm", "crop_margin_m")
+PLACEMENT_KEYS = ("depth_m", "tip_offset_m", "near_clearance_m", "far_clearance_m", "batch_norm", "crop_margin_m")
 
 
 def default_settings():
@@ -66,6 +69,7 @@ class ContactGraspNetEstimator:
     """``est(view, rng) -> (N, 17) float32``; holds the weights and the compiled network."""
 
     def __init__(self, settings, gripper_cfg=None, *, variables=None, model_cfg=None):
+        import contextlib
         import copy
         import dataclasses
 
@@ -86,9 +90,11 @@ class ContactGraspNetEstimator:
             inf = meta["inference"]
             s.frame, s.num_points = str(inf["frame"]), int(inf["num_points"])
             s.gripper_depth_m, s.gripper_width_m = float(inf["gripper_depth_m"]), float(inf["gripper_width_m"])
-            for key in PLACEMENT_KEYS:  # the placement the training targets were built with
-                if key in inf:
-                    s[key] = str(inf[key]) if key == "batch_norm" else float(inf[key])
+            unlocked = s.unlocked() if hasattr(s, "unlocked") else contextlib.nullcontext()
+            with unlocked:
+                for key in PLACEMENT_KEYS:  # the placement the training targets were built with
+                    if key in inf:
+                        s[key] = str(inf[key]) if key == "batch_norm" else float(inf[key])
             if "batch_norm" in inf:
                 where = f"{s.checkpoint}: cgn.json inference"
         elif variables is None:
@@ -179,27 +185,6 @@ class ContactGraspNetEstimator:
     @staticmethod
     def _fps_rows(out) -> np.ndarray:
         return out["fps_index"]
-
-
-def place_grasps(contacts, approach, baseline, width, settings, max_width: float = 0.1):
-    """Contact-GraspNet's contact grasps -> graspnetAPI's frame (step 4 of the module docstring).
-
-    contacts (G, 3), approach and baseline (G, 3) orthonormal pairs, width (G,) the clamped
-    contact-to-contact width; settings: ``depth_m``, ``tip_offset_m``, ``width_margin_m``,
-    ``opening_m`` (a ``contact_graspnet`` section). Returns R (G, 3, 3) = [approach, baseline,
-    approach x baseline], t (G, 3) such that the fingertip line t + depth * approach runs
-    ``tip_offset_m`` beyond the contacts' midpoint, and the openings (G,), float64."""
-    a = np.asarray(approach, np.float64)
-    b = np.asarray(baseline, np.float64)
-    w = np.asarray(width, np.float64)
-    R = np.stack([a, b, np.cross(a, b)], axis=-1)
-    mid = np.asarray(contacts, np.float64) + 0.5 * w[:, None] * b
-    t = mid + (float(settings["tip_offset_m"]) - float(settings["depth_m"])) * a
-    if float(settings["opening_m"]) > 0:
-        widths = np.full(w.shape, min(float(settings["opening_m"]), max_width))
-    else:
-        widths = np.minimum(np.maximum(w, 0.0) + float(settings["width_margin_m"]), max_width)
-    return R, t, widths
 
 
 def load_trained(workdir):

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gsj.models.cgn import PRECISION, build_6d_grasps
+from gsj.models.cgn import PRECISION, build_6d_grasps, width_bin_index
 
 # cgn-pytorch 0.4.3 gripper/control_points/panda.npy (20 rows, x y z 1), read as mesh_utils'
 # ``get_control_point_tensor`` does: [0, 0, 0], rows 0, 1, -2, -1 (convex-hull model). Metres,
@@ -53,8 +53,13 @@ PANDA_CONTROL_POINTS = np.concatenate([np.zeros((1, 3), np.float32), _CP]).astyp
 PANDA_CONTROL_POINTS_SYM = np.stack([np.zeros(3, np.float32), _CP[1], _CP[0], _CP[3], _CP[2]]).astype(np.float32)
 
 DEFAULT_WEIGHTS = {"confidence": 1.0, "adds": 10.0, "width": 1.0, "baseline": 0.0, "approach": 0.0}
-ADDS_GT = ("points", "view")
+ADDS_GT = ("points", "view", "candidates")
+# NVlabs config.yaml DATA.labels.bin_weights (the 10 width bins' cross-entropy weights)
+NVLABS_BIN_WEIGHTS = (0.16652107, 0.21488856, 0.37031708, 0.55618503, 0.75124664, 0.93943357, 1.07824539,
+                      1.19423112, 1.55731375, 3.17161779)
 POSE_TARGETS = ("point", "matched")
+ADDS_DIVISORS = ("points", "positives")   # the ADD-S mean: over all M points (CGN) or per positive
+CANDIDATE_KEYS = ("cand_baseline", "cand_approach", "cand_width", "cand_valid")
 
 
 def control_points(poses, symmetric: bool = False):
@@ -105,6 +110,39 @@ def label_poses(contacts, baseline, approach, width, gripper_depth: float):
     return build_6d_grasps(contacts, b, a, width, gripper_depth)
 
 
+def candidate_adds(pred_poses, contacts, cand_baseline, cand_approach, cand_width, cand_valid, gripper_depth: float):
+    """Per prediction point, the control-point distance to the nearest of ITS candidate grasps
+    (the good grasps whose contact lies within the label radius of the point, each rebuilt at the
+    point as CGN rebuilds its labels) or their symmetric grippers: pred (M, 4, 4), contacts
+    (M, 3), cand_* (M, K, ...), cand_valid (M, K) -> (dist (M,) metres, 0 without a candidate;
+    k (M,) int32 the matched candidate; sym (M,) bool, True where its symmetric gripper was nearer)."""
+    m, k = cand_valid.shape
+    c = jnp.broadcast_to(contacts[:, None, :], (m, k, 3)).reshape(m * k, 3)
+    gtp = label_poses(c, jnp.where(cand_valid[..., None], cand_baseline, 0.0).reshape(m * k, 3),
+                      cand_approach.reshape(m * k, 3), cand_width.reshape(m * k), gripper_depth)
+    g = jnp.concatenate([control_points(gtp).reshape(m, k, 15), control_points(gtp, symmetric=True).reshape(m, k, 15)],
+                        axis=1)                                       # (M, 2K, 15)
+    g = jax.lax.stop_gradient(jnp.where(jnp.concatenate([cand_valid, cand_valid], 1)[..., None], g, 0.0))
+    p = control_points(pred_poses).reshape(m, 1, 15)
+    d2 = jnp.sum((p - g) ** 2, axis=-1)                               # exact differences: 0 at the truth
+    valid2 = jnp.concatenate([cand_valid, cand_valid], 1)
+    j = jnp.argmin(jnp.where(valid2, d2, jnp.inf), axis=1)
+    dist = jnp.where(jnp.any(cand_valid, axis=1), _safe_sqrt(jnp.take_along_axis(d2, j[:, None], 1)[:, 0]), 0.0)
+    return dist, (j % k).astype(jnp.int32), j >= k
+
+
+def width_bin_loss(width_logits, width, labels, edges, bin_weights, divisor):
+    """NVlabs' width loss: sigmoid cross-entropy of each bin's logit against the one-hot bin of the
+    label width (``width_bin_index``), times the bin's weight, mean over the bins, summed over the
+    positive points / divisor. width_logits (M, B), width (M,), labels (M,) {0, 1}."""
+    nb = width_logits.shape[-1]
+    onehot = jax.nn.one_hot(width_bin_index(width, edges), nb, dtype=jnp.float32)
+    x = width_logits
+    ce = jnp.maximum(x, 0) - x * onehot + jnp.log1p(jnp.exp(-jnp.abs(x)))
+    per_point = jnp.mean(ce * jnp.asarray(bin_weights, jnp.float32)[None, :], axis=-1)
+    return jnp.sum(labels * per_point) / divisor
+
+
 def confidence_loss(logits, labels, topk: int):
     """Mean of the ``topk`` largest sigmoid cross-entropies: logits (M,), labels (M,) in {0, 1}."""
     x = logits
@@ -114,7 +152,8 @@ def confidence_loss(logits, labels, topk: int):
 
 
 def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt: str = "points",
-               gripper_depth: float = 0.1034, width_unit: float = 1.0, pose_targets: str = "point") -> tuple:
+               gripper_depth: float = 0.1034, width_unit: float = 1.0, pose_targets: str = "point",
+               width_bins=(), bin_weights=None, adds_divisor: str = "points") -> tuple:
     """All terms on one cloud -> (total loss, dict of the terms and diagnostics).
 
     pred (network outputs at the M prediction points): logits (M,), pose (M, 4, 4), width_raw (M,),
@@ -131,28 +170,47 @@ def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt:
         raise ValueError(f"adds_gt={adds_gt!r}: expected one of {ADDS_GT}")
     if pose_targets not in POSE_TARGETS:
         raise ValueError(f"pose_targets={pose_targets!r}: expected one of {POSE_TARGETS}")
-    if pose_targets == "matched" and adds_gt != "points":
+    if pose_targets == "matched" and adds_gt not in ("points", "candidates"):
         raise ValueError("pose_targets='matched' needs adds_gt='points' (the matched grasp is a point's label)")
+    if adds_divisor not in ADDS_DIVISORS:
+        raise ValueError(f"adds_divisor={adds_divisor!r}: expected one of {ADDS_DIVISORS}")
     labels = tgt["contact"].astype(jnp.float32)
     n_pos = jnp.sum(labels)
     divisor = jnp.maximum(n_pos, 1.0)                # CGN's min_geom_loss_divisor 1
     conf = confidence_loss(pred["logits"], labels, topk)
 
-    if adds_gt == "points":
-        gt_poses = label_poses(pred["contacts"], tgt["baseline"], tgt["approach"], tgt["width"], gripper_depth)
-        gt_valid = labels > 0
+    if adds_gt == "candidates":
+        cand = candidate_targets(tgt)
+        dist, kk, sym = candidate_adds(pred["pose"], pred["contacts"], cand["cand_baseline"], cand["cand_approach"],
+                                       cand["cand_width"], cand["cand_valid"], gripper_depth)
     else:
-        gt_poses, gt_valid = tgt["gt_poses"], tgt["gt_valid"]
-    dist, j, sym = min_adds(pred["pose"], jax.lax.stop_gradient(gt_poses), gt_valid, return_symmetric=True)
-    adds = jnp.mean(jax.nn.sigmoid(pred["logits"]) * dist)
+        if adds_gt == "points":
+            gt_poses = label_poses(pred["contacts"], tgt["baseline"], tgt["approach"], tgt["width"], gripper_depth)
+            gt_valid = labels > 0
+        else:
+            gt_poses, gt_valid = tgt["gt_poses"], tgt["gt_valid"]
+        dist, j, sym = min_adds(pred["pose"], jax.lax.stop_gradient(gt_poses), gt_valid, return_symmetric=True)
+    weighted = jax.nn.sigmoid(pred["logits"]) * dist
+    adds = jnp.mean(weighted) if adds_divisor == "points" else jnp.sum(weighted) / divisor
 
-    if pose_targets == "matched":
+    if adds_gt == "candidates":   # width, baseline, approach of the candidate the ADD-S term matched
+        kk = jax.lax.stop_gradient(kk)
+        rows = jnp.arange(kk.shape[0])
+        reg = {"width": cand["cand_width"][rows, kk], "approach": cand["cand_approach"][rows, kk],
+               "baseline": jnp.where(sym[:, None], -1.0, 1.0) * cand["cand_baseline"][rows, kk]}
+    elif pose_targets == "matched":
         j = jax.lax.stop_gradient(j)
         reg = {"width": tgt["width"][j], "approach": tgt["approach"][j],
                "baseline": jnp.where(sym[:, None], -1.0, 1.0) * tgt["baseline"][j]}
     else:
         reg = tgt
-    width = jnp.sum(labels * ((pred["width_raw"] - reg["width"]) / float(width_unit)) ** 2) / divisor
+    if width_bins:
+        bw = NVLABS_BIN_WEIGHTS if bin_weights is None else bin_weights
+        if len(bw) != len(width_bins) - 1:
+            raise ValueError(f"{len(bw)} bin weights for {len(width_bins) - 1} width bins")
+        width = width_bin_loss(pred["width_logits"], reg["width"], labels, width_bins, bw, divisor)
+    else:
+        width = jnp.sum(labels * ((pred["width_raw"] - reg["width"]) / float(width_unit)) ** 2) / divisor
     baseline = jnp.sum(labels * (1.0 - jnp.sum(reg["baseline"] * pred["baseline"], -1))) / divisor
     appr_lbl = _unit(reg["approach"] - jnp.sum(pred["baseline"] * reg["approach"], -1, keepdims=True) * pred["baseline"])
     approach = jnp.sum(labels * (1.0 - jnp.sum(appr_lbl * pred["approach"], -1))) / divisor
@@ -162,9 +220,19 @@ def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt:
     return total, terms
 
 
+def candidate_targets(tgt: dict) -> dict:
+    """The per-point candidate grasps of targets ``tgt`` (cand_baseline / cand_approach (M, K, 3),
+    cand_width (M, K), cand_valid (M, K)); targets without them (one label per point) give K = 1:
+    each positive point's own label grasp."""
+    if "cand_valid" in tgt:
+        return {k: tgt[k] for k in CANDIDATE_KEYS}
+    return {"cand_baseline": tgt["baseline"][:, None], "cand_approach": tgt["approach"][:, None],
+            "cand_width": tgt["width"][:, None], "cand_valid": (tgt["contact"] > 0)[:, None]}
+
+
 def gather_targets(point_tgt: dict, index) -> dict:
     """Per-point targets of the whole cloud (N, ...) -> the rows ``index`` (M,) (the FPS centres)."""
-    keys = ("contact", "baseline", "approach", "width")
+    keys = ("contact", "baseline", "approach", "width") + tuple(k for k in CANDIDATE_KEYS if k in point_tgt)
     out = {k: point_tgt[k][index] for k in keys}
     for k in ("gt_poses", "gt_valid"):
         if k in point_tgt:

@@ -66,7 +66,10 @@ LABEL_RADIUS = 0.005       # cgn config.yaml DATA.labels.max_radius
 NUM_POS_CONTACTS = 8000    # cgn config.yaml DATA.labels.num_pos_contacts (grasps; 2 rows each)
 Z_VAL = -0.1               # cgn config.yaml DATA.labels.z_val (filter_z: see the module docstring)
 CACHE_SCENES = 32
-DEPTH_KINDS = ("noisy", "clean")
+CACHE_VIEWS = 64
+DEPTH_KINDS = ("noisy", "clean", "mixed")
+POSITIVES = ("contact", "rebuilt")
+GRASP_DRAWS = ("step", "scene")
 
 
 def default_target_config():
@@ -84,6 +87,15 @@ def default_target_config():
     c.z_val = ml_collections.FieldReference(None, field_type=float)  # None = cgn's released rule
     c.crop_margin = 0.0                  # > 0: only the points within this of an object (crop_near_objects)
     c.label_choice = "nearest"           # which good grasp labels a point (point_targets)
+    # The recipe of issue 27 (configs/cgn_train.py's presets set these; the defaults are CGN's):
+    c.grasp_draw = "step"                # 'step': the label rows drawn afresh per example (CGN, from rng);
+    #                                      'scene': once per scene, seeded by (label_seed, scene)
+    c.label_seed = 0
+    c.positives = "contact"              # 'contact': within radius of a good contact (CGN); 'rebuilt':
+    #                                      within radius of a row whose grasp, rebuilt as the estimator
+    #                                      rebuilds it (``placement``, the width of its bin), is good
+    c.candidates = 1                     # per point, the K nearest (rebuilt-good) rows within radius
+    c.width_bins = ()                    # bin edges: rebuilt widths are the value of the width's bin
     return c
 
 
@@ -406,6 +418,89 @@ def point_targets(points, gt: dict, radius: float, *, z_val=None, choose: str = 
     return out
 
 
+_VIEW_CACHE: "collections.OrderedDict[tuple, dict]" = collections.OrderedDict()
+
+
+def network_widths(width, width_bins) -> np.ndarray:
+    """The width a network outputs for a label width: its bin's value (``width_bins`` edges), or
+    the width itself without bins."""
+    from gsj.models.cgn import width_bin_index, width_bin_values
+
+    w = np.asarray(width, np.float32)
+    if not width_bins:
+        return w
+    return width_bin_values(width_bins)[width_bin_index(w, width_bins)]
+
+
+def rebuilt_grasps(gt: dict, placement, width_bins=()) -> np.ndarray:
+    """Each contact row's grasp rebuilt as the estimator rebuilds a prediction (``placement.
+    place_grasps`` of its contact, approach, baseline and the width of its bin) -> (G, 17) float32."""
+    from gsj.estimators.contact_graspnet.placement import place_grasps
+    from gsj.grasps.array import make_grasps
+
+    if len(gt["width"]) == 0:
+        return np.zeros((0, 17), np.float32)
+    max_width = float(_get(placement, "max_width_m", 0.1))
+    R, t, op = place_grasps(gt["contacts"], gt["approach"], gt["baseline"], network_widths(gt["width"], width_bins),
+                            placement, max_width)
+    return make_grasps(R, t, op, depths=float(placement["depth_m"]),
+                       object_ids=np.asarray(gt["object_id"])).astype(np.float32)
+
+
+def perfect_grasps(points, tgt: dict, placement, width_bins=(), object_ids=None) -> np.ndarray:
+    """What a network that predicts its targets exactly outputs at ``points`` (M, 3): each point's
+    label grasp (``tgt``: baseline, approach, width per point; the nearest candidate) built AT
+    the point with its width's bin value, as the estimator places a prediction -> (M, 17) float32
+    (rows of points without a label: an arbitrary frame; mask them with tgt['contact'])."""
+    b = np.asarray(tgt["baseline"], np.float64)
+    a = np.asarray(tgt["approach"], np.float64)
+    ok = np.linalg.norm(b, axis=1) > 0
+    b = np.where(ok[:, None], b, [1.0, 0.0, 0.0])
+    a = np.where(ok[:, None], a, [0.0, 0.0, 1.0])
+    gt = dict(contacts=np.asarray(points, np.float64), baseline=b, approach=a, width=np.asarray(tgt["width"]),
+              object_id=np.full(len(b), -1) if object_ids is None else np.asarray(object_ids))
+    return rebuilt_grasps(gt, placement, width_bins)
+
+
+def judge_grasps(view, grasps, mu: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
+    """(good (G,), collision (G,)) of graspnetAPI grasps under gsj's ground truth: force closure
+    at friction <= mu, no collision."""
+    from gsj import graspnet
+    from gsj.labels import evaluate_view_grasps
+
+    if len(grasps) == 0:
+        return np.zeros(0, bool), np.zeros(0, bool)
+    r = evaluate_view_grasps(np.asarray(grasps, np.float32), view, graspnet.load_meshes(view.root, view.object_ids))
+    lad, col = np.asarray(r["min_friction_ladder"]), np.asarray(r["collision"], bool)
+    return (lad > 0) & (lad <= np.float32(mu)) & ~col, col
+
+
+def rebuilt_good(view, gt: dict, placement, width_bins=(), mu: float = 0.4) -> np.ndarray:
+    """(G,) bool: the row's rebuilt grasp (``rebuilt_grasps``) is good under gsj's ground truth
+    (force closure at friction <= mu, no collision), the measure the estimator is judged by."""
+    return judge_grasps(view, rebuilt_grasps(gt, placement, width_bins), mu)[0]
+
+
+def point_candidates(points, contacts, radius: float, k: int) -> np.ndarray:
+    """(N, k) int32: per point the rows of ``contacts`` within ``radius`` (strictly), nearest
+    first, -1 padded (one KD-tree query)."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    c = np.asarray(contacts, np.float64).reshape(-1, 3)
+    out = np.full((len(pts), int(k)), -1, np.int32)
+    if len(pts) == 0 or len(c) == 0 or int(k) < 1:
+        return out
+    kk = min(int(k), len(c))
+    d, j = cKDTree(c).query(pts, k=kk, distance_upper_bound=float(radius) * (1 + 1e-6) + 1e-12)
+    d, j = d.reshape(len(pts), kk), j.reshape(len(pts), kk)
+    near = np.isfinite(d)
+    jj = np.where(near, j, 0)
+    within = near & (np.sum((pts[:, None] - c[jj]) ** 2, axis=2) < float(radius) ** 2)
+    out[:, :kk] = np.where(within, jj, -1)
+    return out
+
+
 def _get(cfg, key, default):
     if cfg is None:
         return default
@@ -444,7 +539,39 @@ def sample_cloud(points: np.ndarray, num_points: int, rng: np.random.Generator) 
     return np.concatenate([rng.permutation(m), rng.integers(0, m, num_points - m)])
 
 
-def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
+def _view_rows(v, mu, gripper_depth, label_rows, grasp_draw, label_seed, positives, placement, width_bins, rng):
+    """The view's contact rows (``view_gt_grasps``) for one example: drawn from ``rng``
+    (grasp_draw 'step') or once per scene from (label_seed, scene) ('scene', cached per view),
+    keeping only the rows whose rebuilt grasp is good (positives 'rebuilt')."""
+    if grasp_draw == "step":
+        gt = view_gt_grasps(v, mu=mu, gripper_depth=gripper_depth, max_grasps=label_rows,
+                            seed=int(rng.integers(0, 2 ** 63 - 1)))
+        if positives == "rebuilt":
+            keep = rebuilt_good(v, gt, placement, width_bins, mu)
+            gt = {k: a[keep] for k, a in gt.items()}
+        return gt
+    key = (str(Path(v.root).resolve()), int(v.scene), str(v.camera), int(v.view), float(mu), float(gripper_depth),
+           int(label_rows), int(label_seed), positives,
+           tuple(sorted((k, float(placement[k])) for k in placement)) if placement is not None else None,
+           tuple(float(e) for e in width_bins))
+    with _LOCK:
+        hit = _VIEW_CACHE.get(key)
+        if hit is not None:
+            _VIEW_CACHE.move_to_end(key)
+            return hit
+    gt = view_gt_grasps(v, mu=mu, gripper_depth=gripper_depth, max_grasps=label_rows,
+                        seed=np.random.default_rng([int(label_seed), int(v.scene)]))
+    if positives == "rebuilt":
+        keep = rebuilt_good(v, gt, placement, width_bins, mu)
+        gt = {k: a[keep] for k, a in gt.items()}
+    with _LOCK:
+        _VIEW_CACHE[key] = gt
+        while len(_VIEW_CACHE) > CACHE_VIEWS:
+            _VIEW_CACHE.popitem(last=False)
+    return gt
+
+
+def view_example(root, scene, camera, view, cfg=None, rng=None, placement=None) -> dict:
     """One training example of fixed shapes (jit-friendly) for a view; cfg keys: see
     ``default_target_config`` (num_points, label_rows, max_grasps, radius, mu, gripper_depth,
     depth, z_val, crop_margin); rng: np.random.Generator or seed (draws the cloud subset and the grasps).
@@ -472,14 +599,32 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     z_val = _get(cfg, "z_val", None)
     crop_margin = float(_get(cfg, "crop_margin", 0.0))
     label_choice = str(_get(cfg, "label_choice", "nearest"))
+    grasp_draw = str(_get(cfg, "grasp_draw", d.grasp_draw))
+    positives = str(_get(cfg, "positives", d.positives))
+    k_cand = int(_get(cfg, "candidates", d.candidates))
+    width_bins = tuple(float(e) for e in _get(cfg, "width_bins", d.width_bins))
     if depth not in DEPTH_KINDS:
         raise GsjError(f"depth={depth!r}: choose one of {', '.join(DEPTH_KINDS)}")
+    if grasp_draw not in GRASP_DRAWS:
+        raise GsjError(f"grasp_draw={grasp_draw!r}: choose one of {', '.join(GRASP_DRAWS)}")
+    if positives not in POSITIVES:
+        raise GsjError(f"positives={positives!r}: choose one of {', '.join(POSITIVES)}")
+    if positives == "rebuilt" and placement is None:
+        raise GsjError("positives='rebuilt' needs the placement the estimator rebuilds grasps with (depth_m, "
+                       "tip_offset_m, near_clearance_m, far_clearance_m)")
+    if k_cand < 1:
+        raise GsjError(f"candidates={k_cand}: at least 1 (the rows within the radius each point keeps)")
     if num_points < 1 or max_grasps < 0 or label_rows < 0 or not radius > 0:
         raise GsjError(f"num_points={num_points} (>= 1), max_grasps={max_grasps} (>= 0), label_rows={label_rows} "
                        f"(>= 0), radius={radius} (> 0)")
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
     v = graspnet.load_view(root, scene, camera, view)
-    pts, obj = graspnet.observed_points(v, per_object=True, clean=(depth == "clean"))
+    clean = depth == "clean" or (depth == "mixed" and bool(rng.random() < 0.5))
+    if clean and v.depth_clean_m is None:
+        raise GsjError(f"{graspnet.image_path(root, scene, camera, 'depth_clean', view)}: missing (the noise-free "
+                       f"depth data.depth={depth} trains on); generate the world with 'gsj world' (it writes "
+                       "depth_clean/), or train with --config.data.depth=noisy")
+    pts, obj = graspnet.observed_points(v, per_object=True, clean=clean)
     if len(pts) == 0:
         raise GsjError(f"{graspnet.image_path(root, scene, camera, 'depth', view)}: view {view} of scene {scene} "
                        f"({camera}) has no valid depth pixel")
@@ -487,9 +632,19 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     pts, obj = pts[crop], obj[crop]
     order = sample_cloud(pts, num_points, rng)
     pts, obj = pts[order], obj[order]
-    gt = view_gt_grasps(v, mu=mu, gripper_depth=gripper_depth, max_grasps=label_rows,
-                        seed=int(rng.integers(0, 2 ** 63 - 1)))
+    gt = _view_rows(v, mu, gripper_depth, label_rows, grasp_draw, int(_get(cfg, "label_seed", 0)), positives,
+                    placement, width_bins, rng)
     tgt = point_targets(pts, gt, radius, z_val=z_val, choose=label_choice)
+    cand = point_candidates(pts, gt["contacts"], radius, k_cand) if k_cand > 1 else tgt["gt_index"][:, None]
+    cvalid = cand >= 0
+    cj = np.where(cvalid, cand, 0)
+    cands = {}
+    for k in ("baseline", "approach", "width"):
+        src = np.asarray(gt[k], np.float32)
+        if len(src) == 0:
+            cands[f"cand_{k}"] = np.zeros(cand.shape + src.shape[1:], np.float32)
+        else:
+            cands[f"cand_{k}"] = np.where(cvalid.reshape(cvalid.shape + (1,) * (src.ndim - 1)), src[cj], 0).astype(np.float32)
     if len(gt["width"]) > max_grasps:  # a random subset of the pairs for the padded pose targets
         pairs = np.sort(rng.choice(len(gt["width"]) // 2, size=max_grasps // 2, replace=False))
         rows = np.stack([2 * pairs, 2 * pairs + 1], 1).reshape(-1)
@@ -507,4 +662,5 @@ def view_example(root, scene, camera, view, cfg=None, rng=None) -> dict:
     return dict(points=pts.astype(np.float32), contact=tgt["contact"], baseline=tgt["baseline"],
                 approach=tgt["approach"], width=tgt["width"], gt_poses=poses, gt_width=width, gt_valid=valid,
                 gt_contacts=pad3["contacts"], gt_baseline=pad3["baseline"], gt_approach=pad3["approach"],
-                point_object=obj.astype(np.int32), T_table_cam=np.asarray(v.T_table_cam, np.float32))
+                point_object=obj.astype(np.int32), T_table_cam=np.asarray(v.T_table_cam, np.float32),
+                cand_valid=cvalid, **cands)

@@ -21,11 +21,14 @@ The network, read from cgn-pytorch's ``contact_graspnet.py`` / ``pointnet2.py`` 
    -> 512, -> 2048 centres, each concatenated with the skip features then an MLP.
 4. Four heads on [xyz, features] (131): Conv1d-BN-Dropout-Conv1d: confidence logit, z1
    (baseline), z2 (approach), width. z1 normalised, z2 orthogonalised to z1 and normalised,
-   width clamped to [width_min, gripper_width / 2] (width_min None = cgn-pytorch's
+   width clamped to [width_min, gripper_width / 2] (with ``width_bins``, NVlabs' width
+   classification, the width head gives one logit per bin, ``width_logits``, and the width is
+   the most likely bin's value; width_min None = cgn-pytorch's
    -gripper_width; with the inference default width 0.08: at most 0.04 m); the grasp pose
    (cgn's 4x4, columns baseline, approach x baseline, approach;
    translation contact - gripper_depth * approach + width / 2 * baseline) uses the clamped
-   width; the returned width is relu(clamped).
+   width, without its gradient (the ADD-S loss does not train the width); the returned width
+   is relu(clamped).
 
 Training mode (``train=True``, for ``gsj cgn-train``): BatchNorm normalises with the batch
 statistics of this cloud (the SA messages' statistics over the valid ball members only, as

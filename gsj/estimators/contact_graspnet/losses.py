@@ -13,8 +13,17 @@ section. All terms live at the M prediction points (the network's FPS centres):
    mean over the M points; zero for a view without positives. The positives (``adds_gt``):
    ``'points'``, CGN's rule, are the label grasps of the positive prediction points (each
    point's nearest good contact's baseline, approach and width, built at the point as the
-   network builds its own); ``'view'`` takes the view's good grasps themselves.
-3. **width** (adapted): CGN's paper network classifies the width into 10 bins (sigmoid
+   network builds its own); ``'view'`` takes the view's good grasps themselves;
+   ``'candidates'`` (gsj cgn-train, issue 27) takes per prediction point ITS candidates only,
+   the good grasps whose contact lies within the label radius of the point (``cand_*``, from
+   ``targets.view_example``; K = 1, the point's own label, without them), rebuilt at the point,
+   and the width / baseline / approach terms then use the candidate it matched. The predicted
+   pose's width carries no gradient (``models.cgn``): ADD-S never trains the width head.
+   ``adds_divisor``: the mean over the M points (CGN) or per positive point.
+3. **width**, with ``width_bins`` (bin edges; NVlabs' ``bin_offsets``): sigmoid cross-entropy of
+   each bin's logit (``pred['width_logits']``) against the one-hot bin of the label width, times
+   NVlabs' ``bin_weights``, mean over the bins, summed over the positives / max(#positives, 1).
+   Without bins (adapted): CGN's paper network classifies the width into 10 bins (sigmoid
    cross-entropy); the gsj network is cgn-pytorch's, whose width head is one regression
    output, so this is the squared error of the raw (unclamped) head against the label width on
    the positive points, summed and divided by max(#positives, 1) (CGN's own non-binned branch;
@@ -26,6 +35,7 @@ section. All terms live at the M prediction points (the network's FPS centres):
    is first orthogonalised to the predicted baseline (CGN). Weight 0 in both configs (defaults).
 
 ``total = conf * w_conf + adds * w_adds + width * w_width + baseline * w_base + approach * w_appr``
+(NVlabs' config.yaml: score_ce 1, adds 10, offset 1; its base / approach terms are off).
 with CGN's weights 1, 10, 1, 0, 0 by default.
 
 How it scales: the nearest positive is found by one (M, 2G) matmul of the flattened 15-float

@@ -38,6 +38,13 @@ jaw 1 (from ``-y``) is row 2k, jaw 2 row 2k+1. The gripper's maximum opening and
 from ``grasp_label/labels.json`` (what ``gsj world-labels`` used), else (a GraspNet-1Billion
 copy, dex-net's labels) gsj's default gripper (0.1 m, GraspNet's) and ``graspnetapi``.
 
+gsj cgn-train's recipe (issue 27; ``view_example`` keys, CGN's behaviour by default): the rows
+drawn once per scene (``grasp_draw='scene'``, seeded by ``(label_seed, scene)``, cached per view)
+instead of per example; only the rows whose grasp, rebuilt as the estimator rebuilds a prediction
+(``placement.place_grasps``, the width of its bin), is good under gsj's ground truth
+(``positives='rebuilt'``, ``rebuilt_good``); and per point up to ``candidates`` such rows within
+the radius (``cand_*``: the ADD-S candidates).
+
 A scene with fewer good grasps than the draw uses each once (cgn tops up with repeats, which
 changes no nearest-row label).
 

@@ -1,0 +1,81 @@
+"""One-view fit (issue 27, "Must show"): Contact-GraspNet trained on ONE view of a world with the
+issue-27 recipe (configs/cgn_train.py), then run by the estimator on that view (its exported
+checkpoint, the trained placement, the estimator's NMS and best 100) and judged by gsj's ground
+truth: its top-50 good against the oracle's (a network predicting its targets exactly, through the
+same post-processing: recipe_oracle.py), both on the depth it trained on.
+
+    PYTHONPATH=. .venv/bin/python experiments/cgn-recipe/one_view_fit.py W --workdir runs/fit \\
+        [--view kinect:0] [--depth clean] [--steps 300] [--preset quick] [--set key=value ...]
+
+Re-running resumes the workdir (--steps more than it has: trains on; equal: evaluates only).
+Prints one JSON line: steps, training seconds, top-50 good of the trained network (mean over 3
+estimator seeds), the oracle's, their ratio.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import recipe_oracle  # noqa: E402
+
+from gsj import configlib, graspnet  # noqa: E402
+from gsj.estimators.contact_graspnet import targets  # noqa: E402
+from gsj.estimators.contact_graspnet.estimator import ContactGraspNetEstimator, default_settings  # noqa: E402
+from gsj.train import cgn  # noqa: E402
+
+
+def top50_of_estimator(workdir, view, seeds=(0, 1, 2)):
+    s = default_settings()
+    s.checkpoint = str(workdir)
+    est = ContactGraspNetEstimator(s)
+    out = []
+    for seed in seeds:
+        g = est(view, np.random.default_rng(seed))
+        g = g[np.argsort(-g[:, 0], kind="stable")[:50]]
+        good, _ = targets.judge_grasps(view, g)
+        out.append(float(good.mean()) if len(g) else 0.0)
+    return float(np.mean(out)), out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("root")
+    ap.add_argument("--workdir", required=True)
+    ap.add_argument("--view", default="kinect:0")
+    ap.add_argument("--scene", type=int, default=0)
+    ap.add_argument("--depth", default="clean")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--set", nargs="*", default=[])
+    a = ap.parse_args(argv)
+    cam, v = a.view.split(":")
+    key = (a.scene, cam, int(v))
+    over = {"data.data_root": a.root, "init": "scratch", "max_steps": a.steps, "progress": "false",
+            "num_devices": 1, "data.depth": a.depth, "log_every_steps": 25, "checkpoint_every_steps": 50}
+    over.update(dict(kv.split("=", 1) for kv in a.set))
+    cfg = configlib.apply_overrides(configlib.load_config(f"configs/cgn_train.py:{a.preset}"),
+                                    {k: str(x) for k, x in over.items()})
+    t0 = time.time()
+    summary = cgn.train(cfg, a.workdir, sources=(cgn.WorldViews(cfg, [key]), None), log=print)
+    train_s = time.time() - t0
+    view = graspnet.load_view(a.root, *key)
+    if a.depth == "clean":
+        view = dataclasses.replace(view, depth_m=view.depth_clean_m)
+    trained, per_seed = top50_of_estimator(a.workdir, view)
+    orc = [recipe_oracle.oracle(cfg, a.root, key, a.depth, seed)["oracle_top50"] for seed in (0, 1, 2)]
+    o = float(np.mean(orc))
+    print(json.dumps(dict(view=list(key), depth=a.depth, preset=a.preset, steps=int(summary["step"]),
+                          train_seconds_this_call=round(train_s, 1), trained_top50=round(trained, 3),
+                          trained_top50_per_seed=per_seed, oracle_top50=round(o, 3), oracle_per_seed=orc,
+                          ratio=round(trained / o, 3) if o > 0 else None, overrides=over)), flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

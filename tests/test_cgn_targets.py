@@ -492,3 +492,42 @@ def test_a_memoriser_of_the_targets_has_adds_near_zero(box_world):
         adds[name] = float(np.mean(np.asarray(d)))
     print("memoriser ADD-S (m):", adds)
     assert adds["issue27"] <= 0.005 and adds["old"] >= 3 * adds["issue27"], adds
+
+
+def test_clean_noisy_and_mixed_depth_and_a_world_without_clean_depth_or_labels(box_world, tmp_path):
+    """data.depth: 'clean' trains on depth_clean/ (the cloud is exactly the clean back-projection's
+    points), 'noisy' on the sensor's depth, 'mixed' on either per example (both occur over 8
+    draws). A world without depth_clean/ (clean or mixed) or without dense labels is refused by
+    cgn-train's data check in one line naming the missing file and the command that makes it."""
+    from gsj import configlib
+    from gsj.train import cgn
+    from world_fixtures import REPO
+
+    view = graspnet.load_view(box_world, 0, "kinect", 0)
+    clean = {tuple(p) for p in np.round(graspnet.observed_points(view, clean=True), 6)}
+    noisy = {tuple(p) for p in np.round(graspnet.observed_points(view), 6)}
+    kinds = []
+    for seed in range(8):
+        ex = targets.view_example(box_world, 0, "kinect", 0, {"num_points": 64, "depth": "mixed", "max_grasps": 8},
+                                  np.random.default_rng(seed))
+        pts = {tuple(p) for p in np.round(ex["points"], 6)}
+        kinds.append("clean" if pts <= clean else "noisy" if pts <= noisy else "?")
+    assert set(kinds) == {"clean", "noisy"}, kinds
+    for depth, ref in (("clean", clean), ("noisy", noisy)):
+        ex = targets.view_example(box_world, 0, "kinect", 0, {"num_points": 64, "depth": depth, "max_grasps": 8}, 0)
+        assert {tuple(p) for p in np.round(ex["points"], 6)} <= ref
+
+    def cfg_for(root, **over):
+        c = configlib.load_config(str(REPO / "configs" / "cgn_train.py") + ":tiny")
+        return configlib.apply_overrides(c, {"data.data_root": str(root), "data.train_scenes": "(0,)",
+                                             "data.cameras": "('kinect',)", **over})
+    root = tmp_path / "w"
+    shutil.copytree(box_world, root)
+    shutil.rmtree(graspnet.image_path(root, 0, "kinect", "depth_clean", 0).parent)
+    with pytest.raises(GsjError, match=r"depth_clean/0000\.png: missing .*'gsj world'.*data\.depth=noisy"):
+        cgn.world_sources(cfg_for(root), log=lambda s: None)
+    assert len(cgn.world_sources(cfg_for(root, **{"data.depth": "noisy"}), log=lambda s: None)[0]) == 2
+    shutil.rmtree(root / "grasp_label")
+    with pytest.raises(GsjError, match=r"no training views with dense labels: .*000_labels\.npz: grasp labels of "
+                                       r"object 0 .* run 'gsj world-labels --root"):
+        cgn.world_sources(cfg_for(root, **{"data.depth": "noisy"}), log=lambda s: None)

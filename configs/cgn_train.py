@@ -169,6 +169,10 @@ def get_config(preset=None):
     lo.bin_weights = NVLABS_BIN_WEIGHTS   # NVlabs DATA.labels.bin_weights: per-bin cross-entropy weights
     # The ADD-S mean: 'points' over all M centres (CGN), 'positives' per positive centre.
     lo.adds_divisor = "points"
+    # adds_gt 'candidates' where a centre has no good grasp within the radius: 'none' (no ADD-S
+    # there) or 'nearest_positive' (CGN's distance to the nearest positive centre's label grasp,
+    # which also pushes the confidence down far from good grasps).
+    lo.adds_negatives = "none"
     lo.topk = 512                  # hard-negative mining: mean of the 512 largest confidence losses
     # 'candidates': per centre the nearest of ITS good grasps within the radius (data.candidates,
     # rebuilt at the centre), the width / baseline / approach terms against the same grasp;

@@ -314,9 +314,14 @@ def _run(cfg, workdir, src, logs=None):
 def test_a_tiny_model_overfits_one_scene(tmp_path):
     """400 steps on the box scene (no dropout, lr 3e-3; each step sees the points in a new order):
     on a training cloud, the 10 most confident contacts lie within 5 mm of true contacts and
-    predict their baselines and widths."""
+    predict their baselines and widths. Issue-27 recipe with two non-preset keys, each measured
+    here: loss.adds_negatives 'nearest_positive' (with 'none' one of the 10 lay 7.6 cm off: no
+    ADD-S term pushes a negative's confidence down) and loss.baseline 1 (NVlabs' 0, the presets':
+    2 of the 10 baselines flipped)."""
     cfg = tiny_cfg(max_steps=400, log_every_steps=100, checkpoint_every_steps=0, **{"optim.lr": 3e-3,
-                                                                                    "model.head_dropout": (0, 0, 0, 0)})
+                                                                                    "model.head_dropout": (0, 0, 0, 0),
+                                                                                    "loss.adds_negatives": "nearest_positive",
+                                                                                    "loss.baseline": 1.0})
     src = box_source(cfg)
     s = _run(cfg, tmp_path, src)
     from gsj.estimators.contact_graspnet.estimator import network_fn
@@ -376,7 +381,8 @@ def test_sigkill_and_resume_continues_the_same_run(tmp_path, compilation_cache):
 
 
 def test_nan_loss_stops_with_one_line_and_keeps_the_good_checkpoint(tmp_path, monkeypatch):
-    cfg = tiny_cfg(max_steps=20, log_every_steps=2, checkpoint_every_steps=10)
+    # the regression width head: a NaN label width is a NaN width loss at once (a NaN bin label is bin 0)
+    cfg = tiny_cfg(max_steps=20, log_every_steps=2, checkpoint_every_steps=10, **{"model.width_bins": "()"})
     src = box_source(cfg)
     real = cgn.step_batch
 

@@ -147,6 +147,9 @@ def check_config(cfg) -> None:
     for key, allowed in (("grasp_draw", targets.GRASP_DRAWS), ("positives", targets.POSITIVES)):
         if cfg.data.get(key, allowed[0]) not in allowed:
             raise GsjError(f"--config.data.{key}={cfg.data[key]!r}: choose one of {', '.join(allowed)}")
+    if cfg.loss.get("adds_negatives", "none") not in cl.ADDS_NEGATIVES:
+        raise GsjError(f"--config.loss.adds_negatives={cfg.loss.adds_negatives!r}: choose one of "
+                       f"{', '.join(cl.ADDS_NEGATIVES)}")
     if cfg.loss.get("adds_divisor", "points") not in cl.ADDS_DIVISORS:
         raise GsjError(f"--config.loss.adds_divisor={cfg.loss.adds_divisor!r}: choose one of "
                        f"{', '.join(cl.ADDS_DIVISORS)}")
@@ -450,7 +453,7 @@ def loss_settings(cfg) -> dict:
                 gripper_depth=float(cfg.model.gripper_depth), width_unit=float(lo.get("width_unit", 1.0)),
                 pose_targets=str(lo.get("pose_targets", "point")), width_bins=bins,
                 bin_weights=None if bw is None else tuple(float(x) for x in bw),
-                adds_divisor=str(lo.get("adds_divisor", "points")))
+                adds_divisor=str(lo.get("adds_divisor", "points")), adds_negatives=str(lo.get("adds_negatives", "none")))
 
 
 # ----------------------------------------------------------------------------- pure steps

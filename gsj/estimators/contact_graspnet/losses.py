@@ -69,6 +69,10 @@ NVLABS_BIN_WEIGHTS = (0.16652107, 0.21488856, 0.37031708, 0.55618503, 0.75124664
                       1.19423112, 1.55731375, 3.17161779)
 POSE_TARGETS = ("point", "matched")
 ADDS_DIVISORS = ("points", "positives")   # the ADD-S mean: over all M points (CGN) or per positive
+# adds_gt 'candidates' at a point without candidates: no ADD-S ('none'), or CGN's distance to the
+# nearest positive point's label grasp ('nearest_positive': the term then also pushes confidence
+# down far from good grasps, as CGN's does)
+ADDS_NEGATIVES = ("none", "nearest_positive")
 CANDIDATE_KEYS = ("cand_baseline", "cand_approach", "cand_width", "cand_valid")
 
 
@@ -163,7 +167,7 @@ def confidence_loss(logits, labels, topk: int):
 
 def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt: str = "points",
                gripper_depth: float = 0.1034, width_unit: float = 1.0, pose_targets: str = "point",
-               width_bins=(), bin_weights=None, adds_divisor: str = "points") -> tuple:
+               width_bins=(), bin_weights=None, adds_divisor: str = "points", adds_negatives: str = "none") -> tuple:
     """All terms on one cloud -> (total loss, dict of the terms and diagnostics).
 
     pred (network outputs at the M prediction points): logits (M,), pose (M, 4, 4), width_raw (M,),
@@ -182,6 +186,8 @@ def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt:
         raise ValueError(f"pose_targets={pose_targets!r}: expected one of {POSE_TARGETS}")
     if pose_targets == "matched" and adds_gt not in ("points", "candidates"):
         raise ValueError("pose_targets='matched' needs adds_gt='points' (the matched grasp is a point's label)")
+    if adds_negatives not in ADDS_NEGATIVES:
+        raise ValueError(f"adds_negatives={adds_negatives!r}: expected one of {ADDS_NEGATIVES}")
     if adds_divisor not in ADDS_DIVISORS:
         raise ValueError(f"adds_divisor={adds_divisor!r}: expected one of {ADDS_DIVISORS}")
     labels = tgt["contact"].astype(jnp.float32)
@@ -193,6 +199,10 @@ def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt:
         cand = candidate_targets(tgt)
         dist, kk, sym = candidate_adds(pred["pose"], pred["contacts"], cand["cand_baseline"], cand["cand_approach"],
                                        cand["cand_width"], cand["cand_valid"], gripper_depth)
+        if adds_negatives == "nearest_positive":   # CGN's term where a point has no candidate
+            gt_poses = label_poses(pred["contacts"], tgt["baseline"], tgt["approach"], tgt["width"], gripper_depth)
+            far, _ = min_adds(pred["pose"], jax.lax.stop_gradient(gt_poses), labels > 0)
+            dist = jnp.where(jnp.any(cand["cand_valid"], axis=1), dist, far)
     else:
         if adds_gt == "points":
             gt_poses = label_poses(pred["contacts"], tgt["baseline"], tgt["approach"], tgt["width"], gripper_depth)

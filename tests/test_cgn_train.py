@@ -317,7 +317,8 @@ def test_a_tiny_model_overfits_one_scene(tmp_path):
     predict their baselines and widths. Issue-27 recipe with two non-preset keys, each measured
     here: loss.adds_negatives 'nearest_positive' (with 'none' one of the 10 lay 7.6 cm off: no
     ADD-S term pushes a negative's confidence down) and loss.baseline 1 (NVlabs' 0, the presets':
-    2 of the 10 baselines flipped)."""
+    2 of the 10 baselines flipped, measured while the candidate branch still flipped the baseline
+    target towards symmetric matches, which made 4 of 10 flip with baseline 1; not re-measured)."""
     cfg = tiny_cfg(max_steps=400, log_every_steps=100, checkpoint_every_steps=0, **{"optim.lr": 3e-3,
                                                                                     "model.head_dropout": (0, 0, 0, 0),
                                                                                     "loss.adds_negatives": "nearest_positive",

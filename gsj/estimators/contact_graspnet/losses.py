@@ -216,8 +216,12 @@ def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt:
     if adds_gt == "candidates":   # width, baseline, approach of the candidate the ADD-S term matched
         kk = jax.lax.stop_gradient(kk)
         rows = jnp.arange(kk.shape[0])
+        # the candidate's own baseline, never flipped: candidates are rebuilt AT the point, so the
+        # point is their near contact and the baseline points from it to the other jaw (a flip
+        # towards the symmetric match moves the gripper w off: measured, 4 of the box net's 10 best
+        # baselines then ended flipped)
         reg = {"width": cand["cand_width"][rows, kk], "approach": cand["cand_approach"][rows, kk],
-               "baseline": jnp.where(sym[:, None], -1.0, 1.0) * cand["cand_baseline"][rows, kk]}
+               "baseline": cand["cand_baseline"][rows, kk]}
     elif pose_targets == "matched":
         j = jax.lax.stop_gradient(j)
         reg = {"width": tgt["width"][j], "approach": tgt["approach"][j],

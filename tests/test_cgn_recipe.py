@@ -141,6 +141,7 @@ def test_candidate_adds_is_zero_at_the_truth_and_the_nearest_candidate():
         np.testing.assert_allclose(float(d3[i]), 0.0 if not np.isfinite(best) else best, rtol=2e-4, atol=1e-6)
 
 
+@pytest.mark.slow   # one jit of the tiny network's gradient: 90 s on this shared 2-core machine under load
 def test_no_adds_gradient_reaches_the_width_head():
     """On the tiny network with the regression width head (cgn-pytorch's, whose width entered the
     ADD-S gripper pose), the gradient of the ADD-S term with respect to every parameter of the

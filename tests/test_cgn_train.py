@@ -238,6 +238,7 @@ def test_imported_width_head_rescaled_to_centimetres_is_the_same_network():
         np.testing.assert_allclose(np.asarray(got[k]), np.asarray(want[k]), rtol=1e-5, atol=1e-6, err_msg=k)
 
 
+@pytest.mark.slow   # ~55 s on 2 idle cores (make test-slow; the skeleton's own jit = pmap / resume tests stay in make test)
 def test_cloud_batch_norm_is_the_running_network_with_the_cloud_s_own_statistics():
     """contact_graspnet.batch_norm='cloud' (a trained checkpoint's inference) normalises with the
     cloud's own statistics: it ignores the stored running averages, and equals the 'running'
@@ -267,6 +268,7 @@ def test_cloud_batch_norm_is_the_running_network_with_the_cloud_s_own_statistics
     assert np.abs(np.asarray(running(v, pts, 0)["logits"]) - np.asarray(want["logits"])).max() > 0.1
 
 
+@pytest.mark.slow   # ~115 s on 2 idle cores (make test-slow; the skeleton's own jit = pmap / resume tests stay in make test)
 def test_jit_and_pmap_steps_agree_on_2_devices():
     """Two clouds, one per device under pmap, with dropout and per-cloud BatchNorm statistics:
     the same losses over 3 steps and the same state after the first (1e-4 relative)."""
@@ -343,6 +345,7 @@ def test_a_tiny_model_overfits_one_scene(tmp_path):
     np.testing.assert_allclose(np.asarray(out["width"], np.float64)[top], W[j], atol=0.01)
 
 
+@pytest.mark.slow   # ~60 s on 2 idle cores (make test-slow; the skeleton's own jit = pmap / resume tests stay in make test)
 def test_sigkill_and_resume_continues_the_same_run(tmp_path, compilation_cache):
     """The child (tests/_cgn_train_child.py) checkpoints at step 10 and blocks for good fetching the
     batch of step 14; SIGKILLed there, the resumed run logs and ends exactly as the uninterrupted one."""

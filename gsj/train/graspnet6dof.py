@@ -45,9 +45,12 @@ import numpy as np
 from gsj import configlib
 from gsj.errors import GsjError
 from gsj.models import graspnet6dof as g6d
-from gsj.train import loop
+from gsj.train import loop, trainer
 from gsj.train import parallel as par
 from gsj.train import workdir as wd
+
+# step-indexed data, the trainer's (module names: tests replace step_batch here)
+step_rows, step_batch, training_scenes = trainer.step_rows, trainer.step_batch, trainer.training_scenes
 
 FAMILY = "graspnet6dof"
 NETWORKS = g6d.NETWORKS
@@ -383,37 +386,6 @@ def world_sources(cfg, log=print):
     return tr, (va if va is not None and len(va) else None)
 
 
-def training_scenes(d, all_scenes) -> tuple[list[int], list[int], list[int]]:
-    """(train, val, held-out test) scene ids: data.train_scenes / data.val_scenes as given, or
-    with train_scenes () gsj prep's split rule (``gsj.records.prep.split_scenes``), as cgn-train."""
-    val = [int(s) for s in d.val_scenes]
-    if d.train_scenes:
-        return [int(s) for s in d.train_scenes], val, []
-    from gsj.records.prep import split_scenes
-
-    split = split_scenes(dict(test_scenes=(), test_fraction=float(d.test_fraction), val_scenes=tuple(val),
-                              val_fraction=float(d.val_fraction)), all_scenes)
-    return split["train"], split["val"], split["test"]
-
-
-def step_rows(step: int, batch_size: int, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(item index (B,), global row (B,)) of 0-based step: rows step*B .. step*B+B-1, each epoch
-    of n rows in the permutation of (seed, epoch)."""
-    rows = step * batch_size + np.arange(batch_size)
-    idx = np.empty(batch_size, np.int64)
-    for e in np.unique(rows // n):
-        sel = rows // n == e
-        idx[sel] = np.random.default_rng([seed, int(e)]).permutation(n)[rows[sel] % n]
-    return idx, rows
-
-
-def step_batch(source, step: int, batch_size: int, seed: int, rows=slice(None)) -> dict:
-    """The host batch of 0-based ``step``: stacked examples."""
-    idx, r = step_rows(step, batch_size, len(source), seed)
-    exs = [source.example(int(i), np.random.default_rng([seed, 1, int(rr)])) for i, rr in zip(idx[rows], r[rows])]
-    return {k: np.stack([e[k] for e in exs]) for k in exs[0]}
-
-
 # ----------------------------------------------------------------------------- pure steps
 
 def init_state(cfg, network: str, mcfg: g6d.G6dConfig, tx, schedule) -> dict:
@@ -496,7 +468,6 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     Errors (GsjError, before anything is written where possible): bad settings, a workdir of
     another config (another network or size), a non-finite loss (the last good checkpoint kept).
     """
-    from gsj.train import trainer
 
     workdir = Path(workdir)
     check_config(cfg)

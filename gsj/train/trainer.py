@@ -188,6 +188,42 @@ class StepBatches(Batches):
             self.prefetch.close()
 
 
+# ----------------------------------------------------------------------------- step-indexed data
+
+def training_scenes(d, all_scenes) -> tuple[list[int], list[int], list[int]]:
+    """(train, val, held-out test) scene ids of config section ``data``: data.train_scenes and
+    data.val_scenes as given, or with train_scenes () gsj prep's split rule
+    (``gsj.records.prep.split_scenes``: the last test_fraction of the scenes are test scenes,
+    never trained on; val = val_scenes or the last val_fraction of the rest)."""
+    val = [int(s) for s in d.val_scenes]
+    if d.train_scenes:
+        return [int(s) for s in d.train_scenes], val, []
+    from gsj.records.prep import split_scenes
+
+    split = split_scenes(dict(test_scenes=(), test_fraction=float(d.test_fraction), val_scenes=tuple(val),
+                              val_fraction=float(d.val_fraction)), all_scenes)
+    return split["train"], split["val"], split["test"]
+
+
+def step_rows(step: int, batch_size: int, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(example index (B,), global row (B,)) of 0-based step ``step``: rows step*B .. step*B+B-1,
+    each epoch of n rows in the permutation of (seed, epoch)."""
+    rows = step * batch_size + np.arange(batch_size)
+    idx = np.empty(batch_size, np.int64)
+    for e in np.unique(rows // n):
+        sel = rows // n == e
+        idx[sel] = np.random.default_rng([seed, int(e)]).permutation(n)[rows[sel] % n]
+    return idx, rows
+
+
+def step_batch(source, step: int, batch_size: int, seed: int, rows_of_process=slice(None)) -> dict:
+    """The host batch of 0-based ``step`` (this process's rows): stacked examples."""
+    idx, rows = step_rows(step, batch_size, len(source), seed)
+    exs = [source.example(int(i), np.random.default_rng([seed, 1, int(r)]))
+           for i, r in zip(idx[rows_of_process], rows[rows_of_process])]
+    return {k: np.stack([e[k] for e in exs]) for k in exs[0]}
+
+
 # ----------------------------------------------------------------------------- the family
 
 def _never(step: int) -> bool:

@@ -176,6 +176,18 @@ def cost_flops(compiled) -> float:
     return float((cost or {}).get("flops", float("nan")))
 
 
+def paper_sizes(cfg):
+    """A supervisor config whose records-sized inputs (data.num_points / data.crop_size 0) are the
+    paper's records, configs/prep.py:paper (P = 1000, S = 512): synthetic batches have no records."""
+    from pathlib import Path
+
+    from gsj import configlib
+    from gsj.train import loop
+
+    prep = configlib.load_config(str(Path(__file__).resolve().parents[1] / "configs/prep.py:paper"))
+    return loop.with_record_sizes(cfg, int(prep.num_points), int(prep.crop_size))
+
+
 def supervisor_step(preset: str, batch_size: int | None = None):
     """(cfg, model, par, step, state, batch) of one supervisor train step on synthetic records:
     configs/supervisor.py:<preset>, jit on one device, a batch of ``batch_size`` (default the preset's)."""
@@ -189,7 +201,7 @@ def supervisor_step(preset: str, batch_size: int | None = None):
     from gsj.train import data as tdata
     from gsj.train import loop
 
-    cfg = configlib.load_config(str(Path(__file__).resolve().parents[1] / f"configs/supervisor.py:{preset}"))
+    cfg = paper_sizes(configlib.load_config(str(Path(__file__).resolve().parents[1] / f"configs/supervisor.py:{preset}")))
     B = int(batch_size or cfg.batch_size)
     P, S = cfg.data.num_points, cfg.data.crop_size
     model = sup.from_config(cfg.model)

@@ -77,7 +77,7 @@ def make_workdir(tmp: Path, size: str, batch_size: int | None = None) -> Path:
     over = {"data.records_dir": str(records)}
     if batch_size:
         over["batch_size"] = str(batch_size)
-    cfg = configlib.apply_overrides(cfg, over, source="benchmark")
+    cfg = loop.resolve_input_sizes(configlib.apply_overrides(cfg, over, source="benchmark"))
     wd = tmp / f"sup_{size}"
     wd.mkdir()
     atomic.write_text(wd / "config.json", configlib.config_to_json(cfg))

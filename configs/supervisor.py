@@ -11,7 +11,7 @@ steps/s and samples/s, and after each epoch one line
 .../.../... | confident P/R/F1 .../.../...` (the paper's Table II columns; "balanced" is the mean
 of the two recalls, 0.5 for any constant answer); it writes DIR/config.json, DIR/metrics.jsonl,
 TensorBoard events in DIR/tb and orbax checkpoints in DIR/checkpoints. Run the same command
-again to resume. On the paper presets (kinect, realsense: P=1000 points, 512x512 crop, batch
+again to resume. On the paper presets (kinect, realsense: the records' P=1000 points and 512x512 crop, batch
 4, Adam 1e-4 x0.7 at epoch 30, 32 epochs) the paper reports accuracy 0.82 / 0.80 and F1 0.88 /
 0.87 (overconfident), 0.59 / 0.58 (confident) on Kinect / RealSense.
 `quick` is CPU-sized for the demo (width 1/8, P=256, S=32 subsampled from prep quick's 128,
@@ -53,8 +53,10 @@ def get_config(preset=None):
     c.data.tau_score = 0.4
     c.data.tau_mu = 0.4
     c.data.friction = "ladder"  # 'ladder' or 'continuous'
-    c.data.num_points = 1000    # P: at most the records' P (more are subsampled: first P slots)
-    c.data.crop_size = 512      # S: at most the records' S (larger crops are fitted by crop_fit)
+    # The crop is cut once, by gsj prep (configs/prep.py: paper P=1000 points, a 512x512 crop): 0 feeds
+    # the records as they are. A positive value is a deliberate reduction for the network's input.
+    c.data.num_points = 0       # P: 0 = the records' P; else at most it (the first P slots: a random subsample)
+    c.data.crop_size = 0        # S: 0 = the records' S; else at most it, fitted by crop_fit
     c.data.crop_fit = "center"  # records' S > crop_size: 'center' crop, or 'resize' by an integer factor
     c.data.synthetic_train = 512
     c.data.synthetic_test = 128

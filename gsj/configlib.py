@@ -187,7 +187,7 @@ def check_settings(cfg, rules: dict[str, str], source: str = "config") -> None:
 SUPERVISOR_RULES = {
     "batch_size": "int>0", "num_epochs": "int>0", "log_every_steps": "int>0",
     "checkpoint_every_steps": "int>=0", "keep_checkpoints": "int>0", "eval_every_epochs": "int>0",
-    "data.num_points": "int>0", "data.crop_size": "int>0", "data.synthetic_train": "int>0",
+    "data.num_points": "int>=0", "data.crop_size": "int>=0", "data.synthetic_train": "int>0",
     "data.synthetic_test": "int>0", "data.synthetic_positive_fraction": "[0,1]",
     "model.width": ">0", "model.dropout": "[0,1)", "optim.lr": ">0", "optim.decay_epochs": ">=0",
     "optim.decay_factor": "(0,1]", "optim.b1": "[0,1)", "optim.b2": "[0,1)", "optim.eps": ">0",

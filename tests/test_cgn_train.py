@@ -386,20 +386,20 @@ def test_sigkill_and_resume_continues_the_same_run(tmp_path, compilation_cache):
 
 def test_nan_loss_stops_with_one_line_and_keeps_the_good_checkpoint(tmp_path, monkeypatch):
     # the regression width head: a NaN label width is a NaN width loss at once (a NaN bin label is bin 0)
-    cfg = tiny_cfg(max_steps=20, log_every_steps=2, checkpoint_every_steps=10, **{"model.width_bins": "()"})
+    cfg = tiny_cfg(max_steps=6, log_every_steps=2, checkpoint_every_steps=2, **{"model.width_bins": "()"})
     src = box_source(cfg)
     real = cgn.step_batch
 
     def poisoned(source, step, *a, **kw):
         b = real(source, step, *a, **kw)
-        if step >= 12:   # 0-based: the 13th step onwards
+        if step >= 2:   # 0-based: the 3rd step onwards
             b["width"] = np.full_like(b["width"], np.nan)
         return b
     monkeypatch.setattr(cgn, "step_batch", poisoned)
-    with pytest.raises(GsjError, match=r"NaN/inf at step 13 \(the checkpoint at step 10 is kept"):
+    with pytest.raises(GsjError, match=r"NaN/inf at step 3 \(the checkpoint at step 2 is kept"):
         _run(cfg, tmp_path, src)
     manager = ck.make_manager(tmp_path)
-    assert manager.all_steps() == [10]
+    assert manager.all_steps() == [2]
     manager.close()
 
 
@@ -436,14 +436,36 @@ def test_prefetcher_gives_every_step_in_order_at_most_workers_ahead():
     p.close()
 
 
-def test_input_workers_change_no_result(tmp_path):
-    """data.workers 3 trains the same weights as 1 (each batch is a function of its step)."""
-    runs = []
+def test_input_workers_change_no_result(tmp_path, monkeypatch):
+    """data.workers 3 feeds the trainer the same batches, step for step, as 1 (each batch is a
+    function of its step), so it trains the same weights: the step is a pure function of (state,
+    batch), which the resume tests check. The batches are taken from the family cgn-train hands the
+    trainer (its threads included), from step 0 and from a resumed step 2; no step is compiled."""
+    seen = {}
+
+    def record(family, *args, **kw):
+        got = []
+        for start in (0, 2):
+            family.batches.start(start, None)
+            got.append([family.batches.take() for _ in range(4 - start)])
+            family.batches.close()
+        seen[family.batches.workers] = got
+        return dict(state=family.state, last={}, last_eval={}, seconds=0.0, start=0)
+
+    monkeypatch.setattr(cgn.trainer, "run", record)
     for w in (1, 3):
         cfg = tiny_cfg(max_steps=4, log_every_steps=2, checkpoint_every_steps=0, **{"data.workers": w})
-        runs.append(_run(cfg, tmp_path / f"w{w}", box_source(cfg, seeds=(0, 1, 2))))
-    for a, b in zip(jax.tree_util.tree_leaves(runs[0]["params"]), jax.tree_util.tree_leaves(runs[1]["params"])):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        _run(cfg, tmp_path / f"w{w}", box_source(cfg, seeds=(0, 1, 2)))
+    assert sorted(seen) == [1, 3]
+    (one, one_resumed), (three, three_resumed) = seen[1], seen[3]
+    for a, b in zip(one + one[2:], three + three_resumed):
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    for a, b in zip(one[2:], one_resumed):   # a resumed start gives the uninterrupted run's batches
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert not np.array_equal(one[0]["points"], one[1]["points"])   # the steps' batches differ
 
 
 def test_a_checkpoint_of_another_network_size_is_refused_in_one_line(tmp_path, capsys):

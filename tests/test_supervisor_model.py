@@ -8,13 +8,15 @@ import numpy as np
 import pytest
 
 from gsj.models import supervisor as sup
+from gsj.train import loop
 
 
 def _config(preset, **model):
     spec = importlib.util.spec_from_file_location("sup_cfg", "configs/supervisor.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    cfg = mod.get_config(preset)
+    # The paper presets take P and S from the records (0): here configs/prep.py:paper's, 1000 and 512.
+    cfg = loop.with_record_sizes(mod.get_config(preset), 1000, 512)
     for k, v in model.items():
         cfg.model[k] = v
     return cfg

@@ -54,8 +54,11 @@ def _fresh(cfg):
 
 # ----------------------------------------------------------------------------- parallel steps
 
+@pytest.mark.slow
 def test_pmap_and_jit_steps_agree_on_4_devices():
-    """With dropout and a padded last batch: the same masks per example, padded rows ignored."""
+    """With dropout and a padded last batch: the same masks per example, padded rows ignored.
+    Slow (two compiles of the supervisor's step, ~25 s on 2 cores): make test-slow / test-all;
+    make test keeps the trainer skeleton's own jit = pmap test (tests/test_trainer.py)."""
     assert jax.device_count() == 4
     cfg = tiny_cfg(**{"model.dropout": 0.5})
     model, tx, state0 = _fresh(cfg)

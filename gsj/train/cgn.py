@@ -29,6 +29,7 @@ with the lr schedule as state from ``gsj.train.loop``); this module supplies the
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 from typing import Callable
@@ -339,15 +340,24 @@ def init_variables(cfg, model: ContactGraspNet, log=print, imported=None) -> tup
             params = dict(params, head_3_conv_1=fresh)
             log(f"init: width head's last layer re-initialised for {len(model.cfg.width_bins) - 1} width bins")
         return params, variables["batch_stats"]
-    n = int(model.cfg.centers[0])
-    pts = jax.random.uniform(jax.random.PRNGKey(int(cfg.seed)), (n, 3), jnp.float32, -0.2, 0.2)
+    v = jax.tree_util.tree_map(lambda x: x, scratch_variables(model.cfg, int(cfg.seed)))  # fresh dicts, shared leaves
+    log(f"init: from scratch (seed {cfg.seed})")
+    return v["params"], v["batch_stats"]
+
+
+@functools.lru_cache(maxsize=4)
+def scratch_variables(model_cfg: CgnConfig, seed: int) -> dict:
+    """flax's initial variables of the network ``model_cfg`` from ``seed`` (a pure function of its
+    arguments, so one process that starts several runs of one network, e.g. the tests, compiles
+    the initialisation once; the arrays are immutable, so sharing them is safe)."""
+    model = ContactGraspNet(model_cfg)
+    n = int(model_cfg.centers[0])
+    pts = jax.random.uniform(jax.random.PRNGKey(seed), (n, 3), jnp.float32, -0.2, 0.2)
 
     @jax.jit
     def init(key, pts):
-        return model.init(key, pts, group_points(pts, model.cfg))
-    v = init(jax.random.PRNGKey(int(cfg.seed)), pts)
-    log(f"init: from scratch (seed {cfg.seed})")
-    return v["params"], v["batch_stats"]
+        return model.init(key, pts, group_points(pts, model_cfg))
+    return init(jax.random.PRNGKey(seed), pts)
 
 
 def nn_dense_init(fan_in: int, features: int, seed: int) -> dict:

@@ -194,6 +194,47 @@ def inference_info(cfg) -> dict:
                 prep=pcfg, splits=meta.get("splits", {}), camera=str(meta.get("camera", pcfg.get("camera", ""))))
 
 
+def resolve_input_sizes(cfg):
+    """``cfg`` with data.num_points / data.crop_size 0 replaced by the records' P / S.
+
+    The crop is cut once, by gsj prep (its ``crop_size`` and ``num_points``): 0, the default,
+    feeds the network the records as they are, so the paper's sizes are set in one place. A
+    positive value is a deliberate reduction (the ``quick`` preset feeds 256 of 512 points and
+    the 128 crop subsampled to 32). Resolved before the workdir's config is written, so a
+    resumed run resolves to the same values; the synthetic source has no records to take them
+    from and needs both set.
+    """
+    sizes = {"num_points": int(cfg.data.num_points), "crop_size": int(cfg.data.crop_size)}
+    unset = [k for k, v in sizes.items() if v == 0]
+    if not unset:
+        return cfg
+    if cfg.data.source != "records" or not cfg.data.records_dir:
+        raise GsjError(f"config key data.{unset[0]}=0 means 'the records' size', but data.source="
+                       f"{cfg.data.source!r} has no records: set --config.data.{unset[0]} to a positive size")
+    path = Path(cfg.data.records_dir) / "prep.json"
+    if not path.is_file():
+        raise GsjError(f"{path} is missing: data.{unset[0]}=0 takes the size from the records of gsj prep; "
+                       "run gsj prep --out into that directory, or point --config.data.records_dir at its output")
+    try:
+        pcfg = json.loads(path.read_text()).get("config", {})
+    except (OSError, ValueError) as e:
+        raise GsjError(f"{path}: cannot be read as JSON ({e}); rerun gsj prep into a fresh --out") from e
+    for k in unset:
+        if int(pcfg.get(k, 0)) <= 0:
+            raise GsjError(f"{path}: its config has no positive {k!r}: not written by gsj prep; rerun gsj prep")
+    return with_record_sizes(cfg, int(pcfg["num_points"]), int(pcfg["crop_size"]))
+
+
+def with_record_sizes(cfg, num_points: int, crop_size: int):
+    """A copy of ``cfg`` whose data.num_points / data.crop_size 0 are records of these P and S
+    (a positive value is kept). For code without records: benchmarks at the paper's sizes."""
+    out = cfg.copy_and_resolve_references()
+    for k, v in (("num_points", num_points), ("crop_size", crop_size)):
+        if int(out.data[k]) == 0:
+            out.data[k] = int(v)
+    return out
+
+
 def write_inference_info(workdir: Path, cfg) -> None:
     """workdir/supervisor.json := ``inference_info(cfg)`` (atomically)."""
     from gsj.atomic import write_json
@@ -341,6 +382,7 @@ def train_and_evaluate(cfg, workdir, *, log: Callable[[str], None] = print) -> d
     from gsj.configlib import SUPERVISOR_RULES, check_settings
     wd.require_family(cfg, "supervisor")
     check_settings(cfg, SUPERVISOR_RULES, "the supervisor config")  # before anything is written
+    cfg = resolve_input_sizes(cfg)   # data.num_points / data.crop_size 0: the records' P / S
     # --- processes, devices, compilation cache
     par.maybe_initialize_distributed(cfg.distributed, global_batch=int(cfg.batch_size))
     if cfg.get("compilation_cache_dir"):

@@ -53,6 +53,8 @@ def get_config(preset=None):
     s.width_margin_m = 0.01     # opening = predicted width + margin ...
     s.opening_m = 0.0           # ... or, if > 0, this opening for every grasp
     s.objects_only = True       # drop grasps whose contact point is on the table / background
+    s.forward_passes = 1        # > 1: that many clouds drawn from the view, their grasps pooled before NMS
+    #                             (NVlabs' --forward_passes: more contact points from one view)
     s.min_score = 0.0
     s.nms = True
     s.nms_translation_m = 0.03

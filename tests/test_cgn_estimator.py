@@ -150,6 +150,25 @@ def test_estimator_grasps_follow_the_network_outputs(imported, world_root):
     np.testing.assert_array_equal(g[:, 16].astype(int), lab)
 
 
+def test_forward_passes_pool_the_grasps_of_successive_clouds_before_nms(imported, world_root):
+    """forward_passes=3 = three one-pass calls drawn one after the other from the same rng, their
+    grasps pooled, then the pose NMS and the cap (NVlabs' --forward_passes)."""
+    from gsj.grasps.nms import nms_grasps
+    from gsj.graspnet import load_view
+    _, cache = imported
+    view = load_view(world_root, 1, "kinect", 1)
+    one = make_estimator("contact_graspnet", _config(cache, nms="false", max_per_view=0))
+    rng = np.random.default_rng(5)
+    pooled = np.concatenate([one(view, rng) for _ in range(3)])
+    assert len(pooled) > len(one(view, np.random.default_rng(5)))
+    want = pooled[nms_grasps(pooled, 0.03, 30.0)][:40]
+    got = make_estimator("contact_graspnet", _config(cache, forward_passes=3, max_per_view=40))(
+        view, np.random.default_rng(5))
+    np.testing.assert_array_equal(got, want)
+    with pytest.raises(GsjError, match=r"forward_passes=0: must be >= 1"):
+        make_estimator("contact_graspnet", _config(cache, forward_passes=0))
+
+
 def test_estimator_defaults_objects_only_nms_and_determinism(imported, world_root):
     from gsj.grasps.nms import nms_grasps
     from gsj.graspnet import load_view

@@ -20,7 +20,9 @@ Per view:
    width), or ``opening_m`` for every grasp if > 0 (a robot opening fully before closing);
    score = sigmoid(logit); object id = the contact pixel's label - 1;
 5. contacts on the table/background dropped (``objects_only``), ``min_score``, pose NMS,
-   ``max_per_view`` best.
+   ``max_per_view`` best. With ``forward_passes`` = k > 1 (NVlabs' ``--forward_passes``), steps
+   2-4 run on k clouds drawn one after the other from the view's rng and their grasps are pooled
+   before step 5: more contact points (FPS centres) on one view.
 
 Weights come from ``gsj cgn-import`` (``cache_dir``, default ``$GSJ_CACHE/cgn`` or
 ``~/.cache/gsj/cgn``); without them the estimator refuses with a message saying so. With
@@ -82,6 +84,8 @@ class ContactGraspNetEstimator:
                 or float(s.get("crop_margin_m", 0.0)) < 0:
             raise GsjError("contact_graspnet: num_points must be >= 1, width_margin_m >= 0, depth_m > 0, "
                            "crop_margin_m >= 0")
+        if int(s.get("forward_passes", 1)) < 1:
+            raise GsjError(f"contact_graspnet.forward_passes={s.forward_passes}: must be >= 1 (clouds drawn per view)")
         self.s = s
         self.gripper = gripper_from_config(gripper_cfg) if gripper_cfg is not None else None
         where = "contact_graspnet"   # where the settings checked below come from
@@ -129,9 +133,31 @@ class ContactGraspNetEstimator:
 
         s = self.s
         pts_cam, ids = observed_points(view, per_object=True)
+        parts = [self._one_pass(view, pts_cam, ids, rng) for _ in range(int(s.get("forward_passes", 1)))]
+        parts = [p for p in parts if p is not None]
+        if not parts:
+            return np.zeros((0, 17), np.float32)
+        R, t, widths, scores, obj, keep = (np.concatenate(x) for x in zip(*parts))
+        kw = dict(scores=scores[keep], depths=float(s.depth_m), object_ids=obj[keep])
+        if self.gripper is not None:
+            kw["heights"] = self.gripper.height
+        g = make_grasps(R[keep], t[keep], widths[keep], **kw)
+        if s.nms and g.shape[0]:
+            g = g[nms_grasps(g, float(s.nms_translation_m), float(s.nms_rotation_deg))]
+        else:
+            g = g[np.argsort(-g[:, SCORE], kind="stable")]
+        if int(s.max_per_view) > 0:
+            g = g[: int(s.max_per_view)]
+        return g.astype(np.float32)
+
+    def _one_pass(self, view, pts_cam, ids, rng):
+        """Steps 2-4 on one cloud drawn from the view: (R, t, widths, scores, object ids, keep) per
+        FPS centre, keep = finite, >= min_score and (objects_only) on an object; None if the
+        view has fewer points than the network's centres."""
+        s = self.s
         pts, obj_of_point, T = self.cloud(view, pts_cam, ids, rng)
         if pts.shape[0] < self.cfg.centers[0]:
-            return np.zeros((0, 17), np.float32)
+            return None
         centre = pts.mean(axis=0)
         out = self.predict((pts - centre).astype(np.float32))
 
@@ -147,24 +173,13 @@ class ContactGraspNetEstimator:
         b = b - np.sum(a * b, axis=1, keepdims=True) * a
         b = b / np.linalg.norm(b, axis=1, keepdims=True)
         max_w = self.gripper.max_width if self.gripper is not None else 0.1
-        depth = float(s.depth_m)
         R, t, widths = place_grasps(contacts, a, b, out["width_clamped"], s, max_w)
         scores = 1.0 / (1.0 + np.exp(-np.clip(out["logits"].astype(np.float64), -80, 80)))
         obj = obj_of_point[self._fps_rows(out)]
         keep = ok & (scores >= float(s.min_score))
         if s.objects_only:
             keep &= obj >= 0
-        kw = dict(scores=scores[keep], depths=depth, object_ids=obj[keep])
-        if self.gripper is not None:
-            kw["heights"] = self.gripper.height
-        g = make_grasps(R[keep], t[keep], widths[keep], **kw)
-        if s.nms and g.shape[0]:
-            g = g[nms_grasps(g, float(s.nms_translation_m), float(s.nms_rotation_deg))]
-        else:
-            g = g[np.argsort(-g[:, SCORE], kind="stable")]
-        if int(s.max_per_view) > 0:
-            g = g[: int(s.max_per_view)]
-        return g.astype(np.float32)
+        return R, t, widths, scores, obj, keep
 
     def cloud(self, view, pts_cam: np.ndarray, ids: np.ndarray, rng: np.random.Generator):
         """Steps 1-2 of the module docstring on a view's observed points (camera frame) and their

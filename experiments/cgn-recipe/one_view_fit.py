@@ -5,11 +5,13 @@ truth: its top-50 good against the oracle's (a network predicting its targets ex
 same post-processing: recipe_oracle.py), both on the depth it trained on.
 
     PYTHONPATH=. .venv/bin/python experiments/cgn-recipe/one_view_fit.py W --workdir runs/fit \\
-        [--view kinect:0] [--depth clean] [--steps 300] [--preset quick] [--set key=value ...]
+        [--view kinect:0] [--depth clean] [--steps 300] [--preset quick] [--set key=value ...] [--passes 1 4]
 
 Re-running resumes the workdir (--steps more than it has: trains on; equal: evaluates only).
-Prints one JSON line: steps, training seconds, top-50 good of the trained network (mean over 3
-estimator seeds), the oracle's, their ratio.
+Prints one JSON line per --passes value: steps, training seconds, top-50 good of the trained
+network (mean over 3 estimator seeds), the oracle's, their ratio. With k passes the estimator
+runs with forward_passes = k (k clouds of the view, grasps pooled before the pose NMS) and the
+oracle pools its perfect grasps of k draws the same way.
 """
 from __future__ import annotations
 
@@ -31,9 +33,10 @@ from gsj.estimators.contact_graspnet.estimator import ContactGraspNetEstimator, 
 from gsj.train import cgn  # noqa: E402
 
 
-def top50_of_estimator(workdir, view, seeds=(0, 1, 2)):
+def top50_of_estimator(workdir, view, seeds=(0, 1, 2), passes=1):
     s = default_settings()
     s.checkpoint = str(workdir)
+    s.forward_passes = int(passes)
     est = ContactGraspNetEstimator(s)
     out = []
     for seed in seeds:
@@ -54,6 +57,8 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--preset", default="quick")
     ap.add_argument("--set", nargs="*", default=[])
+    ap.add_argument("--passes", type=int, nargs="+", default=[1],
+                    help="forward passes of the estimator (and draws pooled by the oracle) to evaluate at")
     a = ap.parse_args(argv)
     cam, v = a.view.split(":")
     key = (a.scene, cam, int(v))
@@ -68,13 +73,18 @@ def main(argv=None):
     view = graspnet.load_view(a.root, *key)
     if a.depth == "clean":
         view = dataclasses.replace(view, depth_m=view.depth_clean_m)
-    trained, per_seed = top50_of_estimator(a.workdir, view)
-    orc = [recipe_oracle.oracle(cfg, a.root, key, a.depth, seed)["oracle_top50"] for seed in (0, 1, 2)]
-    o = float(np.mean(orc))
-    print(json.dumps(dict(view=list(key), depth=a.depth, preset=a.preset, steps=int(summary["step"]),
-                          train_seconds_this_call=round(train_s, 1), trained_top50=round(trained, 3),
-                          trained_top50_per_seed=per_seed, oracle_top50=round(o, 3), oracle_per_seed=orc,
-                          ratio=round(trained / o, 3) if o > 0 else None, overrides=over)), flush=True)
+    for passes in a.passes:
+        trained, per_seed = top50_of_estimator(a.workdir, view, passes=passes)
+        # the oracle's draws for seed k: k, k + 3, k + 6, ... (one pass: the draw k, as before)
+        orc = [recipe_oracle.pooled_top50(cfg, a.root, key, a.depth, [seed + 3 * j for j in range(passes)])
+               if passes > 1 else recipe_oracle.oracle(cfg, a.root, key, a.depth, seed)["oracle_top50"]
+               for seed in (0, 1, 2)]
+        o = float(np.mean(orc))
+        print(json.dumps(dict(view=list(key), depth=a.depth, preset=a.preset, steps=int(summary["step"]),
+                              forward_passes=passes, train_seconds_this_call=round(train_s, 1),
+                              trained_top50=round(trained, 3), trained_top50_per_seed=per_seed,
+                              oracle_top50=round(o, 3), oracle_per_seed=orc,
+                              ratio=round(trained / o, 3) if o > 0 else None, overrides=over)), flush=True)
 
 
 if __name__ == "__main__":

@@ -66,18 +66,34 @@ def top50(view, g, score, obj):
     return float(good.mean()), int(len(k))
 
 
-def oracle(cfg, root, key, depth, seed=0):
-    view = graspnet.load_view(root, *key)
+def perfect(cfg, root, key, depth, seed):
+    """A perfect prediction on one draw of the view: (example, centre, fps, centre object ids,
+    centres in the camera frame, labels at the centres, positives, grasps, confidences)."""
     ex, centre, fps, obj = draw(cfg, root, key, seed, depth)
-    placement, bins = cgn.placement_of(cfg), tuple(cfg.model.width_bins)
     c = ex["points"][fps]
     q = c.astype(np.float64) + centre
     lab = {k: ex[k][fps] for k in ("contact", "baseline", "approach", "width")}
     pos = lab["contact"] > 0
-    g = targets.perfect_grasps(q, lab, placement, bins, obj)
-    good, col = targets.judge_grasps(view, g[pos])
+    g = targets.perfect_grasps(q, lab, cgn.placement_of(cfg), tuple(cfg.model.width_bins), obj)
     rng = np.random.default_rng(seed + 100)
     conf = np.where(pos, 0.9, 0.1) + 0.01 * rng.random(len(q))
+    return ex, centre, fps, obj, q, lab, pos, g, conf
+
+
+def pooled_top50(cfg, root, key, depth, seeds) -> float:
+    """The oracle's top-50 good with its grasps of several draws (``seeds``) pooled before the
+    post-processing: what an estimator with forward_passes = len(seeds) would give."""
+    parts = [perfect(cfg, root, key, depth, s) for s in seeds]
+    g, conf, obj = (np.concatenate([p[i] for p in parts]) for i in (7, 8, 3))
+    return top50(graspnet.load_view(root, *key), g, conf, obj)[0]
+
+
+def oracle(cfg, root, key, depth, seed=0):
+    view = graspnet.load_view(root, *key)
+    ex, centre, fps, obj, q, lab, pos, g, conf = perfect(cfg, root, key, depth, seed)
+    placement, bins = cgn.placement_of(cfg), tuple(cfg.model.width_bins)
+    c = ex["points"][fps]
+    good, col = targets.judge_grasps(view, g[pos])
     t50, kept = top50(view, g, conf, obj)
     # memoriser: at each centre the label of the nearest positive point of ANOTHER draw of the view
     ex1, centre1, fps1, _ = draw(cfg, root, key, seed + 1, depth)

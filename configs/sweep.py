@@ -1,7 +1,8 @@
 """Threshold sweep of a trained supervisor's predictions (Tables I-III over a grid, plots).
 
 Run:   gsj sweep --workdir DIR [--config configs/sweep.py] [--config.min_recall_confident=0.6]
-Needs: DIR/predictions/test.npz and DIR/predictions/val.npz (written by `gsj eval --workdir DIR`).
+Needs: DIR/predictions/test.npz, val.npz and train.npz (written by `gsj eval --workdir DIR`;
+without train.npz the classifier baselines are skipped, with a printed note).
 Prints the paper's operating point (tau_score 0.4, tau_mu 0.4, argmax) first, then the point
 whose tau_p was chosen on the validation predictions, both measured on test:
     paper point: labelled N, confident X % -> after filtering Y % (remaining R) ...
@@ -34,6 +35,13 @@ def get_config(preset=None):
     cfg.min_recall_confident = 0.5
     cfg.n_score_bins = 10
     cfg.calibration_bins = 10   # equal bins of p for the reliability diagram / ECE
+    # Baselines at the supervisor's kept count (gsj/eval/baselines.py): the classifiers on the
+    # grasp's own numbers are fitted on fit_split's predictions (DIR/predictions/train.npz, written
+    # by `gsj eval`), their hyper-parameters chosen on choose_split by ROC AUC from these grids.
+    cfg.fit_split = "train"
+    cfg.baselines = ml_collections.ConfigDict(dict(
+        seed=0, logistic_C=(0.01, 0.1, 1.0, 10.0), trees_max_depth=(2, 3, 5), trees_max_iter=(50, 200),
+        trees_learning_rate=0.1))
     if preset in (None, "", "default"):
         return cfg
     if preset == "coarse":

@@ -276,6 +276,7 @@ def supervisor_section(cam: str, sj: dict, train_seed: int | None, seeds_measure
         if paper:
             lines.append(headline_row(pname, paper, "0.5"))
     lines.append("")
+    lines += baseline_lines(sj)
     if chosen:
         lines += [f"The validation-chosen tau_p maximises the confident rate after filtering on the validation "
                   f"scenes with recall(confident) >= {chosen['min_recall_confident']:g}; test was not looked at.", ""]
@@ -297,6 +298,40 @@ def supervisor_section(cam: str, sj: dict, train_seed: int | None, seeds_measure
     if cal and cal.get("ece") is not None:
         lines += [f"Calibration of p(overconfident) on test: ECE {cal['ece']:.3f} over {cal['n']:,} labelled grasps "
                   "(reliability.png).", ""]
+    return lines
+
+
+BASELINE_HEADER = ["| filter (keeps as many as the supervisor) | operating point | kept | confident after | lift "
+                   "| kept confident | AUC (overconfident) |", "|---|---|---|---|---|---|---|"]
+
+
+def baseline_lines(sj: dict) -> list[str]:
+    """REPORT.md lines of the simpler filters at the supervisor's kept count (sweep.json "baseline_filters",
+    as gsj sweep computed them: gsj/eval/baselines.py), the paper's rule first, and what the supervisor adds."""
+    from gsj.eval.tables import POINT_LABELS, baseline_verdict, filter_order
+    bf = sj.get("baseline_filters")
+    if not bf:
+        return ["No baseline rows: this sweep predates them (rerun gsj eval for train.npz, then gsj sweep).", ""]
+
+    def pct(x):
+        return "n/a" if x is None else f"{100.0 * float(x):.1f}%"
+
+    lines = ["Does the supervisor earn its cost over simpler filters? Each keeps the supervisor's number of the "
+             "labelled test grasps (its lowest-risk ones):", ""] + BASELINE_HEADER
+    order = sorted(bf["points"], key=lambda k: {"paper point": 0, "chosen point": 1}.get(k, 2))
+    for name in order:
+        pt = bf["points"][name]
+        for fname in filter_order(pt["rows"]):
+            r = pt["rows"][fname]
+            lines.append(f"| {fname} | {POINT_LABELS.get(name, name)}, p > {pt['tau_p']:g} | {r['kept']:,} of "
+                         f"{r['n_labelled']:,} | {pct(r['confident_after'])} | {_num(r['lift'])}x | "
+                         f"{pct(r['kept_confident'])} | {_num(r['auc'], 3)} |")
+    lines.append("")
+    feats = ", ".join(bf["features"]) if bf["features"] else "none"
+    lines += [f"Classifiers on the grasp's own numbers ({feats}): fitted on the train scenes, hyper-parameters "
+              f"chosen on the validation scenes by AUC (seed {bf['seed']})."
+              + (" " + "; ".join(bf["notes"]) + "." if bf["notes"] else ""), ""]
+    lines += [" ".join(baseline_verdict(dict(bf, points={k: bf["points"][k] for k in order}))), ""]
     return lines
 
 

@@ -1,7 +1,8 @@
 """``gsj eval --workdir DIR [--split val,test] [--checkpoint STEP]``: per-grasp predictions -> DIR/predictions/<split>.npz.
 
-By default both the validation split (where ``gsj sweep`` makes its choices) and the test
-split (reported once) are predicted; a records dir without a validation split gives test only.
+By default the train split (``gsj sweep`` fits its classifier baselines on it), the validation
+split (where ``gsj sweep`` makes its choices) and the test split (reported once) are predicted,
+those of them the records have (a records dir without a validation split gives train and test).
 ``--distributed=SETTING`` (training's ``--config.distributed`` value) runs the same command in
 several processes: each predicts its share, process 0 writes the whole split in its usual order.
 """
@@ -16,7 +17,7 @@ from gsj.cli.common import positive_int, workdir_inputs
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", required=True, help="training workdir (config.json, checkpoints/)")
     parser.add_argument("--split", default=None,
-                        help="split(s) to predict, comma-separated (default: val,test; val only if the records have it)")
+                        help="split(s) to predict, comma-separated (default: train,val,test, those the records have)")
     parser.add_argument("--checkpoint", type=int, default=None, help="checkpoint step (default: the latest)")
     parser.add_argument("--batch-size", type=positive_int, default=None,
                         help="batch size (default: the training config's)")
@@ -63,7 +64,8 @@ def _run(args: argparse.Namespace) -> int:
         require(bool(splits), f"--split {args.split!r}: name at least one split (e.g. val,test)")
     else:
         have = predict.available_splits(args.workdir, args.records_dir)
-        splits = ["val", "test"] if have is None or "val" in have else ["test"]
+        # train too: gsj sweep fits its classifier baselines on it (configs/sweep.py fit_split)
+        splits = [s for s in ("train", "val", "test") if have is None or s in have]
         if have is not None and "val" not in have:
             say("note: the records have no validation split (re-prep with >= 2 training scenes); predicting test only")
     require(args.out is None or len(splits) == 1, f"--out names one file but --split gives {len(splits)} splits; "

@@ -14,9 +14,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--predictions", default=None, help="predictions .npz (default DIR/predictions/<split>.npz)")
     parser.add_argument("--val-predictions", default=None,
                         help="validation predictions tau_p is chosen on (default DIR/predictions/<choose_split>.npz)")
+    parser.add_argument("--train-predictions", default=None,
+                        help="train predictions the classifier baselines are fitted on (default "
+                             "DIR/predictions/<fit_split>.npz; missing: those rows are skipped with a note)")
+    parser.add_argument("--compare", nargs="+", default=[], metavar="NAME=PATH",
+                        help="other supervisors' predictions of the same grasps as baseline rows, e.g. "
+                             "points=RUN_POINTS depth=RUN_DEPTH (model.mode=points|depth runs); PATH: a workdir "
+                             "(its predictions/<split>.npz) or a predictions .npz")
     parser.add_argument("--out", default=None, help="output directory (default DIR/sweep)")
     parser.add_argument("--data-root", default=None,
-                        help="the records' data root, for AP rows on graspnetAPI's labels (labels mode dexnet); "
+                        help="the records' data root, for AP rows on graspnetAPI's labels (labels mode dexnet) and "
+                             "the baselines' height feature (the views' camera poses); "
                              "default: the records' prep config's data_root when it exists; --data-root none: "
                              "the records' own labels")
     # absolute, so that gsj sweep works from any directory
@@ -35,9 +43,15 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else workdir / "sweep"
     choose = cfg.get("choose_split", "val")
     vpath = Path(args.val_predictions) if args.val_predictions else workdir / "predictions" / f"{choose}.npz"
+    fit = cfg.get("fit_split", "train")
+    tpath = Path(args.train_predictions) if args.train_predictions else workdir / "predictions" / f"{fit}.npz"
+    compare_paths = _compare_paths(args.compare, split)
     # before anything is read: the output folder (replaced whole) must not hold or be any input
-    atomic.check_io_paths([("--predictions", path), ("--val-predictions", vpath), ("--config", config_file(args.config)),
-                           *workdir_inputs(workdir)], [("--out", out, "dir")])
+    atomic.check_io_paths([("--predictions", path), ("--val-predictions", vpath), ("--train-predictions", tpath),
+                           *[(f"--compare {k}", v) for k, v in compare_paths.items()],
+                           ("--config", config_file(args.config)), *workdir_inputs(workdir)], [("--out", out, "dir")])
+    require(fit not in (split, choose), f"--config.fit_split={fit!r} is the reported or the choice split: the "
+            "baselines must be fitted on the train split")
     reports.check_sweep_out(out)
     preds = _nonempty(predict.load_predictions(path), path)
     require(choose != split, f"--config.choose_split={choose!r} is the reported split: tau_p must be chosen on "
@@ -50,11 +64,27 @@ def run(args: argparse.Namespace) -> int:
         choose_preds = None
         print(f"note: no validation predictions at {vpath} (run: gsj eval --workdir {workdir} --split {choose}); "
               "only the paper's argmax point is reported")
+    notes, fit_preds = [], None
+    if tpath.is_file():
+        fit_preds = _nonempty(predict.load_predictions(tpath), tpath)
+        require(str(fit_preds["camera"]) == str(preds["camera"]),
+                f"{tpath} is for camera {str(fit_preds['camera'])!r}, {path} for {str(preds['camera'])!r}")
+    else:
+        notes.append(f"no {fit} predictions at {tpath}: the classifier baselines are skipped "
+                     f"(run: gsj eval --workdir {workdir} --split {fit})")
+        print(f"note: {notes[-1]}")
+    compare = {}
+    for name, cpath in compare_paths.items():
+        compare[name] = _nonempty(predict.load_predictions(cpath), cpath)
+        require(str(compare[name]["camera"]) == str(preds["camera"]),
+                f"--compare {name}: {cpath} is for camera {str(compare[name]['camera'])!r}, {path} for "
+                f"{str(preds['camera'])!r}")
     summary = reports.write_sweep_dir(preds, out, cfg, split=split, source=str(path),
                                       other_splits=_other_splits(workdir, split), choose_preds=choose_preds,
                                       choose_source=str(vpath) if choose_preds is not None else "",
                                       views=_split_views(workdir, split),
-                                      data_root=_ap_data_root(args, workdir, preds))
+                                      data_root=_ap_data_root(args, workdir, preds), fit_preds=fit_preds,
+                                      compare=compare, baseline_notes=notes)
     def pct(x):
         return "n/a" if x != x else f"{100 * x:.2f} %"
 
@@ -67,6 +97,14 @@ def run(args: argparse.Namespace) -> int:
               f"{pt['tau_p']:g}: labelled {pt['n_eligible']:,}, confident {pct(pt['confident_rate'])} "
               f"-> after filtering {pct(pt['remaining_confident_rate'])} (remaining {pt['n_remaining']:,}); "
               f"accuracy {num(pt['accuracy'])}, recall(confident) {num(pt['recall_confident'])}")
+    bf = summary["baseline_filters"]
+    for name, bp in bf["points"].items():
+        print(f"baselines at {names.get(name, name)}, each keeping {bp['k']:,} of {bp['n_labelled']:,} "
+              "(confident after / AUC): " + "; ".join(f"{f} {pct(r['confident_after'])} / {num(r['auc'])}"
+                                                       for f, r in bp["rows"].items()))
+    from gsj.eval import tables
+    for line in tables.baseline_verdict(bf):
+        print(line)
     if summary["chosen_tau_p"] is None and choose_preds is not None:
         print(f"chosen point: none (no tau_p reaches recall(confident) >= {cfg.min_recall_confident:g} on {choose})")
     ap_res = summary["ap"]
@@ -80,6 +118,20 @@ def run(args: argparse.Namespace) -> int:
           f"{summary['calibration']['n']:,} labelled grasps")
     print(f"wrote {out}/ (SUMMARY.md, tables .md/.csv, grid.npz, PNG plots)")
     return 0
+
+
+def _compare_paths(specs: list[str], split: str) -> dict[str, Path]:
+    """--compare NAME=PATH ... -> {NAME: predictions file} (a workdir: its predictions/<split>.npz)."""
+    from gsj.errors import require
+    out = {}
+    for spec in specs:
+        name, sep, where = spec.partition("=")
+        require(bool(sep and name.strip() and where.strip()),
+                f"--compare {spec!r}: expected NAME=PATH (e.g. points=runs/points), PATH a workdir or a .npz")
+        require(name.strip() not in out, f"--compare: the name {name.strip()!r} is given twice")
+        p = Path(where.strip())
+        out[name.strip()] = p / "predictions" / f"{split}.npz" if p.is_dir() else p
+    return out
 
 
 def _ap_data_root(args, workdir: Path, preds: dict):

@@ -1,6 +1,6 @@
 """The output directories of ``gsj sweep`` (DIR/sweep/) and ``gsj dataset-report`` (tables, plots, JSON).
 
-``gsj sweep`` writes DIR/sweep/: SUMMARY.md (all tables), headline, table1, table2_paper_point,
+``gsj sweep`` writes DIR/sweep/: SUMMARY.md (all tables), headline, baselines, table1, table2_paper_point,
 table3_paper_point, table2_chosen_point, table3_chosen_point, graspnet_ap, calibration,
 operating_points, fig1_cross_score (.md + .csv each), grid.npz (every array of
 ``gsj.eval.sweep.sweep``), fig1_cross_score.png, pr_curves.png, heatmap_confident_rate.png (+
@@ -21,6 +21,12 @@ sweep.json with the keys
       (val-chosen, p > T)"; num_views, mu_list, top_k, per_object} (``gsj.eval.ap``, fractions),
   calibration: {ece, n, edges, count, confidence, frequency} (``gsj.eval.calibration``),
   baselines: {"all overconfident": P, "all confident": P},
+  baseline_filters: the simpler filters at the supervisor's kept count (``gsj.eval.baselines.baseline_summary``):
+          {tau_score, tau_mu, n_labelled, features, seed, tie_break, notes, auc: {filter: ROC AUC},
+           fits: {classifier: {params, val_auc, grid, n_train, n_val}},
+           points: {"paper point" | "chosen point": {tau_p, k, n_labelled, n_confident, confident_before,
+                    rows: {filter: {kept, kept_confident_count, confident_after, lift, kept_confident, auc, ..}},
+                    versus: {best, lift_gain, after_gain, auc_gain, beats_classifiers, losing_to}}}},
   table1: {split: {n_total, n_eligible, n_overconfident, n_confident, overconfident_rate,
           confident_rate}} for the swept split and, when the workdir's records are readable, the others
 
@@ -56,6 +62,7 @@ import numpy as np
 from gsj import atomic, records
 from gsj.errors import GsjError, require
 from gsj.eval import ap as ap_lib
+from gsj.eval import baselines as baselines_lib
 from gsj.eval import calibration, plots, sweep, tables
 from gsj.eval.predict import prediction_batches
 
@@ -63,7 +70,7 @@ SWEEP_MARKER = "sweep.json"
 REPORT_MARKER = "report.json"
 
 
-_SWEEP_STEMS = ("headline", "table1", "table2_paper_point", "table3_paper_point", "table2_chosen_point",
+_SWEEP_STEMS = ("headline", "baselines", "table1", "table2_paper_point", "table3_paper_point", "table2_chosen_point",
                 "table3_chosen_point", "graspnet_ap", "calibration", "operating_points", "fig1_cross_score")
 _SWEEP_FILES = frozenset([f"{s}.{e}" for s in _SWEEP_STEMS for e in ("md", "csv")] + [
     "SUMMARY.md", "grid.npz", "fig1_cross_score.png", "pr_curves.png", "heatmap_confident_rate.png",
@@ -111,12 +118,17 @@ def _write_table(tmp: Path, stem: str, table: tables.Table) -> str:
     return tables.to_markdown(table)
 
 
-def sweep_summary(preds: dict, cfg, choose_preds: dict | None = None) -> dict:
+def sweep_summary(preds: dict, cfg, choose_preds: dict | None = None, *, fit_preds: dict | None = None,
+                  compare: dict[str, dict] | None = None, data_root=None, baseline_notes=()) -> dict:
     """Runs the sweep on preds (the reported split) with cfg's grids; tau_p is chosen on choose_preds.
 
     choose_preds: the validation split's predictions (``cfg.choose_split``); None: no chosen
-    point (the paper's argmax point needs no choice). Returns dict(grid, points, baselines,
-    chosen_tau_p, chosen (dict(tau_p, split, min_recall_confident, val_point) or None), matrix).
+    point (the paper's argmax point needs no choice). fit_preds: the train split's predictions
+    (``cfg.fit_split``) the classifier baselines are fitted on (None: those rows are left out);
+    compare: name -> another supervisor's predictions of the same grasps; data_root: where the
+    views' camera poses are read for the height feature (None: left out). Returns dict(grid,
+    points, baselines, chosen_tau_p, chosen (dict(tau_p, split, min_recall_confident, val_point)
+    or None), matrix, baseline_filters (``baseline_filters``)).
     """
     fr = sweep.friction_of(preds, cfg.friction)
     grid = sweep.sweep(preds["p_overconfident"], preds["est_score"], fr, preds["collision"], preds["empty"],
@@ -138,7 +150,61 @@ def sweep_summary(preds: dict, cfg, choose_preds: dict | None = None) -> dict:
     base = sweep.baselines(grid, pp.tau_score, pp.tau_mu)
     matrix = tables.cross_score_matrix(preds["est_score"], preds["min_friction_ladder"], preds["collision"],
                                        preds["empty"], n_score_bins=cfg.n_score_bins)
-    return dict(grid=grid, points=points, baselines=base, chosen_tau_p=chosen_tau, chosen=chosen, matrix=matrix)
+    filters = baseline_filters(preds, cfg, points, fit_preds=fit_preds, choose_preds=choose_preds, compare=compare,
+                               data_root=data_root, notes=baseline_notes)
+    return dict(grid=grid, points=points, baselines=base, chosen_tau_p=chosen_tau, chosen=chosen, matrix=matrix,
+                baseline_filters=filters)
+
+
+def table_poses(data_root, camera: str, preds: dict) -> np.ndarray:
+    """(N, 4, 4) each grasp's camera pose in the table frame (cam0_wrt_table @ camera_poses[view]), read from
+    DATA_ROOT/scenes/scene_%04d/<camera>/ (GraspNet-1Billion's calibration); GsjError naming a missing file."""
+    from gsj.graspnet.files import load_npy
+    from gsj.graspnet.layout import camera_dir
+    sv = np.stack([np.asarray(preds["scene"], np.int64), np.asarray(preds["view"], np.int64)], 1)
+    if sv.shape[0] == 0:
+        return np.zeros((0, 4, 4))
+    views, inv = np.unique(sv, axis=0, return_inverse=True)
+    per_view, cache = np.zeros((len(views), 4, 4)), {}
+    for i, (scene, view) in enumerate(views):
+        if scene not in cache:
+            cdir = camera_dir(data_root, int(scene), camera)
+            cache[scene] = (load_npy(cdir / "camera_poses.npy", "camera poses", (4, 4)),
+                            load_npy(cdir / "cam0_wrt_table.npy", "table alignment (cam0_wrt_table)", (4, 4)))
+        poses, cam0 = cache[scene]
+        require(poses.ndim == 3 and view < len(poses), f"{camera_dir(data_root, int(scene), camera)}/camera_poses.npy "
+                                                      f"has no pose for view {view}")
+        per_view[i] = cam0.reshape(4, 4) @ poses[view]
+    return per_view[inv.reshape(-1)]
+
+
+def baseline_filters(preds: dict, cfg, points: dict, *, fit_preds=None, choose_preds=None, compare=None,
+                     data_root=None, notes=()) -> dict:
+    """``gsj.eval.baselines.baseline_summary`` at the sweep's operating points, with cfg.baselines' grid and
+    seed; the height feature when data_root holds every view's camera poses (else left out, with a note)."""
+    notes, poses = list(notes), None
+    camera = str(preds["camera"])
+    if fit_preds is not None and choose_preds is not None and all("grasp" in d for d in (preds, fit_preds,
+                                                                                          choose_preds)):
+        if data_root:
+            try:
+                poses = {s: table_poses(data_root, camera, d) for s, d in
+                         (("train", fit_preds), ("val", choose_preds), ("test", preds))}
+            except GsjError as e:
+                notes.append(f"height above the table left out ({e})")
+        else:
+            notes.append("height above the table left out: no data root with the views' camera poses "
+                         "(gsj sweep --data-root ROOT)")
+    b = cfg.get("baselines") or {}
+    grid = {baselines_lib.LOGISTIC: [dict(C=float(c)) for c in b.get("logistic_C", (0.01, 0.1, 1.0, 10.0))],
+            baselines_lib.TREES: [dict(max_depth=int(d), max_iter=int(m), learning_rate=float(b.get(
+                "trees_learning_rate", 0.1))) for d in b.get("trees_max_depth", (2, 3, 5))
+                for m in b.get("trees_max_iter", (50, 200))]}
+    pp = cfg.paper_point
+    return baselines_lib.baseline_summary(
+        preds, {name: pt["tau_p"] for name, pt in points.items()}, tau_score=pp.tau_score, tau_mu=pp.tau_mu,
+        friction=cfg.friction, train=fit_preds, val=choose_preds, compare=compare, poses=poses, grid=grid,
+        seed=int(b.get("seed", 0)), notes=notes)
 
 
 def ap_filters(summary: dict, cfg) -> dict[str, float]:
@@ -151,7 +217,8 @@ def ap_filters(summary: dict, cfg) -> dict[str, float]:
 
 def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: str = "",
                     other_splits: dict[str, dict] | None = None, choose_preds: dict | None = None,
-                    choose_source: str = "", views=None, data_root=None) -> dict:
+                    choose_source: str = "", views=None, data_root=None, fit_preds: dict | None = None,
+                    compare: dict[str, dict] | None = None, baseline_notes=()) -> dict:
     """Writes out_dir (normally WORKDIR/sweep/): tables (.md/.csv), grid.npz, PNG plots, sweep.json.
 
     preds: a validated predictions dict of the reported split; cfg: the configs/sweep.py
@@ -160,13 +227,16 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
     predictions tau_p is chosen on (None: no chosen point); views: (V, 2) every (scene, view)
     of the reported split (GraspNet AP counts views without grasps as 0; default: the views
     with grasps); data_root: the records' data root, for AP rows on graspnetAPI's labels (``ap.graspnet_ap``).
+    fit_preds, compare, baseline_notes: the baselines' train predictions, other supervisors'
+    predictions, notes (``sweep_summary``); the baselines' height feature reads data_root's poses.
     Returns the sweep summary (see ``sweep_summary``) plus "ap" and "calibration".
     """
     out_dir = Path(out_dir)
     check_sweep_out(out_dir)
     atomic.remove_stale_temporaries(out_dir)
     camera = str(preds["camera"])
-    summary = sweep_summary(preds, cfg, choose_preds)
+    summary = sweep_summary(preds, cfg, choose_preds, fit_preds=fit_preds, compare=compare, data_root=data_root,
+                            baseline_notes=baseline_notes)
     ap_res = ap_lib.graspnet_ap(preds, ap_filters(summary, cfg), views, data_root=data_root)
     rel = calibration.split_reliability(preds, tau_score=cfg.paper_point.tau_score, tau_mu=cfg.paper_point.tau_mu,
                                         friction=cfg.friction, n_bins=int(cfg.get("calibration_bins", 10)))
@@ -179,6 +249,8 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
               f"{int(grid['n_total']):,} grasps, friction: {cfg.friction})\n"]
         pt = points["paper point"]
         md.append(_write_table(tmp, "headline", tables.headline_table(points, camera)))
+        md.append(_write_table(tmp, "baselines", tables.baseline_table(summary["baseline_filters"], camera, split)))
+        md.append("\n".join(tables.baseline_verdict(summary["baseline_filters"])) + "\n")
         t1 = {}
         if other_splits:
             t1 = dataset_tables(other_splits, camera=camera, tau_score=pp.tau_score, tau_mu=pp.tau_mu,
@@ -228,7 +300,7 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
             n_total=int(grid["n_total"]), min_recall_confident=cfg.min_recall_confident,
             chosen_tau_p=summary["chosen_tau_p"],
             chosen=(None if summary["chosen"] is None else dict(summary["chosen"], source=str(choose_source))),
-            points=points, baselines=base,
+            points=points, baselines=base, baseline_filters=summary["baseline_filters"],
             ap=dict(rankings={k: dict(ap=v["ap"], ap_mu={f"{m:g}": x for m, x in v["ap_mu"].items()},
                                       n_grasps=v["n_grasps"], tau_p=v["tau_p"],
                                       precision_at_k=v["precision_at_k"])

@@ -268,3 +268,68 @@ def calibration_table(rel: dict, split: str = "test") -> Table:
     return Table(f"Calibration of p(overconfident) ({split}, {rel['n']:,} labelled grasps): ECE = {rel['ece']:.3f}",
                  ["p bin", "grasps", "mean p", "fraction overconfident"], rows,
                  "ECE = sum over bins of (grasps in bin / all) x |fraction overconfident - mean p|")
+
+
+POINT_LABELS = {"paper point": "the paper's rule (argmax)", "chosen point": "validation-chosen tau_p"}
+
+
+def filter_order(names) -> list[str]:
+    """Filter rows in report order: the supervisor, its variants (c), the classifiers (b), the est score (a)."""
+    def rank(n):
+        return (0 if n == "supervisor" else 1 if n.startswith("supervisor") else
+                2 if n.startswith("logistic") else 3 if n.startswith("gradient") else 4, n)
+    return sorted(names, key=rank)
+
+
+def _signed(x, digits: int) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{float(x):+.{digits}f}"
+
+
+def baseline_table(res: dict, camera: str | None = None, split: str = "test") -> Table:
+    """Every filter at the supervisor's kept count, per operating point (``gsj.eval.baselines.baseline_summary``)."""
+    rows = []
+    for pname, pt in res["points"].items():
+        label = f"{POINT_LABELS.get(pname, pname)}, p > {pt['tau_p']:g}"
+        for fname in filter_order(pt["rows"]):
+            r = pt["rows"][fname]
+            rows.append([label, fname, int(r["kept"]), int(r["n_labelled"]), _pct(r["confident_before"]),
+                         _pct(r["confident_after"]), r["lift"], _pct(r["kept_confident"]), r["auc"]])
+    feats = ", ".join(res["features"]) if res["features"] else "none (not fitted)"
+    fits = "; ".join(f"{k}: {', '.join(f'{a}={b:g}' for a, b in v['params'].items())} (val AUC {v['val_auc']:.3f})"
+                     for k, v in res["fits"].items())
+    note = (f"each filter keeps the supervisor's number of the labelled {split} grasps (tau_score = "
+            f"{res['tau_score']:g}, tau_mu = {res['tau_mu']:g}): its lowest-risk ones ({res['tie_break']}); "
+            "AUC = ROC AUC of its risk for 'overconfident' over the same labelled grasps; est score: risk = "
+            f"-est_score; classifiers on [{feats}], standardised, fitted on train, chosen on val by AUC "
+            f"(seed {res['seed']})" + (f": {fits}" if fits else "") +
+            ("; " + "; ".join(res["notes"]) if res["notes"] else ""))
+    return Table(f"Baselines at the supervisor's kept count ({camera or 'data'}, {split})",
+                 ["operating point", "filter", "kept", "of labelled", "confident % before", "confident % after",
+                  "lift", "kept confident %", "AUC"], rows, note)
+
+
+def baseline_verdict(res: dict) -> list[str]:
+    """One plain sentence per operating point: what the supervisor adds over the best other filter, and
+    whether it beats the small classifiers (b)."""
+    out = []
+    for pname, pt in res["points"].items():
+        v = pt["versus"]
+        head = f"At {POINT_LABELS.get(pname, pname)} (p > {pt['tau_p']:g}, {pt['k']:,} of {pt['n_labelled']:,} kept)"
+        if v["best"] is None:
+            out.append(f"{head}: no baseline rows to compare with.")
+            continue
+        b = pt["rows"][v["best"]]
+        s = pt["rows"]["supervisor"]
+        line = (f"{head}: the supervisor keeps {_fmt(_pct(s['confident_after']), 1)}% confident against "
+                f"{_fmt(_pct(b['confident_after']), 1)}% for the best baseline ({v['best']}): lift "
+                f"{_fmt(s['lift'], 2)}x vs {_fmt(b['lift'], 2)}x ({_signed(v['lift_gain'], 2)}), AUC {_fmt(s['auc'], 3)} vs "
+                f"{_fmt(b['auc'], 3)} ({_signed(v['auc_gain'], 3)}).")
+        if v["beats_classifiers"] is False:
+            line += (" The supervisor does NOT beat the small classifier(s) on the grasp's own numbers here ("
+                     + ", ".join(v["losing_to"]) + ": as good or better in confident rate after or AUC).")
+        elif v["beats_classifiers"] is None:
+            line += " The small classifiers (b) were not fitted (see the table's note)."
+        else:
+            line += " It beats both small classifiers on the grasp's own numbers in confident rate after and AUC."
+        out.append(line)
+    return out

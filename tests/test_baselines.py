@@ -1,0 +1,157 @@
+"""Baselines at the supervisor's kept count (gsj.eval.baselines): hand tables, AUC, features, split discipline."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from gsj.errors import GsjError
+from gsj.eval import baselines as bl
+from gsj.eval import tables
+from gsj.grasps.array import make_grasps
+
+# 12 grasps: 10 labelled (est_score > 0.4) and 2 not (rows 10, 11: est 0.30 and exactly 0.40).
+# over = collides (overconfident); the others have ladder 0.2 (confident at tau_mu 0.4).
+#        i:    0     1     2     3     4     5     6     7     8     9    10    11
+EST = [0.90, 0.85, 0.80, 0.75, 0.70, 0.70, 0.60, 0.55, 0.50, 0.45, 0.30, 0.40]
+P = [0.10, 0.70, 0.20, 0.30, 0.90, 0.40, 0.60, 0.80, 0.95, 0.45, 0.05, 0.00]
+OVER = [0, 1, 1, 0, 1, 0, 1, 0, 1, 1, 0, 1]
+
+
+def hand_preds(est=EST, p=P, over=OVER, scene=0, camera="kinect", grasp=None):
+    n = len(est)
+    over = np.asarray(over, bool)
+    d = dict(p_overconfident=np.asarray(p, np.float32), est_score=np.asarray(est, np.float32),
+             min_friction=np.full(n, 0.2, np.float32), min_friction_ladder=np.full(n, 0.2, np.float32),
+             collision=over, empty=np.zeros(n, bool), object_id=np.zeros(n, np.int32),
+             scene=np.full(n, scene, np.int32), view=np.arange(n, dtype=np.int32), camera=np.asarray(camera))
+    if grasp is not None:
+        d["grasp"] = np.asarray(grasp, np.float32)
+    return d
+
+
+def test_equal_kept_count_equals_the_hand_table():
+    res = bl.baseline_summary(hand_preds(), {"paper point": 0.5, "chosen point": 0.3}, tau_score=0.4, tau_mu=0.4)
+    assert res["n_labelled"] == 10 and res["fits"] == {} and "no train predictions" in res["notes"][0]
+    # p <= 0.5 among the labelled: rows 0 (0.10), 2 (0.20), 3 (0.30), 5 (0.40), 9 (0.45) -> k = 5, confident 0, 3, 5
+    pp = res["points"]["paper point"]
+    assert pp["k"] == 5 and pp["n_confident"] == 4 and pp["confident_before"] == pytest.approx(0.4)
+    sup = pp["rows"]["supervisor"]
+    assert (sup["kept"], sup["kept_confident_count"]) == (5, 3)
+    assert sup["confident_after"] == pytest.approx(0.6) and sup["lift"] == pytest.approx(1.5)
+    assert sup["kept_confident"] == pytest.approx(0.75)
+    # est score keeps its 5 highest: 0, 1, 2, 3 and, of the tied 0.70s (rows 4 and 5), row 4 (the earlier one)
+    # -> confident 0, 3: 2 of 5 (row 5 instead would give 3 of 5)
+    est = pp["rows"][bl.EST_SCORE]
+    assert (est["kept"], est["kept_confident_count"]) == (5, 2)
+    assert est["confident_after"] == pytest.approx(0.4) and est["lift"] == pytest.approx(1.0)
+    assert est["kept_confident"] == pytest.approx(0.5)
+    # tau_p 0.3: the supervisor keeps 0, 2, 3 (2 confident of 3); est score keeps 0, 1, 2 (1 of 3)
+    cp = res["points"]["chosen point"]
+    assert cp["k"] == 3
+    assert cp["rows"]["supervisor"]["confident_after"] == pytest.approx(2 / 3)
+    assert cp["rows"][bl.EST_SCORE]["confident_after"] == pytest.approx(1 / 3)
+    v = pp["versus"]
+    assert v["best"] == bl.EST_SCORE and v["lift_gain"] == pytest.approx(0.5) and v["beats_classifiers"] is None
+    # the AUCs of the hand count below
+    assert sup["auc"] == pytest.approx(18 / 24) and est["auc"] == pytest.approx(15.5 / 24)
+
+
+def test_keep_lowest_breaks_ties_by_position():
+    assert np.flatnonzero(bl.keep_lowest([0.5, 0.2, 0.5, 0.5, 0.1], 3)).tolist() == [0, 1, 4]
+    assert not bl.keep_lowest([1.0, 2.0], 0).any() and bl.keep_lowest([1.0, 2.0], 2).all()
+    with pytest.raises(GsjError, match="cannot keep 3 of 2"):
+        bl.keep_lowest([1.0, 2.0], 3)
+
+
+def test_auc_equals_a_hand_count_and_sklearn():
+    from sklearn.metrics import roc_auc_score
+    # labelled rows of the hand table: positives (over) p 0.7, 0.2, 0.9, 0.6, 0.95, 0.45; negatives 0.1, 0.3,
+    # 0.4, 0.8. Pairs positive > negative: 3 + 1 + 4 + 3 + 4 + 3 = 18 of 24.
+    y, p = np.asarray(OVER[:10], bool), np.asarray(P[:10])
+    assert bl.roc_auc(y, p) == pytest.approx(18 / 24)
+    # risk -est: pairs with est(pos) < est(neg): 1 + 1 + (2 + a tie 0.5) + 3 + 4 + 4 = 15.5 of 24
+    assert bl.roc_auc(y, -np.asarray(EST[:10])) == pytest.approx(15.5 / 24)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        yy = rng.random(300) < 0.3
+        ss = np.round(rng.random(300) * 10) / 10   # many ties
+        assert bl.roc_auc(yy, ss) == pytest.approx(roc_auc_score(yy, ss), abs=1e-12)
+    assert math.isnan(bl.roc_auc([True, True], [0.1, 0.2]))
+
+
+def hand_rows():
+    """Two grasps: A at (0, 0, 0.5) approaching along the view ray; B at (0.3, 0, 0.4), approach x."""
+    R_a = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])   # columns: approach +z, closing +y
+    R_b = np.eye(3)
+    return make_grasps(np.stack([R_a, R_b]), [[0, 0, 0.5], [0.3, 0, 0.4]], [0.06, 0.08], depths=[0.02, 0.03],
+                       scores=[0.7, 0.6])
+
+
+def test_features_equal_a_hand_computation():
+    g = hand_rows()
+    # camera 1 m above the table looking straight down (table z up): a point at camera depth z is 1 - z high
+    T = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]])
+    X = bl.grasp_features(g, [0.7, 0.6], np.stack([T, T]))
+    want = [[0.7, 0.06, 0.02, 0.5, 1.0, 0.5],    # |t| = 0.5, approach . ray = 1, height 1 - 0.5
+            [0.6, 0.08, 0.03, 0.5, 0.6, 0.6]]    # |t| = 0.5, ray (0.6, 0, 0.8), approach (1, 0, 0); 1 - 0.4
+    np.testing.assert_allclose(X, want, atol=1e-6)
+    assert bl.grasp_features(g, [0.7, 0.6]).shape == (2, 5)     # no poses: no height column
+    assert len(bl.FEATURES) == 6
+
+
+def _split(n, seed, scene, wide_is_over):
+    """Random grasps whose width alone tells the label: wide = overconfident (or the reverse)."""
+    rng = np.random.default_rng(seed)
+    width = rng.uniform(0.01, 0.09, n)
+    over = (width > 0.05) == wide_is_over
+    flip = rng.random(n) < 0.1
+    over = over ^ flip
+    g = make_grasps(np.broadcast_to(np.eye(3), (n, 3, 3)), np.column_stack([rng.normal(0, .1, n),
+                    rng.normal(0, .1, n), rng.uniform(0.4, 0.8, n)]), width, scores=0.8)
+    return hand_preds(est=rng.uniform(0.45, 1.0, n), p=rng.random(n), over=over, scene=scene, grasp=g)
+
+
+def test_fitted_on_train_chosen_on_val_never_on_test():
+    train, val = _split(400, 1, 0, True), _split(200, 2, 1, True)
+    test = _split(200, 3, 2, False)                   # the reverse relation on test
+    res = bl.baseline_summary(test, {"paper point": 0.5}, tau_score=0.4, tau_mu=0.4, train=train, val=val,
+                              grid={bl.LOGISTIC: [dict(C=0.01), dict(C=1.0)],
+                                    bl.TREES: [dict(max_depth=2, max_iter=20, learning_rate=0.1)]})
+    assert res["features"] == list(bl.FEATURES[:5])
+    for kind in bl.CLASSIFIERS:
+        # fitted on train, the relation is reversed on test: AUC far below 0.5 (fitted on test: far above)
+        assert res["auc"][f"{kind} (5 numbers)"] < 0.25, kind
+        info = res["fits"][kind]
+        assert info["n_train"] == 400 and info["n_val"] == 200
+        # the choice is the grid point of the largest val AUC
+        assert info["val_auc"] == max(t["val_auc"] for t in info["grid"]) and info["val_auc"] > 0.75
+    # the grasps of test in the fit or the choice split: refused
+    with pytest.raises(GsjError, match="also in the train split"):
+        bl.baseline_summary(test, {"paper point": 0.5}, tau_score=0.4, tau_mu=0.4, train=test, val=val)
+    with pytest.raises(GsjError, match="also in the val split"):
+        bl.baseline_summary(test, {"paper point": 0.5}, tau_score=0.4, tau_mu=0.4, train=train, val=test)
+    # a supervisor variant must hold the same grasps
+    other = dict(test, est_score=test["est_score"][::-1].copy())
+    with pytest.raises(GsjError, match="est_score differs"):
+        bl.baseline_summary(test, {"paper point": 0.5}, tau_score=0.4, tau_mu=0.4, compare={"points": other})
+
+
+def test_the_table_lists_every_row_and_says_when_the_supervisor_loses():
+    train, val, test = _split(300, 4, 0, True), _split(150, 5, 1, True), _split(150, 6, 2, True)
+    variant = dict(test, p_overconfident=np.random.default_rng(9).random(150).astype(np.float32))
+    res = bl.baseline_summary(test, {"paper point": 0.5, "chosen point": 0.4}, tau_score=0.4, tau_mu=0.4,
+                              train=train, val=val, compare={"points": variant},
+                              grid={bl.LOGISTIC: [dict(C=1.0)],
+                                    bl.TREES: [dict(max_depth=2, max_iter=20, learning_rate=0.1)]})
+    res = json.loads(json.dumps(res, default=float))   # as sweep.json holds it
+    md = tables.to_markdown(tables.baseline_table(res, "kinect"))
+    names = ["supervisor", "supervisor (points)", "logistic regression (5 numbers)",
+             "gradient-boosted trees (5 numbers)", bl.EST_SCORE]
+    for point in ("the paper's rule (argmax), p > 0.5", "validation-chosen tau_p, p > 0.4"):
+        rows = [line for line in md.splitlines() if line.startswith(f"| {point} |")]
+        assert [r.split("|")[2].strip() for r in rows] == names
+    # the supervisor's p here is noise, the classifiers see the width: it loses, and the verdict says so
+    verdict = tables.baseline_verdict(res)
+    assert len(verdict) == 2 and all("does NOT beat" in line for line in verdict)

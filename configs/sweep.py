@@ -39,8 +39,9 @@ def get_config(preset=None):
     # grasp's own numbers are fitted on fit_split's predictions (DIR/predictions/train.npz, written
     # by `gsj eval`), their hyper-parameters chosen on choose_split by ROC AUC from these grids.
     cfg.fit_split = "train"
+    # height: the height-above-the-table feature (needs the data root's camera poses); false: 5 numbers.
     cfg.baselines = ml_collections.ConfigDict(dict(
-        seed=0, logistic_C=(0.01, 0.1, 1.0, 10.0), trees_max_depth=(2, 3, 5), trees_max_iter=(50, 200),
+        seed=0, height=True, logistic_C=(0.01, 0.1, 1.0, 10.0), trees_max_depth=(2, 3, 5), trees_max_iter=(50, 200),
         trees_learning_rate=0.1))
     if preset in (None, "", "default"):
         return cfg

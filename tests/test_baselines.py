@@ -155,3 +155,41 @@ def test_the_table_lists_every_row_and_says_when_the_supervisor_loses():
     # the supervisor's p here is noise, the classifiers see the width: it loses, and the verdict says so
     verdict = tables.baseline_verdict(res)
     assert len(verdict) == 2 and all("does NOT beat" in line for line in verdict)
+
+
+def test_table_poses_and_the_height_column_come_from_the_data_root(tmp_path):
+    from gsj import configlib
+    from gsj.eval import reports
+    # scene 0: view 0 at 1 m above the table looking down; view 1 the same camera 0.2 m further from the table
+    down = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]])
+    back = np.eye(4)
+    back[2, 3] = -0.2                          # view 1's camera in view 0's frame: 0.2 m behind (camera z)
+    for scene in (0, 1, 2):
+        cdir = tmp_path / "scenes" / f"scene_{scene:04d}" / "kinect"
+        cdir.mkdir(parents=True)
+        np.save(cdir / "camera_poses.npy", np.stack([np.eye(4), back]))
+        np.save(cdir / "cam0_wrt_table.npy", down)
+    g = hand_rows()
+    preds = hand_preds(est=[0.7, 0.6], p=[0.1, 0.9], over=[0, 1], grasp=g)
+    preds["view"] = np.array([1, 0], np.int32)
+    T = reports.table_poses(tmp_path, "kinect", preds)
+    # row A (z 0.5 in view 1, whose camera is 1.2 m high): 0.7 m; row B (z 0.4 in view 0): 0.6 m
+    X = bl.grasp_features(g, preds["est_score"], T)
+    np.testing.assert_allclose(X[:, 5], [0.7, 0.6], atol=1e-6)
+    with pytest.raises(GsjError, match="camera_poses.npy has no pose for view 5"):
+        reports.table_poses(tmp_path, "kinect", dict(preds, view=np.array([5, 0], np.int32)))
+    # through the sweep's glue: 6 numbers with the data root, 5 and a note without it or with height=false
+    train, val, test = (dict(_split(n, s, sc, True), view=np.zeros(n, np.int32)) for n, s, sc in
+                        ((200, 7, 0), (100, 8, 1), (100, 9, 2)))
+    cfg = configlib.load_config("configs/sweep.py")
+    with cfg.unlocked():
+        cfg.baselines.trees_max_depth, cfg.baselines.trees_max_iter, cfg.baselines.logistic_C = (2,), (20,), (1.0,)
+    pts = {"paper point": dict(tau_p=0.5)}
+    res = reports.baseline_filters(test, cfg, pts, fit_preds=train, choose_preds=val, data_root=tmp_path)
+    assert res["features"] == list(bl.FEATURES) and not res["notes"]
+    res = reports.baseline_filters(test, cfg, pts, fit_preds=train, choose_preds=val)
+    assert len(res["features"]) == 5 and "no data root" in res["notes"][0]
+    with cfg.unlocked():
+        cfg.baselines.height = False
+    res = reports.baseline_filters(test, cfg, pts, fit_preds=train, choose_preds=val, data_root=tmp_path)
+    assert len(res["features"]) == 5 and "height=false" in res["notes"][0]

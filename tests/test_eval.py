@@ -122,7 +122,8 @@ def test_eval_then_sweep_cli(trained_workdir, capsys):
     assert str(preds["camera"]) == "kinect"
     assert int(preds["checkpoint_step"]) == 3
     printed = capsys.readouterr().out
-    assert "test: 21 grasps" in printed and "val: 21 grasps" in printed   # val and test by default, one load
+    assert "test: 21 grasps" in printed and "val: 21 grasps" in printed   # train, val and test by default, one load
+    assert "train: " in printed and (workdir / "predictions" / "train.npz").is_file()   # the baselines' fit split
     val = predict.load_predictions(workdir / "predictions" / "val.npz")
     assert not np.array_equal(val["p_overconfident"], preds["p_overconfident"])  # another split's grasps
     SHAPES.clear()
@@ -154,8 +155,34 @@ def test_eval_then_sweep_cli(trained_workdir, capsys):
     with np.load(out / "grid.npz", allow_pickle=False) as z:
         assert z["tp"].shape == (11, 6, 11)
     assert (out / "fig1_cross_score.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # a second sweep replaces its own previous output
+    # every baseline row at both operating points, in baselines.md, SUMMARY.md and sweep.json
+    names = ["supervisor", "logistic regression (5 numbers)", "gradient-boosted trees (5 numbers)",
+             "est score (higher threshold)"]
+    bf = summary["baseline_filters"]
+    md, summary_md = (out / "baselines.md").read_text(), (out / "SUMMARY.md").read_text()
+    for key, label in (("paper point", "the paper's rule (argmax)"), ("chosen point", "validation-chosen tau_p")):
+        assert sorted(bf["points"][key]["rows"]) == sorted(names)
+        assert bf["points"][key]["k"] == summary["points"][key]["n_remaining"]
+        rows = [line.split("|")[2].strip() for line in md.splitlines() if line.startswith(f"| {label},")]
+        assert rows == names and all(f"| {n} |" in summary_md for n in names)
+    assert (out / "baselines.csv").read_text().count("\n") == 1 + 2 * len(names)
+    assert "height above the table left out" in md     # synthetic data: no camera poses
+    # a second sweep replaces its own previous output; --compare adds a supervisor variant's row
+    variant = dict(preds, p_overconfident=preds["p_overconfident"][::-1].copy())
+    predict.save_predictions(workdir / "points.npz", variant)
+    assert main(["sweep", "--workdir", str(workdir), "--config", "configs/sweep.py:coarse",
+                 "--compare", f"points={workdir / 'points.npz'}"]) == 0
+    bf = json.loads((out / "sweep.json").read_text())["baseline_filters"]
+    assert "supervisor (points)" in bf["points"]["paper point"]["rows"]
+    assert "| supervisor (points) |" in (out / "baselines.md").read_text()
+    # an old workdir without train.npz: the classifier rows are skipped, with a line saying why
+    (workdir / "predictions" / "train.npz").unlink()
+    capsys.readouterr()
     assert main(["sweep", "--workdir", str(workdir), "--config", "configs/sweep.py:coarse"]) == 0
+    note = f"gsj eval --workdir {workdir} --split train"
+    assert note in capsys.readouterr().out and note in (out / "baselines.md").read_text()
+    assert sorted(json.loads((out / "sweep.json").read_text())["baseline_filters"]["points"]["paper point"][
+        "rows"]) == ["est score (higher threshold)", "supervisor"]
 
 
 def test_cli_errors(tmp_path, trained_workdir, capsys):

@@ -5,7 +5,7 @@
 
 It runs the documented commands (through ``gsj.cli.main``, as ``gsj demo`` does) with the
 settings of ``configs/demo.py`` (default preset): ``gsj world`` once, ``gsj prep`` per camera,
-then per camera and seed ``gsj train --config.seed=S``, ``gsj eval`` (val + test) and
+then per camera and seed ``gsj train --config.seed=S``, ``gsj eval`` (train + val + test) and
 ``gsj sweep``. Only the training seed changes between runs (initial weights, shuffling); the
 world and records are shared. Every finished step leaves OUT/.done/<step>.json, so a rerun
 skips it (``--world DIR`` / ``--records DIR`` reuse a world or records written elsewhere).
@@ -14,7 +14,9 @@ Per camera it prints and writes (OUT/seeds.md, OUT/seeds.json) mean +- std (samp
 ddof 1) over the seeds of: the lift of the confident rate and the kept confident fraction at
 the paper's rule (argmax, tau_p 0.5) and at the validation-chosen tau_p, Table II's confident
 F1 and accuracy at both, GraspNet AP (%) of the estimator's ranking, the re-ranking
-est x (1 - p) and the two filters, and the ECE of p; all on the test scenes. The last line of
+est x (1 - p) and the two filters, the ECE of p, and the baselines of ``gsj sweep`` (the confident
+rate after of each simpler filter keeping the seed's supervisor's number of grasps, and every
+filter's ROC AUC); all on the test scenes. The last line of
 stdout is one JSON line (``{"benchmark": "seeds", "figures": {...}}``).
 """
 
@@ -53,6 +55,14 @@ def figures_of(sj: dict) -> dict[str, float | None]:
         out[f"AP0.8 %: {label}"] = 100 * r["ap_mu"]["0.8"]
     cal = sj.get("calibration") or {}
     out["ECE"] = cal.get("ece")
+    # the simpler filters at the supervisor's kept count (gsj sweep's baseline_filters; absent in older sweeps)
+    bf = sj.get("baseline_filters") or {}
+    for key, name in (("paper point", "argmax"), ("chosen point", "val-chosen")):
+        for f, r in (bf.get("points", {}).get(key) or {}).get("rows", {}).items():
+            if f != "supervisor":
+                out[f"{name}: confident after, {f} (same kept)"] = r["confident_after"]
+    for f, a in bf.get("auc", {}).items():
+        out[f"AUC: {f}"] = a
     return out
 
 
@@ -87,7 +97,7 @@ def markdown(per: dict) -> str:
             pct = k.startswith(("argmax: kept", "val-chosen: kept", "argmax: confident after",
                                 "val-chosen: confident after", "confident before"))
             scale, unit = (100.0, " %") if pct else (1.0, "")
-            digits = 3 if k in ("ECE",) or k.endswith(("F1", "accuracy")) else 2
+            digits = 3 if k in ("ECE",) or k.startswith("AUC") or k.endswith(("F1", "accuracy")) else 2
             fmt = (lambda v: f"{scale * v:.{digits}f}")  # noqa: E731
             vals = [res["per_seed"][s].get(k) for s in res["seeds"]]
             cell = " / ".join("n/a" if v is None else fmt(v) for v in vals)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from gsj.errors import require
 from gsj.eval import sweep
@@ -179,8 +180,10 @@ def fit_classifier(kind: str, X_train, y_train, X_val, y_val, *, grid=None, seed
             f"{kind}: the val split's labelled grasps are all of one class: no AUC to choose on")
     best, tried = None, []
     for params in (grid or DEFAULT_GRID[kind]):
-        model = _model(kind, params, seed).fit(X_train, y_train)
-        auc = roc_auc(y_val, model.predict_proba(X_val)[:, 1])
+        # one thread: these fits take a second; OpenMP's threads on a busy machine take minutes
+        with threadpool_limits(1):
+            model = _model(kind, params, seed).fit(X_train, y_train)
+            auc = roc_auc(y_val, model.predict_proba(X_val)[:, 1])
         tried.append(dict(params=dict(params), val_auc=auc))
         if best is None or auc > best[1]:
             best = (model, auc, dict(params))
@@ -237,7 +240,8 @@ def baseline_summary(test: dict, tau_p: dict[str, float], *, tau_score: float, t
                                          seed=seed)
             info.update(n_train=int(y_tr.size), n_val=int(y_va.size))
             fits[kind] = info
-            risks[f"{kind} ({len(features)} numbers)"] = model.predict_proba(X["test"])[:, 1].astype(np.float64)
+            with threadpool_limits(1):
+                risks[f"{kind} ({len(features)} numbers)"] = model.predict_proba(X["test"])[:, 1].astype(np.float64)
     auc = {name: roc_auc(over, r) for name, r in risks.items()}
     p = np.asarray(test["p_overconfident"], np.float32)[elig]
     points = {}

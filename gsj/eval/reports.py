@@ -184,9 +184,12 @@ def baseline_filters(preds: dict, cfg, points: dict, *, fit_preds=None, choose_p
     seed; the height feature when data_root holds every view's camera poses (else left out, with a note)."""
     notes, poses = list(notes), None
     camera = str(preds["camera"])
+    b = cfg.get("baselines") or {}
     if fit_preds is not None and choose_preds is not None and all("grasp" in d for d in (preds, fit_preds,
                                                                                           choose_preds)):
-        if data_root:
+        if not b.get("height", True):
+            notes.append("height above the table left out (--config.baselines.height=false)")
+        elif data_root:
             try:
                 poses = {s: table_poses(data_root, camera, d) for s, d in
                          (("train", fit_preds), ("val", choose_preds), ("test", preds))}
@@ -195,7 +198,6 @@ def baseline_filters(preds: dict, cfg, points: dict, *, fit_preds=None, choose_p
         else:
             notes.append("height above the table left out: no data root with the views' camera poses "
                          "(gsj sweep --data-root ROOT)")
-    b = cfg.get("baselines") or {}
     grid = {baselines_lib.LOGISTIC: [dict(C=float(c)) for c in b.get("logistic_C", (0.01, 0.1, 1.0, 10.0))],
             baselines_lib.TREES: [dict(max_depth=int(d), max_iter=int(m), learning_rate=float(b.get(
                 "trees_learning_rate", 0.1))) for d in b.get("trees_max_depth", (2, 3, 5))

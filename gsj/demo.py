@@ -316,6 +316,9 @@ def baseline_lines(sj: dict) -> list[str]:
     def pct(x):
         return "n/a" if x is None else f"{100.0 * float(x):.1f}%"
 
+    def times(x):
+        return "n/a" if x is None else f"{float(x):.2f}x"
+
     lines = ["Does the supervisor earn its cost over simpler filters? Each keeps the supervisor's number of the "
              "labelled test grasps (its lowest-risk ones):", ""] + BASELINE_HEADER
     order = sorted(bf["points"], key=lambda k: {"paper point": 0, "chosen point": 1}.get(k, 2))
@@ -324,7 +327,7 @@ def baseline_lines(sj: dict) -> list[str]:
         for fname in filter_order(pt["rows"]):
             r = pt["rows"][fname]
             lines.append(f"| {fname} | {POINT_LABELS.get(name, name)}, p > {pt['tau_p']:g} | {r['kept']:,} of "
-                         f"{r['n_labelled']:,} | {pct(r['confident_after'])} | {_num(r['lift'])}x | "
+                         f"{r['n_labelled']:,} | {pct(r['confident_after'])} | {times(r['lift'])} | "
                          f"{pct(r['kept_confident'])} | {_num(r['auc'], 3)} |")
     lines.append("")
     feats = ", ".join(bf["features"]) if bf["features"] else "none"

@@ -95,6 +95,20 @@ def test_report_tables_match_the_sweep(mini_demo):
     cgn_lines = "\n".join(supervisor_section(cam, sj, 0, seeds_measured=False))
     assert "one training run (seed 0)" in cgn_lines and "over 3 training seeds" not in cgn_lines
     assert "No spread over seeds was measured" in cgn_lines
+    # every baseline row of the sweep at both operating points (the paper's rule first), as the sweep computed it
+    base = _table_rows(report, "| filter (keeps as many as the supervisor) |")
+    bf = sj["baseline_filters"]
+    want = [(f, p) for p in ("paper point", "chosen point") for f in sorted(bf["points"][p]["rows"])]
+    assert sorted((r[0], "chosen point" if r[1].startswith("validation") else "paper point") for r in base) == sorted(want)
+    assert base[0][0] == "supervisor" and base[0][1].startswith("the paper's rule")
+    assert {"supervisor", "est score (higher threshold)"} <= {r[0] for r in base}
+    for r in base:
+        p = "chosen point" if r[1].startswith("validation") else "paper point"
+        row = bf["points"][p]["rows"][r[0]]
+        assert r[2] == f"{row['kept']:,} of {row['n_labelled']:,}" and row["kept"] == sj["points"][p]["n_remaining"]
+        assert r[3] == ("n/a" if row["confident_after"] is None else f"{100 * row['confident_after']:.1f}%")
+    assert "the best baseline" in report or "no baseline rows" in report
+    assert "### Baselines at the supervisor's kept count" in report   # SUMMARY.md's table, with its note
     # GraspNet AP before / after, as the sweep computed it
     ap_rows = _table_rows(report, "| ranking | grasps | AP |")
     assert [r[0] for r in ap_rows[:2]] == ["estimator", "re-ranked"] and len(ap_rows) == len(sj["ap"]["rankings"])

@@ -281,6 +281,12 @@ def filter_order(names) -> list[str]:
     return sorted(names, key=rank)
 
 
+def _unit(x, digits: int, unit: str) -> str:
+    """x with its unit ("n/a" alone when missing)."""
+    text = _fmt(x, digits)
+    return text if text == "n/a" else text + unit
+
+
 def _signed(x, digits: int) -> str:
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{float(x):+.{digits}f}"
 
@@ -320,10 +326,12 @@ def baseline_verdict(res: dict) -> list[str]:
             continue
         b = pt["rows"][v["best"]]
         s = pt["rows"]["supervisor"]
-        line = (f"{head}: the supervisor keeps {_fmt(_pct(s['confident_after']), 1)}% confident against "
-                f"{_fmt(_pct(b['confident_after']), 1)}% for the best baseline ({v['best']}): lift "
-                f"{_fmt(s['lift'], 2)}x vs {_fmt(b['lift'], 2)}x ({_signed(v['lift_gain'], 2)}), AUC {_fmt(s['auc'], 3)} vs "
-                f"{_fmt(b['auc'], 3)} ({_signed(v['auc_gain'], 3)}).")
+        def pc(x):
+            return _unit(_pct(x), 1, "%")
+        line = (f"{head}: the supervisor keeps {pc(s['confident_after'])} confident against "
+                f"{pc(b['confident_after'])} for the best baseline ({v['best']}): lift "
+                f"{_unit(s['lift'], 2, 'x')} vs {_unit(b['lift'], 2, 'x')} ({_signed(v['lift_gain'], 2)}), AUC "
+                f"{_fmt(s['auc'], 3)} vs {_fmt(b['auc'], 3)} ({_signed(v['auc_gain'], 3)}).")
         if v["beats_classifiers"] is False:
             line += (" The supervisor does NOT beat the small classifier(s) on the grasp's own numbers here ("
                      + ", ".join(v["losing_to"]) + ": as good or better in confident rate after or AUC).")

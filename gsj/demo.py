@@ -308,7 +308,7 @@ BASELINE_HEADER = ["| filter (keeps as many as the supervisor) | operating point
 def baseline_lines(sj: dict) -> list[str]:
     """REPORT.md lines of the simpler filters at the supervisor's kept count (sweep.json "baseline_filters",
     as gsj sweep computed them: gsj/eval/baselines.py), the paper's rule first, and what the supervisor adds."""
-    from gsj.eval.tables import POINT_LABELS, baseline_verdict, filter_order
+    from gsj.eval.tables import POINT_LABELS, baseline_verdict, filter_order, point_order
     bf = sj.get("baseline_filters")
     if not bf:
         return ["No baseline rows: this sweep predates them (rerun gsj eval for train.npz, then gsj sweep).", ""]
@@ -321,7 +321,7 @@ def baseline_lines(sj: dict) -> list[str]:
 
     lines = ["Does the supervisor earn its cost over simpler filters? Each keeps the supervisor's number of the "
              "labelled test grasps (its lowest-risk ones):", ""] + BASELINE_HEADER
-    order = sorted(bf["points"], key=lambda k: {"paper point": 0, "chosen point": 1}.get(k, 2))
+    order = point_order(bf["points"])
     for name in order:
         pt = bf["points"][name]
         for fname in filter_order(pt["rows"]):
@@ -334,7 +334,7 @@ def baseline_lines(sj: dict) -> list[str]:
     lines += [f"Classifiers on the grasp's own numbers ({feats}): fitted on the train scenes, hyper-parameters "
               f"chosen on the validation scenes by AUC (seed {bf['seed']})."
               + (" " + "; ".join(bf["notes"]) + "." if bf["notes"] else ""), ""]
-    lines += [" ".join(baseline_verdict(dict(bf, points={k: bf["points"][k] for k in order}))), ""]
+    lines += [" ".join(baseline_verdict(bf)), ""]
     return lines
 
 

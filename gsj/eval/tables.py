@@ -47,6 +47,7 @@ class Table:
     header: list[str]
     rows: list[list]
     note: str = ""
+    col_digits: dict = dataclasses.field(default_factory=dict)   # column index -> digits (markdown)
 
 
 def _fmt(value, digits: int) -> str:
@@ -69,7 +70,7 @@ def to_markdown(table: Table, digits: int = 2) -> str:
     sep = "|" + "|".join("---" if i == 0 else "---:" for i in range(len(table.header))) + "|"
     lines = [f"### {table.title}", "", head, sep]
     for row in table.rows:
-        lines.append("| " + " | ".join(_fmt(v, digits) for v in row) + " |")
+        lines.append("| " + " | ".join(_fmt(v, table.col_digits.get(i, digits)) for i, v in enumerate(row)) + " |")
     if table.note:
         lines += ["", f"*{table.note}*"]
     return "\n".join(lines) + "\n"
@@ -281,6 +282,11 @@ def filter_order(names) -> list[str]:
     return sorted(names, key=rank)
 
 
+def point_order(points) -> list[str]:
+    """Operating points in report order: the paper's rule, then the validation-chosen point, then others."""
+    return sorted(points, key=lambda k: ({"paper point": 0, "chosen point": 1}.get(k, 2), k))
+
+
 def _unit(x, digits: int, unit: str) -> str:
     """x with its unit ("n/a" alone when missing)."""
     text = _fmt(x, digits)
@@ -294,7 +300,8 @@ def _signed(x, digits: int) -> str:
 def baseline_table(res: dict, camera: str | None = None, split: str = "test") -> Table:
     """Every filter at the supervisor's kept count, per operating point (``gsj.eval.baselines.baseline_summary``)."""
     rows = []
-    for pname, pt in res["points"].items():
+    for pname in point_order(res["points"]):
+        pt = res["points"][pname]
         label = f"{POINT_LABELS.get(pname, pname)}, p > {pt['tau_p']:g}"
         for fname in filter_order(pt["rows"]):
             r = pt["rows"][fname]
@@ -311,14 +318,15 @@ def baseline_table(res: dict, camera: str | None = None, split: str = "test") ->
             ("; " + "; ".join(res["notes"]) if res["notes"] else ""))
     return Table(f"Baselines at the supervisor's kept count ({camera or 'data'}, {split})",
                  ["operating point", "filter", "kept", "of labelled", "confident % before", "confident % after",
-                  "lift", "kept confident %", "AUC"], rows, note)
+                  "lift", "kept confident %", "AUC"], rows, note, col_digits={8: 3})
 
 
 def baseline_verdict(res: dict) -> list[str]:
     """One plain sentence per operating point: what the supervisor adds over the best other filter, and
     whether it beats the small classifiers (b)."""
     out = []
-    for pname, pt in res["points"].items():
+    for pname in point_order(res["points"]):
+        pt = res["points"][pname]
         v = pt["versus"]
         head = f"At {POINT_LABELS.get(pname, pname)} (p > {pt['tau_p']:g}, {pt['k']:,} of {pt['n_labelled']:,} kept)"
         if v["best"] is None:

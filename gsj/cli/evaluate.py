@@ -67,7 +67,8 @@ def _run(args: argparse.Namespace) -> int:
         # train too: gsj sweep fits its classifier baselines on it (configs/sweep.py fit_split)
         splits = [s for s in ("train", "val", "test") if have is None or s in have]
         if have is not None and "val" not in have:
-            say("note: the records have no validation split (re-prep with >= 2 training scenes); predicting test only")
+            say("note: the records have no validation split (re-prep with >= 2 training scenes); predicting "
+                f"{' and '.join(splits)} only")
     require(args.out is None or len(splits) == 1, f"--out names one file but --split gives {len(splits)} splits; "
             "pass one --split with --out")
     from gsj import atomic

@@ -252,10 +252,12 @@ def headline_row(label: str, s: dict, tau: str) -> str:
             f"{_num(s['f1'])} | {_num(s['accuracy'])} |")
 
 
-def supervisor_section(cam: str, sj: dict, train_seed: int | None, seeds_measured: bool = True) -> list[str]:
-    """REPORT.md lines of one camera: the paper's rule, the validation-chosen point, AP, calibration.
-    seeds_measured: whether experiments/supervisor-seeds/seeds.py's mean +- std covers this run's setting (the
-    antipodal records; not the trained Contact-GraspNet's)."""
+def supervisor_section(cam: str, sj: dict, train_seed: int | None, seeds_measured: bool = True,
+                       excerpt: bool = False) -> list[str]:
+    """REPORT.md lines of one camera: the paper's rule, the validation-chosen point, the baselines, AP,
+    calibration. seeds_measured: whether experiments/supervisor-seeds/seeds.py's mean +- std covers this
+    run's setting (the antipodal records; not the trained Contact-GraspNet's). excerpt (the README's
+    block): the paper's row once, and of the baselines only the line saying what the supervisor adds."""
     summ = supervisor_summary(sj)
     paper = paper_row(cam)
     seed = "unknown" if train_seed is None else str(train_seed)
@@ -273,10 +275,15 @@ def supervisor_section(cam: str, sj: dict, train_seed: int | None, seeds_measure
     if "chosen point" in summ and chosen:
         lines.append(headline_row("ours: validation-chosen", summ["chosen point"],
                                   f"{chosen['tau_p']:g} (chosen on {chosen['split']})"))
-        if paper:
+        if paper and not excerpt:
             lines.append(headline_row(pname, paper, "0.5"))
     lines.append("")
-    lines += baseline_lines(sj)
+    if excerpt:
+        from gsj.eval.tables import baseline_verdict
+        bf = sj.get("baseline_filters")
+        lines += [" ".join(baseline_verdict(bf)), ""] if bf else []
+    else:
+        lines += baseline_lines(sj)
     if chosen:
         lines += [f"The validation-chosen tau_p maximises the confident rate after filtering on the validation "
                   f"scenes with recall(confident) >= {chosen['min_recall_confident']:g}; test was not looked at.", ""]
@@ -461,7 +468,7 @@ def readme_block(out: Path, cfg, *, commit: str, when: str, machine: str) -> str
         sj = _read_json(d["supervisor"] / cam / "sweep" / "sweep.json", f"sweep-{cam}")
         lines += [f"## Supervisor, {cam} (held-out test scenes)"]
         lines += [line for line in supervisor_section(cam, sj, _train_seed(d["supervisor"] / cam),
-                                                      seeds_measured=not cfg.cgn_train) if line]
+                                                      seeds_measured=not cfg.cgn_train, excerpt=True) if line]
     if cfg.cameras:
         lines += [line for line in filter_section(out, cfg) if line and not line.startswith("![")]
     if cfg.detector:

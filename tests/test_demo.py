@@ -148,6 +148,11 @@ def test_readme_block_is_this_runs_report_and_leaves_the_rest(mini_demo, tmp_pat
     assert rows and all(r in report.splitlines() for r in rows)
     headline = [r for r in rows if r.startswith("| ours: the paper's rule")]
     assert len(headline) == len(cfg.cameras)
+    assert len(rows) == len(set(rows))           # the paper's row once per camera
+    # of the baselines, the excerpt keeps REPORT.md's line of what the supervisor adds, per camera
+    verdicts = [line for line in block.splitlines() if line.startswith("At the paper's rule (argmax)")]
+    assert len(verdicts) == len(cfg.cameras) and all(v in report.splitlines() for v in verdicts)
+    assert not any(line.startswith("| gradient-boosted trees") for line in block.splitlines())
     write_readme_block(readme, block)            # idempotent: the markers are kept
     assert readme.read_text() == text
     readme.write_text("no markers\n")

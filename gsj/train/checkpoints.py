@@ -152,18 +152,25 @@ def abstract_like(state):
     return jax.tree_util.tree_map(one, state)
 
 
+def checked_step(manager: ocp.CheckpointManager, step: int | None) -> int | None:
+    """``step``, or the latest if None (None: no checkpoint); GsjError naming the available steps
+    when ``step`` has no checkpoint."""
+    step = manager.latest_step() if step is None else int(step)
+    if step is not None and step not in manager.all_steps():
+        raise GsjError(f"no checkpoint for step {step} in {manager.directory} "
+                       f"(available: {sorted(manager.all_steps())})")
+    return step
+
+
 def restore(manager: ocp.CheckpointManager, abstract_state, step: int | None = None):
     """Restores ``(state, data_state)`` at ``step`` (default: latest); None if there is none.
 
     abstract_state: a pytree of arrays or ShapeDtypeStruct with the saved structure (its
     shardings decide where the restored arrays live).
     """
-    step = manager.latest_step() if step is None else int(step)
+    step = checked_step(manager, step)
     if step is None:
         return None
-    if step not in manager.all_steps():
-        raise GsjError(f"no checkpoint for step {step} in {manager.directory} "
-                       f"(available: {sorted(manager.all_steps())})")
     if not all(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree_util.tree_leaves(abstract_state)):
         abstract_state = abstract_like(abstract_state)
     try:
@@ -192,12 +199,9 @@ def restore_subtree(manager: ocp.CheckpointManager, abstract_subtree: dict, step
     moments are neither needed nor read); None if there is no checkpoint. The leaves are placed
     on this process's first device unless the abstract leaves carry a sharding.
     """
-    step = manager.latest_step() if step is None else int(step)
+    step = checked_step(manager, step)
     if step is None:
         return None
-    if step not in manager.all_steps():
-        raise GsjError(f"no checkpoint for step {step} in {manager.directory} "
-                       f"(available: {sorted(manager.all_steps())})")
     device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     abstract = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=getattr(x, "sharding", None) or device),

@@ -169,6 +169,21 @@ INFERENCE_INFO = "supervisor.json"   # the workdir's file of what inference need
 CROP_KEYS = ("radius_m", "num_points", "crop_size", "seed")
 
 
+def records_meta(cfg) -> tuple[Path | None, dict | None]:
+    """(path, contents) of the records' prep.json; (None, None) for the synthetic source or no
+    records_dir, (path, None) when the file is absent (the loader reports a missing or unfinished
+    records dir). GsjError, one line, when it cannot be read as JSON."""
+    if cfg.data.source != "records" or not cfg.data.records_dir:
+        return None, None
+    path = Path(cfg.data.records_dir) / "prep.json"
+    if not path.is_file():
+        return path, None
+    try:
+        return path, json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise GsjError(f"{path}: cannot be read as JSON ({e}); rerun gsj prep into a fresh --out") from e
+
+
 def inference_info(cfg) -> dict:
     """What inference needs besides the checkpoint: the records' crop settings (radius, P, S and
     seed of the gsj prep that cut them), their prep config, splits and camera, and how the network's
@@ -177,15 +192,9 @@ def inference_info(cfg) -> dict:
     info = {"model_input": {"num_points": int(cfg.data.num_points), "crop_size": int(cfg.data.crop_size),
                             "crop_fit": str(cfg.data.get("crop_fit", "center"))},
             "records_dir": None, "crop": None, "prep": None, "splits": {}, "camera": ""}
-    if cfg.data.source != "records" or not cfg.data.records_dir:
+    path, meta = records_meta(cfg)
+    if meta is None:
         return info
-    path = Path(cfg.data.records_dir) / "prep.json"
-    if not path.is_file():
-        return info   # the loader reports a missing or unfinished records dir
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise GsjError(f"{path}: cannot be read as JSON ({e}); rerun gsj prep into a fresh --out") from e
     pcfg = meta.get("config", {})
     missing = [k for k in CROP_KEYS if k not in pcfg]
     if missing:
@@ -208,17 +217,14 @@ def resolve_input_sizes(cfg):
     unset = [k for k, v in sizes.items() if v == 0]
     if not unset:
         return cfg
-    if cfg.data.source != "records" or not cfg.data.records_dir:
+    path, meta = records_meta(cfg)
+    if path is None:
         raise GsjError(f"config key data.{unset[0]}=0 means 'the records' size', but data.source="
                        f"{cfg.data.source!r} has no records: set --config.data.{unset[0]} to a positive size")
-    path = Path(cfg.data.records_dir) / "prep.json"
-    if not path.is_file():
+    if meta is None:
         raise GsjError(f"{path} is missing: data.{unset[0]}=0 takes the size from the records of gsj prep; "
                        "run gsj prep --out into that directory, or point --config.data.records_dir at its output")
-    try:
-        pcfg = json.loads(path.read_text()).get("config", {})
-    except (OSError, ValueError) as e:
-        raise GsjError(f"{path}: cannot be read as JSON ({e}); rerun gsj prep into a fresh --out") from e
+    pcfg = meta.get("config", {})
     for k in unset:
         if int(pcfg.get(k, 0)) <= 0:
             raise GsjError(f"{path}: its config has no positive {k!r}: not written by gsj prep; rerun gsj prep")
@@ -247,15 +253,9 @@ def record_splits(cfg) -> dict | None:
     None for the synthetic source. GsjError when a split is missing (e.g. records prepped
     without a validation split) or when the eval split is the test split.
     """
-    if cfg.data.source != "records" or not cfg.data.records_dir:
+    _, meta = records_meta(cfg)
+    if meta is None:
         return None
-    path = Path(cfg.data.records_dir) / "prep.json"
-    if not path.is_file():
-        return None  # the loader reports a missing or unfinished records dir
-    try:
-        meta = json.loads(path.read_text())
-    except ValueError as e:
-        raise GsjError(f"{path}: not valid JSON ({e}); rerun gsj prep into a fresh --out") from e
     scenes = meta.get("split_scenes") or {k: sorted({int(s) for s, _ in v}) for k, v in meta.get("splits", {}).items()}
     for key in ("train_split", "eval_split"):
         name = cfg.data[key]

@@ -386,7 +386,11 @@ def test_sigkill_and_resume_continues_the_same_run(tmp_path, compilation_cache):
 
 def test_nan_loss_stops_with_one_line_and_keeps_the_good_checkpoint(tmp_path, monkeypatch):
     # the regression width head: a NaN label width is a NaN width loss at once (a NaN bin label is bin 0)
-    cfg = tiny_cfg(max_steps=6, log_every_steps=2, checkpoint_every_steps=2, **{"model.width_bins": "()"})
+    # (one radius per level and one-layer MLPs: the policy, not the network, is under test; a
+    # smaller graph compiles in 2/3 of the time)
+    cfg = tiny_cfg(max_steps=6, log_every_steps=2, checkpoint_every_steps=2,
+                   **{"model.width_bins": "()", "model.radii": "((0.08,), (0.12,), (0.24,))",
+                      "model.mlps": "(((8, 16),), ((16,),), ((16,),))"})
     src = box_source(cfg)
     real = cgn.step_batch
 
@@ -481,10 +485,20 @@ def test_a_checkpoint_of_another_network_size_is_refused_in_one_line(tmp_path, c
     assert rc == 2 and len(err) == 1, err
     assert "another size (head_hidden 16 there, 24 in config key model.head_hidden)" in err[0]
     assert not (tmp_path / "w" / "checkpoints").exists()
-    # The same weights at the right size load and start the run.
+    # The same weights at the right size pass the same check and are the trainer's initial state
+    # (init_state is what cgn.train starts from; no training step needed, so nothing compiles).
+    ok = tiny_cfg(init="imported", cache_dir=str(tmp_path / "cache"))
     logs = []
-    _run(tiny_cfg(init="imported", cache_dir=str(tmp_path / "cache"), max_steps=1), tmp_path / "ok", box_source(cfg), logs)
-    assert any(line.startswith("init: imported weights from") for line in logs)
+    got = cgn.init_state(ok, cgn.make_model(ok), *loop.make_optimizer(ok.optim, 1), log=logs.append)
+    assert any(line.startswith("init: imported weights from") for line in logs), logs
+    # ... every saved array, but the width head's last layer: the bins' logits start afresh (init_variables)
+    want = {"params": dict(state["params"], head_3_conv_1=cgn.nn_dense_init(
+        int(ok.model.head_hidden), len(ok.model.width_bins) - 1, int(ok.seed))), "batch_stats": state["batch_stats"]}
+    saved = jax.tree_util.tree_leaves_with_path(want)
+    loaded = jax.tree_util.tree_leaves_with_path({"params": got["params"], "batch_stats": got["batch_stats"]})
+    assert [p for p, _ in saved] == [p for p, _ in loaded] and len(saved) > 10
+    for (path, a), (_, b) in zip(saved, loaded):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=jax.tree_util.keystr(path))
 
 
 def test_bad_settings_are_one_line(tmp_path, capsys):

@@ -31,6 +31,38 @@ def pytest_collection_modifyitems(config, items):
             fn._hypothesis_internal_use_settings = settings(own, max_examples=_SEARCH, derandomize=False)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def shared_compilation_cache(tmp_path_factory):
+    """One persistent XLA cache for the whole run: the xdist workers and their child processes
+    (which inherit JAX_COMPILATION_CACHE_DIR) share it, so a program compiled by one test (the
+    tiny supervisor's step, a detector step, ...) is read by the next test that builds it.
+    Only compilations of >= 1 s are written (writing every small one costs more than it saves).
+    GSJ_TEST_JAX_CACHE=0 turns it off."""
+    if os.environ.get("GSJ_TEST_JAX_CACHE", "1") == "0":
+        yield None
+        return
+    import jax
+
+    base = tmp_path_factory.getbasetemp()
+    d = (base.parent if base.name.startswith("popen-gw") else base) / "jax_cache_session"
+    d.mkdir(parents=True, exist_ok=True)
+    keys = {"jax_compilation_cache_dir": str(d), "jax_persistent_cache_min_compile_time_secs": 1.0}
+    old = {k: getattr(jax.config, k) for k in keys}
+    env = {"JAX_COMPILATION_CACHE_DIR": str(d), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1.0"}
+    old_env = {k: os.environ.get(k) for k in env}
+    for k, v in keys.items():
+        jax.config.update(k, v)
+    os.environ.update(env)
+    yield d
+    for k, v in old.items():
+        jax.config.update(k, v)
+    for k, v in old_env.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 @pytest.fixture(scope="session")
 def mini_demo(tmp_path_factory):
     """The demo pipeline on configs/demo.py:mini, run once per test process: (cfg, out, report, log).

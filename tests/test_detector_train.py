@@ -5,6 +5,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+from _jax_util import persistent_compilation_cache
 
 from gsj.cli import main
 from gsj.configlib import apply_overrides, load_config
@@ -12,6 +13,15 @@ from gsj.rects import detect as rd
 from gsj.train import detector as td
 from gsj.train.detector import train_detector
 from gsj.train.metrics import read_metrics
+
+
+pytestmark = pytest.mark.xdist_group("detector_train")   # one compilation cache
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compilation_cache(tmp_path_factory):
+    """A persistent XLA cache for this module: the CLI test's three runs of one step compile it once."""
+    yield from persistent_compilation_cache(tmp_path_factory, "jax_cache_detector")
 
 
 def few_images(n=4, size=96, seed=0):

@@ -50,6 +50,16 @@ def get_config(preset=None):
     c.cgn_train = ""
     c.cgn_train_overrides = ()
     c.filter_config = "configs/estimator.py:fast"
+    c.filter = True                # the gsj filter stage (first camera; the single-estimator layout only)
+    # 6-DOF GraspNet trained here: '' = none; else g6d-train (this config) twice, --config.network=vae
+    # and =evaluator, on the train / val scenes of prep's split rule, into OUT/g6d_vae, OUT/g6d_evaluator.
+    c.g6d_train = ""
+    c.g6d_train_overrides = ()
+    # Several estimators (paper_setting): () = one, `prep` above (records/<camera>, supervisor/<camera>,
+    # stages prep-<camera>, ...). Else (name, prep config, estimator overrides) per estimator: records
+    # /<name>/<camera>, supervisor/<name>/<camera>, stages prep-<camera>-<name>, train-, eval-, sweep-;
+    # in the overrides {cgn}, {g6d_vae}, {g6d_evaluator} are the trained networks' workdirs.
+    c.estimators = ()
     if preset == "default":
         pass
     elif preset == "one_camera":
@@ -96,6 +106,45 @@ def get_config(preset=None):
         c.train_overrides = ("--config.model.score_input=true", "--config.loss.class_weights=none",
                              "--config.batch_size=2")
         c.detector = False
+    elif preset in ("paper_setting", "paper_setting_mini"):
+        # Seed 000's experiment: two learned estimators (Contact-GraspNet and 6-DOF GraspNet, each
+        # trained here from scratch on the CLEAN depth of the train scenes: both trainers' default
+        # data.depth = 'clean', as the paper's estimators were trained on synthetic noise-free data)
+        # run on each camera's noisy sensor depth: 4 datasets (estimator x camera), a supervisor on
+        # each, every pair's Tables I-III, Fig. 1 and baselines in REPORT.md. No filter / detector.
+        # 6-DOF GraspNet mode 'evaluator' (VAE samples scored by the evaluator, no gradient
+        # refinement): refined is ~10x slower per view (0.06 vs 0.44-0.79 views/s) and its grasps
+        # ranked worse with CPU-trained evaluators (AP 7.6-9.8 vs 22.4-25.3, benchmarks/RESULTS.md,
+        # "6-DOF GraspNet (issue 28)"); at the world below refined's prep alone would take ~1 h per camera.
+        g6d = ("--config.estimator.graspnet6dof.vae={g6d_vae}",
+               "--config.estimator.graspnet6dof.evaluator={g6d_evaluator}",
+               "--config.estimator.graspnet6dof.mode=evaluator")
+        cgn = ("--config.estimator.contact_graspnet.checkpoint={cgn}",)
+        c.world_labels = "configs/world_labels.py:tiny"   # 25 mm grasp points, as the cgn preset
+        c.filter = False
+        c.detector = False
+        if preset == "paper_setting":
+            # The quick world at 12 scenes x 5 views, dense model PLYs: prep's rule gives train 0-6,
+            # val 7-8, test 9-11 (15 test views per camera); docs/demo.md has the run-time estimate.
+            c.world_overrides = ("--config.num_scenes=12", "--config.dexnet_models=true")
+            c.cgn_train = "configs/cgn_train.py:quick"
+            c.cgn_train_overrides = ("--config.init=scratch", "--config.max_steps=400")
+            c.g6d_train = "configs/graspnet6dof_train.py:quick"     # 300 steps each network
+            c.estimators = (("cgn", "configs/prep_cgn.py:quick", cgn), ("g6d", "configs/prep_g6d.py:quick", g6d))
+        else:
+            # The same stages at the tiny sizes (tests/test_demo_paper_setting.py): 3 scenes (train 0,
+            # val 1, test 2), 20-step tiny CGN, 6-step tiny 6-DOF GraspNet networks, tiny prep and
+            # supervisor; such networks give few grasps, often one class: cgn_mini's supervisor settings.
+            c.world = "configs/world.py:tiny"
+            c.world_overrides = ("--config.num_scenes=3",)
+            c.cgn_train = "configs/cgn_train.py:tiny"
+            c.cgn_train_overrides = ("--config.max_steps=20",)
+            c.g6d_train = "configs/graspnet6dof_train.py:tiny"
+            c.estimators = (("cgn", "configs/prep_cgn.py:tiny", cgn), ("g6d", "configs/prep_g6d.py:tiny", g6d))
+            c.train = "configs/supervisor.py:tiny"
+            c.train_overrides = ("--config.model.score_input=true", "--config.loss.class_weights=none",
+                                 "--config.batch_size=2")
     else:
-        raise ValueError(f"unknown preset {preset!r} (known: default, one_camera, mini, cgn, cgn_mini)")
+        raise ValueError(f"unknown preset {preset!r} (known: default, one_camera, mini, cgn, cgn_mini, "
+                         "paper_setting, paper_setting_mini)")
     return c

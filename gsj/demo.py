@@ -41,6 +41,31 @@ class Stage:
     keep_partial: bool = False   # rerun on top of a partial output (the command resumes)
     resume_argv: tuple = ()      # extra args when rerun on a partial output
     retry_if: "Callable[[Path], str | None] | None" = None  # after a failure: why to rerun once, or None
+    # before running: why there is nothing to run (the stage's marker then records it), or None
+    skip_if: "Callable[[], str | None] | None" = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Pair:
+    """One (estimator, camera) dataset of the demo: its records and its supervisor workdir.
+
+    estimator None: the single-estimator presets' layout (records/<cam>, supervisor/<cam>, stages
+    prep-<cam>, ...); else the short name of a configs/demo.py ``estimators`` entry (records/<est>/<cam>,
+    supervisor/<est>/<cam>, stages prep-<cam>-<est>, ...)."""
+    estimator: "str | None"
+    camera: str
+    records: Path
+    supervisor: Path
+    prep: str = ""               # the prep config spec
+    estimator_args: tuple = ()   # the entry's overrides, placeholders filled
+
+    @property
+    def suffix(self) -> str:
+        return self.camera if self.estimator is None else f"{self.camera}-{self.estimator}"
+
+    @property
+    def title(self) -> str:
+        return self.camera if self.estimator is None else f"{self.estimator}, {self.camera}"
 
 
 def resolve_spec(spec: str) -> str:
@@ -51,7 +76,52 @@ def resolve_spec(spec: str) -> str:
 
 def layout(out: Path) -> dict[str, Path]:
     return dict(world=out / "world", records=out / "records", supervisor=out / "supervisor",
-                rects=out / "rects", detector=out / "detector", filter=out / "filter", cgn=out / "cgn")
+                rects=out / "rects", detector=out / "detector", filter=out / "filter", cgn=out / "cgn",
+                g6d_vae=out / "g6d_vae", g6d_evaluator=out / "g6d_evaluator")
+
+
+def _fill(arg: str, d: dict[str, Path], where: str) -> str:
+    """``arg`` with each ``{name}`` of layout() replaced by that path (an estimator entry's checkpoints)."""
+    import re
+    for k, v in d.items():
+        arg = arg.replace("{" + k + "}", str(v))
+    left = re.findall(r"\{[A-Za-z_]+\}", arg)
+    require(not left, f"{where}: {arg!r} names {', '.join(left)}, not a demo path (known: "
+                      + ", ".join("{" + k + "}" for k in d) + ")")
+    return arg
+
+
+def estimator_entries(cfg) -> list[tuple]:
+    """(name, prep spec, estimator overrides) of each estimator of the demo: configs/demo.py ``estimators``,
+    or, when it is empty, one unnamed entry: ``prep`` (with the trained Contact-GraspNet's checkpoint
+    when ``cgn_train`` is set), the single-estimator layout."""
+    entries = [tuple(e) for e in (cfg.get("estimators") or ())]
+    if not entries:
+        cgn = ("--config.estimator.contact_graspnet.checkpoint={cgn}",) if cfg.get("cgn_train") else ()
+        return [(None, cfg.prep, cgn)]
+    for e in entries:
+        require(len(e) == 3 and isinstance(e[0], str) and e[0] and isinstance(e[1], str),
+                f"configs/demo.py estimators: {e!r} is not (name, prep config, estimator overrides)")
+    names = [e[0] for e in entries]
+    require(len(set(names)) == len(names), f"configs/demo.py estimators: names repeat ({names})")
+    return entries
+
+
+def pairs(cfg, out: Path) -> list[Pair]:
+    """The demo's (estimator, camera) datasets in report order: per estimator entry, per camera."""
+    d = layout(Path(out))
+    res = []
+    for name, spec, over in estimator_entries(cfg):
+        args = tuple(_fill(a, d, f"configs/demo.py estimators[{name}]") for a in over)
+        for cam in cfg.cameras:
+            sub = cam if name is None else f"{name}/{cam}"
+            res.append(Pair(name, cam, d["records"] / sub, d["supervisor"] / sub, spec, args))
+    return res
+
+
+def learned(cfg) -> bool:
+    """Whether the demo trains its estimators (the paper's setting) instead of the antipodal one."""
+    return bool(cfg.get("cgn_train") or cfg.get("g6d_train"))
 
 
 def _overridden(spec: str, overrides) -> "configlib.ConfigDict":
@@ -70,7 +140,12 @@ def world_splits(cfg) -> dict[str, list[int]]:
     from gsj.records.prep import split_scenes
     w = _overridden(cfg.world, cfg.world_overrides)
     scenes = range(int(w.first_scene), int(w.first_scene) + int(w.num_scenes))
-    return split_scenes(dict(_overridden(cfg.prep, cfg.prep_overrides)), scenes)
+    specs = list(dict.fromkeys(e[1] for e in estimator_entries(cfg)))
+    splits = [split_scenes(dict(_overridden(spec, cfg.prep_overrides)), scenes) for spec in specs]
+    require(all(sp == splits[0] for sp in splits),
+            f"configs/demo.py: the prep configs {specs} split the world's scenes differently ({splits}); "
+            "the estimators must be trained and tested on the same scenes: give them the same split keys")
+    return splits[0]
 
 
 def plan(cfg, out: Path) -> list[Stage]:
@@ -79,33 +154,43 @@ def plan(cfg, out: Path) -> list[Stage]:
     world = d["world"]
     stages = [Stage("world", ["world", "--config", resolve_spec(cfg.world), "--out", str(world),
                               *cfg.world_overrides], world, keep_partial=True, resume_argv=("--resume",))]
-    estimator_args, filter_args = [], []
-    if cfg.get("cgn_train"):  # the paper's setting: Contact-GraspNet trained on the world's train scenes
-        sp, cgn = world_splits(cfg), d["cgn"]
+    filter_args = []
+    if learned(cfg):  # the paper's setting: the estimators trained on the world's train scenes (clean depth)
+        sp = world_splits(cfg)
+        scenes = [f"--config.data.train_scenes={tuple(sp['train'])}", f"--config.data.val_scenes={tuple(sp['val'])}"]
+        stages.append(Stage("world-labels", ["world-labels", "--root", str(world), "--config",
+                                             resolve_spec(cfg.world_labels)],
+                            world / "collision_label", keep_partial=True, resume_argv=("--resume",)))
+        if cfg.get("cgn_train"):
+            cgn = d["cgn"]
+            stages.append(Stage("cgn-train", ["cgn-train", "--config", resolve_spec(cfg.cgn_train), "--workdir",
+                                              str(cgn), f"--config.data.data_root={world}", *scenes,
+                                              *cfg.cgn_train_overrides], cgn, keep_partial=True))
+            filter_args = [f"--config.contact_graspnet.checkpoint={cgn}"]
+        if cfg.get("g6d_train"):
+            for net in ("vae", "evaluator"):
+                wd = d[f"g6d_{net}"]
+                stages.append(Stage(f"g6d-train-{net}", [
+                    "g6d-train", "--config", resolve_spec(cfg.g6d_train), "--workdir", str(wd),
+                    f"--config.network={net}", f"--config.data.data_root={world}", *scenes,
+                    *cfg.g6d_train_overrides], wd, keep_partial=True))
+    for pr in pairs(cfg, out):
+        rec, wd, sfx = pr.records, pr.supervisor, pr.suffix
+        nothing = _nothing_to_train(cfg, rec) if pr.estimator is not None else None
         stages += [
-            Stage("world-labels", ["world-labels", "--root", str(world), "--config", resolve_spec(cfg.world_labels)],
-                  world / "collision_label", keep_partial=True, resume_argv=("--resume",)),
-            Stage("cgn-train", ["cgn-train", "--config", resolve_spec(cfg.cgn_train), "--workdir", str(cgn),
-                                f"--config.data.data_root={world}", f"--config.data.train_scenes={tuple(sp['train'])}",
-                                f"--config.data.val_scenes={tuple(sp['val'])}", *cfg.cgn_train_overrides],
-                  cgn, keep_partial=True),
-        ]
-        estimator_args = [f"--config.estimator.contact_graspnet.checkpoint={cgn}"]  # prep: configs/prep_cgn.py
-        filter_args = [f"--config.contact_graspnet.checkpoint={cgn}"]
-    for cam in cfg.cameras:
-        rec, wd = d["records"] / cam, d["supervisor"] / cam
-        stages += [
-            Stage(f"prep-{cam}", ["prep", "--config", resolve_spec(cfg.prep), f"--config.data_root={world}",
-                                  f"--config.camera={cam}", "--out", str(rec), *estimator_args, *cfg.prep_overrides],
+            Stage(f"prep-{sfx}", ["prep", "--config", resolve_spec(pr.prep), f"--config.data_root={world}",
+                                  f"--config.camera={pr.camera}", "--out", str(rec), *pr.estimator_args,
+                                  *cfg.prep_overrides],
                   rec, keep_partial=True, retry_if=records_lost),
-            Stage(f"train-{cam}", ["train", "--config", resolve_spec(cfg.train), "--workdir", str(wd),
+            Stage(f"train-{sfx}", ["train", "--config", resolve_spec(cfg.train), "--workdir", str(wd),
                                    f"--config.data.records_dir={rec}", *cfg.train_overrides],
-                  wd, keep_partial=True),
-            Stage(f"eval-{cam}", ["eval", "--workdir", str(wd)], wd / "predictions", keep_partial=True),
-            Stage(f"sweep-{cam}", ["sweep", "--workdir", str(wd), *cfg.sweep_overrides], wd / "sweep",
-                  keep_partial=True),
+                  wd, keep_partial=True, skip_if=nothing),
+            Stage(f"eval-{sfx}", ["eval", "--workdir", str(wd)], wd / "predictions", keep_partial=True,
+                  skip_if=nothing),
+            Stage(f"sweep-{sfx}", ["sweep", "--workdir", str(wd), *cfg.sweep_overrides], wd / "sweep",
+                  keep_partial=True, skip_if=nothing),
         ]
-    if cfg.cameras:  # gsj filter on one held-out view of the first camera, as a robot would run it
+    if cfg.cameras and cfg.get("filter", True):  # gsj filter on one held-out view of the first camera
         cam, fdir = cfg.cameras[0], d["filter"]
         stages.append(Stage(f"filter-{cam}", [
             "filter", "--workdir", str(d["supervisor"] / cam), "--data-root", str(world), "--camera", cam,
@@ -123,6 +208,25 @@ def plan(cfg, out: Path) -> list[Stage]:
             Stage("detector-eval", ["detector-eval", "--workdir", str(det)], det / "eval", keep_partial=True),
         ]
     return stages
+
+
+def _nothing_to_train(cfg, records_dir: Path) -> "Callable[[], str | None]":
+    """For the stages after a pair's prep: why the supervisor cannot be trained and tested on its records
+    (fewer labelled grasps, est score > 0.4, in the train split than one batch, or none in test), or None;
+    read from prep's prep_report.json when the stage is reached."""
+    def why() -> "str | None":
+        path = Path(records_dir) / "prep_report.json"
+        try:
+            splits = json.loads(path.read_text())["splits"]
+        except (OSError, ValueError, KeyError):
+            return None   # no report to judge by: the stage runs and says what is wrong
+        batch = int(_overridden(cfg.train, cfg.train_overrides).batch_size)
+        n = {k: int(splits.get(k, {}).get("eligible_at_0_4", 0)) for k in ("train", "val", "test")}
+        if n["train"] < batch or n["test"] == 0:
+            return (f"no supervisor for this pair: its estimator left {n['train']} labelled grasps (est score > 0.4) "
+                    f"in train (a batch is {batch}), {n['val']} in val and {n['test']} in test ({path})")
+        return None
+    return why
 
 
 def records_lost(records_dir: Path) -> str | None:
@@ -149,6 +253,12 @@ def run_stage(out: Path, stage: Stage, index: int, total: int, log=print) -> flo
     marker = _marker(out, stage)
     if marker.is_file():
         log(f"[{index}/{total}] {stage.name}: done before, skipped ({marker})")
+        return 0.0
+    why_not = stage.skip_if() if stage.skip_if is not None else None
+    if why_not:
+        atomic.write_json(marker, dict(stage=stage.name, argv=list(stage.argv), seconds=0.0, not_run=why_not,
+                                       finished=time.strftime("%Y-%m-%dT%H:%M:%S%z")))
+        log(f"[{index}/{total}] {stage.name}: not run, {why_not}")
         return 0.0
     argv = list(stage.argv)
     if stage.output.exists():
@@ -385,6 +495,71 @@ def filter_section(out: Path, cfg) -> list[str]:
     return lines
 
 
+def not_run(out: Path, pr: Pair) -> "str | None":
+    """Why the pair's supervisor stages did not run (their marker's not_run), or None."""
+    m = out / DONE / f"train-{pr.suffix}.json"
+    try:
+        return json.loads(m.read_text()).get("not_run")
+    except (OSError, ValueError):
+        return None
+
+
+def _estimator_name(pr: Pair) -> str:
+    """The estimator a pair's records came from (its prep.json config), else its prep config's."""
+    try:
+        return str(json.loads((pr.records / "prep.json").read_text())["config"]["estimator"]["name"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return str(configlib.load_config(resolve_spec(pr.prep)).estimator.name)
+
+
+def pair_intro(out: Path, pr: Pair) -> list[str]:
+    """The line of a pair's section saying whose grasps these are and how they were made."""
+    argv = _read_json(out / DONE / f"prep-{pr.suffix}.json", f"prep-{pr.suffix}")["argv"]
+    name = _estimator_name(pr)
+    paper = ("seed 000's Contact-GraspNet dataset of this camera" if name == "contact_graspnet" else
+             "seed 000's Contact-GraspNet dataset of this camera: the paper trains its supervisor on the two "
+             "Contact-GraspNet datasets only (its 6-DOF GraspNet datasets appear in Fig. 1 c-d alone)")
+    return [f"The {name} estimator's grasps on the {pr.camera}'s (noisy) sensor depth, labelled on the "
+            f"ground-truth scene: `gsj {' '.join(argv)}`. The paper's rows beside ours are {paper}.", ""]
+
+
+SUMMARY_HEADER = ["| estimator | camera | test labelled grasps | confident before -> after (paper's rule) | kept "
+                  "| best baseline at the same kept count: confident after | AUC (overconfident): supervisor vs "
+                  "best baseline |", "|---|---|---|---|---|---|---|"]
+
+
+def pairs_summary(out: Path, cfg, prs: list[Pair]) -> list[str]:
+    """REPORT.md's summary of a multi-estimator run: one row per (estimator, camera) pair at the paper's rule
+    (argmax), from each pair's sweep.json (its points and baseline_filters, as gsj sweep computed them)."""
+    lines = ["## Summary: one row per (estimator, camera) pair", "",
+             "Held-out test scenes, the paper's rule (argmax, tau_p = 0.5); each baseline keeps as many labelled "
+             "test grasps as the supervisor (the sections below have every row).", ""] + SUMMARY_HEADER
+    for pr in prs:
+        head = f"| {_estimator_name(pr)} | {pr.camera} |"
+        why = not_run(out, pr)
+        sweep_json = pr.supervisor / "sweep" / "sweep.json"
+        if why or not sweep_json.is_file():
+            lines.append(head + " no supervisor: " + (why or f"{sweep_json} missing").removeprefix(
+                "no supervisor for this pair: ") + " | | | | |")
+            continue
+        sj = _read_json(sweep_json, f"sweep-{pr.suffix}")
+        pt = supervisor_summary(sj).get("paper point")
+        if pt is None:
+            lines.append(head + " no paper point in sweep.json | | | | |")
+            continue
+        best_txt, auc_txt = "n/a", "n/a"
+        bp = (sj.get("baseline_filters") or {}).get("points", {}).get("paper point")
+        if bp:
+            s, best = bp["rows"].get("supervisor", {}), bp["versus"]["best"]
+            b = bp["rows"][best] if best is not None else None
+            if b is not None:
+                best_txt = f"{best}: {_pct(b['confident_after'])}"
+            auc_txt = f"{_num(s.get('auc'), 3)} vs {_num(b['auc'] if b else None, 3)}"
+        lines.append(f"{head} {pt['n_eligible']:,} | {_pct(pt['before'])} -> {_pct(pt['after'])} | "
+                     f"{pt['n_remaining']:,} | {best_txt} | {auc_txt} |")
+    return lines + [""]
+
+
 def write_report(out: Path, cfg) -> str:
     """Builds OUT/REPORT.md from the stages' outputs; returns its text."""
     d = layout(out)
@@ -395,17 +570,31 @@ def write_report(out: Path, cfg) -> str:
     lines += ["## Stages", "", "| stage | seconds |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in secs.items()]
     lines += [f"| total | {sum(secs.values()):.1f} |", ""]
-    for cam in cfg.cameras:
-        sweep_dir = d["supervisor"] / cam / "sweep"
-        sj = _read_json(sweep_dir / "sweep.json", f"sweep-{cam}")
-        lines += [f"## Supervisor, {cam} (held-out test scenes)", ""]
-        lines += supervisor_section(cam, sj, _train_seed(d["supervisor"] / cam), seeds_measured=not cfg.cgn_train)
+    prs = pairs(cfg, out)
+    named = [pr for pr in prs if pr.estimator is not None]
+    if named:
+        lines += pairs_summary(out, cfg, named)
+    for pr in prs:
+        sweep_dir = pr.supervisor / "sweep"
+        lines += [f"## Supervisor, {pr.title} (held-out test scenes)", ""]
+        if pr.estimator is not None:
+            lines += pair_intro(out, pr)
+            why = not_run(out, pr)
+            if why:
+                lines += [f"No supervisor for this pair: {why.removeprefix('no supervisor for this pair: ')}.", ""]
+                continue
+        sj = _read_json(sweep_dir / "sweep.json", f"sweep-{pr.suffix}")
+        lines += supervisor_section(pr.camera, sj, _train_seed(pr.supervisor), seeds_measured=not learned(cfg))
+        if pr.estimator is not None and (sweep_dir / "fig1_cross_score.png").is_file():
+            lines += [f"Fig. 1 of this pair (est score x ground-truth score of the labelled test grasps): "
+                      f"[{(sweep_dir / 'fig1_cross_score.png').relative_to(out)}]"
+                      f"({(sweep_dir / 'fig1_cross_score.png').relative_to(out)}).", ""]
         summary_md = sweep_dir / "SUMMARY.md"
         if summary_md.is_file():
             lines += [summary_md.read_text().replace("\n# ", "\n### ").replace("# ", "### ", 1), ""]
         pngs = sorted(p.relative_to(out) for p in sweep_dir.glob("*.png"))
         lines += [f"![{p.stem}]({p})" for p in pngs] + [""]
-    if cfg.cameras:
+    if cfg.cameras and cfg.get("filter", True):
         lines += filter_section(out, cfg)
     if cfg.detector:
         ev = d["detector"] / "eval"
@@ -464,12 +653,16 @@ def readme_block(out: Path, cfg, *, commit: str, when: str, machine: str) -> str
              f"Written by `make demo` itself from one run: commit {commit}, {when}, {machine}; the pipeline "
              f"{sum(secs.values()):.0f} s (" + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items() if k.startswith(
                  ("world", "prep", "train"))) + "; every stage in REPORT.md's Stages table). An excerpt:", "", "```"]
-    for cam in cfg.cameras:
-        sj = _read_json(d["supervisor"] / cam / "sweep" / "sweep.json", f"sweep-{cam}")
-        lines += [f"## Supervisor, {cam} (held-out test scenes)"]
-        lines += [line for line in supervisor_section(cam, sj, _train_seed(d["supervisor"] / cam),
-                                                      seeds_measured=not cfg.cgn_train, excerpt=True) if line]
-    if cfg.cameras:
+    for pr in pairs(cfg, out):
+        lines += [f"## Supervisor, {pr.title} (held-out test scenes)"]
+        why = not_run(out, pr) if pr.estimator is not None else None
+        if why:
+            lines += [f"No supervisor for this pair: {why.removeprefix('no supervisor for this pair: ')}."]
+            continue
+        sj = _read_json(pr.supervisor / "sweep" / "sweep.json", f"sweep-{pr.suffix}")
+        lines += [line for line in supervisor_section(pr.camera, sj, _train_seed(pr.supervisor),
+                                                      seeds_measured=not learned(cfg), excerpt=True) if line]
+    if cfg.cameras and cfg.get("filter", True):
         lines += [line for line in filter_section(out, cfg) if line and not line.startswith("![")]
     if cfg.detector:
         table = d["detector"] / "eval" / "table_settings.md"

@@ -3,6 +3,7 @@
     gsj demo --out runs/demo                       # what `make demo` runs
     gsj demo --out /tmp/mini --config configs/demo.py:mini   # a miniature run (the tests use it)
     gsj demo --out runs/demo_cgn --config configs/demo.py:cgn  # the paper's setting: a trained Contact-GraspNet
+    gsj demo --out runs/paper --config configs/demo.py:paper_setting  # seed 000's 4 datasets (docs/demo.md)
 
 It runs, in-process, exactly the commands docs/ documents, one stage after another:
 world -> prep (per camera) -> train (validating on the val scenes) -> eval (val + test) -> sweep

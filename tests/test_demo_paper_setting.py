@@ -237,3 +237,26 @@ def test_a_pair_without_grasps_is_reported_not_run(tmp_path):
     (pr.records / "prep_report.json").write_text(json.dumps({"splits": {
         "train": {"eligible_at_0_4": 2}, "val": {"eligible_at_0_4": 0}, "test": {"eligible_at_0_4": 1}}}))
     assert st["train-kinect-cgn"].skip_if() is None
+
+
+def test_summary_row_is_the_pairs_sweep(tmp_path):
+    """The summary's row of a pair, by hand from a sweep.json: the paper point's counts and rates, the best
+    baseline's (not the supervisor's) confident rate, the two AUCs."""
+    from gsj.demo import pairs_summary
+
+    cfg = _cfg("paper_setting_mini")
+    with cfg.unlocked():
+        cfg.cameras = ("realsense",)
+        cfg.estimators = cfg.estimators[1:]
+    pr = pairs(cfg, tmp_path)[0]
+    (pr.supervisor / "sweep").mkdir(parents=True)
+    rows = {"supervisor": dict(confident_after=0.5, auc=0.75),
+            "gradient-boosted trees": dict(confident_after=0.625, auc=0.8125),
+            "est score (higher threshold)": dict(confident_after=0.25, auc=0.5)}
+    sj = {"points": {"paper point": dict(confident_rate=0.125, remaining_confident_rate=0.5, n_eligible=1234,
+                                         n_remaining=40)},
+          "baseline_filters": {"points": {"paper point": dict(rows=rows, versus=dict(best="gradient-boosted trees"))}}}
+    (pr.supervisor / "sweep" / "sweep.json").write_text(json.dumps(sj))
+    lines = pairs_summary(tmp_path, cfg, [pr])
+    assert lines[-2] == ("| graspnet6dof | realsense | 1,234 | 12.5% -> 50.0% | 40 | gradient-boosted trees: 62.5% "
+                         "| 0.750 vs 0.812 |")

@@ -129,8 +129,10 @@ def get_config(preset=None):
             # val 7-8, test 9-11 (15 test views per camera); docs/demo.md has the run-time estimate.
             c.world_overrides = ("--config.num_scenes=12", "--config.dexnet_models=true")
             c.cgn_train = "configs/cgn_train.py:quick"
+            # 400 steps: twice the cgn preset's 200 (7 training scenes here, 5 there; ~2.6 s a step).
             c.cgn_train_overrides = ("--config.init=scratch", "--config.max_steps=400")
-            c.g6d_train = "configs/graspnet6dof_train.py:quick"     # 300 steps each network
+            # The quick preset's 300 steps per network (~1.7 s a step; RESULTS.md's table: 120).
+            c.g6d_train = "configs/graspnet6dof_train.py:quick"
             c.estimators = (("cgn", "configs/prep_cgn.py:quick", cgn), ("g6d", "configs/prep_g6d.py:quick", g6d))
         else:
             # The same stages at the tiny sizes (tests/test_demo_paper_setting.py): 3 scenes (train 0,
@@ -139,12 +141,14 @@ def get_config(preset=None):
             c.world = "configs/world.py:tiny"
             c.world_overrides = ("--config.num_scenes=3",)
             c.cgn_train = "configs/cgn_train.py:tiny"
-            c.cgn_train_overrides = ("--config.max_steps=20",)
+            # One device: its batch of 2 clouds would not split over the tests' 4 host devices.
+            c.cgn_train_overrides = ("--config.max_steps=20", "--config.num_devices=1")
             c.g6d_train = "configs/graspnet6dof_train.py:tiny"
             c.estimators = (("cgn", "configs/prep_cgn.py:tiny", cgn), ("g6d", "configs/prep_g6d.py:tiny", g6d))
             c.train = "configs/supervisor.py:tiny"
+            # batches of 4, not cgn_mini's 2: the global batch splits over the tests' 4 host devices
             c.train_overrides = ("--config.model.score_input=true", "--config.loss.class_weights=none",
-                                 "--config.batch_size=2")
+                                 "--config.batch_size=4")
     else:
         raise ValueError(f"unknown preset {preset!r} (known: default, one_camera, mini, cgn, cgn_mini, "
                          "paper_setting, paper_setting_mini)")

@@ -373,7 +373,7 @@ def supervisor_section(cam: str, sj: dict, train_seed: int | None, seeds_measure
     seed = "unknown" if train_seed is None else str(train_seed)
     spread = ("Mean +- std over 3 training seeds (this config, 8 epochs) is in benchmarks/RESULTS.md "
               "(`experiments/supervisor-seeds/seeds.py`)." if seeds_measured else
-              "No spread over seeds was measured for this setting (a trained Contact-GraspNet's records).")
+              "No spread over seeds was measured for this setting (a trained estimator's records).")
     lines = [f"Test scenes, reported once; these figures come from one training run (seed {seed}). {spread}", ""]
     lines += HEADLINE_HEADER
     pname = f"paper, {cam} (argmax)"

@@ -226,7 +226,7 @@ def test_a_pair_without_grasps_is_reported_not_run(tmp_path):
     logs = []
     for name in ("train-kinect-cgn", "eval-kinect-cgn", "sweep-kinect-cgn"):
         assert run_stage(out, st[name], 1, 1, log=logs.append) == 0.0   # not run: no CLI call, no workdir
-        assert "5 labelled grasps (est score > 0.4) in train (a batch is 2), 2 in val and 0 in test" in \
+        assert "5 labelled grasps (est score > 0.4) in train (a batch is 4), 2 in val and 0 in test" in \
             json.loads((out / ".done" / f"{name}.json").read_text())["not_run"]
     assert not pr.supervisor.exists() and all(": not run, no supervisor for this pair" in line for line in logs)
     text = write_report(out, cfg)
@@ -235,7 +235,7 @@ def test_a_pair_without_grasps_is_reported_not_run(tmp_path):
     assert "No supervisor for this pair: its estimator left 5 labelled grasps" in _section(text, "cgn, kinect")
     # enough grasps: the stage runs (its skip_if says nothing)
     (pr.records / "prep_report.json").write_text(json.dumps({"splits": {
-        "train": {"eligible_at_0_4": 2}, "val": {"eligible_at_0_4": 0}, "test": {"eligible_at_0_4": 1}}}))
+        "train": {"eligible_at_0_4": 4}, "val": {"eligible_at_0_4": 0}, "test": {"eligible_at_0_4": 1}}}))
     assert st["train-kinect-cgn"].skip_if() is None
 
 

@@ -111,7 +111,12 @@ def pairs(cfg, out: Path) -> list[Pair]:
     """The demo's (estimator, camera) datasets in report order: per estimator entry, per camera."""
     d = layout(Path(out))
     res = []
+    trained = {"cgn": "cgn_train", "g6d_vae": "g6d_train", "g6d_evaluator": "g6d_train"}
     for name, spec, over in estimator_entries(cfg):
+        for k, key in trained.items():
+            require(not any("{" + k + "}" in a for a in over) or cfg.get(key),
+                    f"configs/demo.py estimators[{name}]: its overrides name {{{k}}}, but {key} is '' (that network "
+                    f"is not trained by this demo): set {key} or drop the override")
         args = tuple(_fill(a, d, f"configs/demo.py estimators[{name}]") for a in over)
         for cam in cfg.cameras:
             sub = cam if name is None else f"{name}/{cam}"

@@ -106,6 +106,14 @@ def test_estimator_entries_are_checked():
         cfg.estimators = (("a", "configs/prep_cgn.py:tiny", ()), ("a", "configs/prep_g6d.py:tiny", ()))
     with pytest.raises(GsjError, match="names repeat"):
         plan(cfg, OUT)
+    # a trained network named but not trained here
+    with cfg.unlocked():
+        cfg.estimators = (("g6d", "configs/prep_g6d.py:tiny", ("--config.estimator.graspnet6dof.vae={g6d_vae}",)),)
+        cfg.g6d_train = ""
+    with pytest.raises(GsjError, match=r"name \{g6d_vae\}, but g6d_train is ''"):
+        plan(cfg, OUT)
+    with cfg.unlocked():
+        cfg.g6d_train = "configs/graspnet6dof_train.py:tiny"
     # two prep configs that split the scenes differently: the estimators would be tested on trained scenes
     with cfg.unlocked():
         cfg.estimators = (("a", "configs/prep_cgn.py:tiny", ()), ("b", "configs/prep_g6d.py:paper", ()))

@@ -53,10 +53,12 @@ def get_config(preset=None):
 
     d = c.data = ml_collections.ConfigDict()
     d.data_root = ""
-    d.train_scenes = ()            # () = gsj prep's split rule (test_fraction held out, val_fraction validation)
+    # () = gsj prep's split rule (test_fraction held out, val_fraction validation), with configs/prep.py's
+    # fractions, so g6d-train, cgn-train and gsj prep on one world hold out the same test scenes
+    d.train_scenes = ()
     d.val_scenes = ()
-    d.test_fraction = 0.2
-    d.val_fraction = 0.1
+    d.test_fraction = 0.25
+    d.val_fraction = 0.15
     d.cameras = ("kinect", "realsense")
     d.views = ()                   # () = every view
     d.depth = "clean"              # 'clean' (the paper's synthetic, noise-free data), 'noisy' or 'mixed'

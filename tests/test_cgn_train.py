@@ -521,21 +521,19 @@ def test_bad_settings_are_one_line(tmp_path, capsys):
     assert not (tmp_path / "w").exists()
 
 
-def test_default_training_scenes_hold_out_prep_s_test_scenes():
-    # cgn-train without data.train_scenes must not train on the scenes gsj prep / the quality
-    # benchmark hold out for testing: on an 8-scene world, prep's rule gives test 6-7, val 5
-    import importlib.util
-
+@pytest.mark.parametrize("trainer_config", ["cgn_train.py", "graspnet6dof_train.py"])
+def test_default_training_scenes_hold_out_prep_s_test_scenes(trainer_config):
+    # cgn-train / g6d-train without data.train_scenes must not train on the scenes gsj prep / the
+    # quality benchmarks hold out for testing: on an 8-scene world, prep's rule gives test 6-7, val 5
     from gsj.records.prep import split_scenes
     from gsj.train.cgn import training_scenes
 
-    spec = importlib.util.spec_from_file_location("cgn_train_cfg", ROOT / "configs" / "cgn_train.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    d = mod.get_config("quick").data
+    d = configlib.load_config(str(ROOT / "configs" / trainer_config) + ":quick").data
     assert training_scenes(d, list(range(8))) == ([0, 1, 2, 3, 4], [5], [6, 7])
-    prep = split_scenes(dict(test_scenes=(), test_fraction=0.25, val_scenes=(), val_fraction=0.15), range(24))
-    assert training_scenes(d, list(range(24))) == (prep["train"], prep["val"], prep["test"])
+    prep_cfg = configlib.load_config(str(ROOT / "configs" / "prep.py") + ":quick")
+    for n in (8, 12, 24, 200):
+        prep = split_scenes(dict(prep_cfg), range(n))
+        assert training_scenes(d, list(range(n))) == (prep["train"], prep["val"], prep["test"]), n
     d.val_scenes = (0,)
     assert training_scenes(d, list(range(8))) == ([1, 2, 3, 4, 5], [0], [6, 7])
     d.train_scenes = (1, 2)

@@ -2,6 +2,7 @@
 
 Run:  .venv/bin/python benchmarks/g6d_quality.py --data-root W --vae DIR --evaluator DIR --scenes 4 5
           [--cameras kinect realsense] [--depths clean noisy] [--samples 64] [--refine-steps 10]
+          [--modes sampler evaluator refined antipodal]
 
 For every view of the given (held-out) scenes, camera and depth (the world's clean depth, or the
 sensor's noisy one) each estimator runs on that depth: graspnet6dof in its three modes (the VAE
@@ -12,6 +13,9 @@ per (estimator, camera, depth): top-50 good per view (the fraction of each view'
 grasps that are good, averaged over views), AP (graspnetAPI's protocol: gsj.eval.ap, top-50 per
 view, 10 per object, mu 0.2..1.2), the overconfident fraction of the grasps with est score > 0.4
 (not good) and the collision share of those, and views/s. Prints a markdown table and one JSON line.
+``--modes`` picks the estimators (default all four). ``quality(ests, ...)`` is the loop itself, for
+scripts with estimators of their own (experiments/g6d-recipe/oracle.py). Without --data-root (as
+``make bench`` runs every benchmarks/*.py) it prints a skipped JSON line and exits 0.
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import _common  # noqa: E402
 
 from gsj import configlib, graspnet  # noqa: E402
 from gsj.estimators import make_estimator  # noqa: E402
@@ -37,47 +44,51 @@ REPO = Path(__file__).resolve().parents[1]
 TOP = 50
 
 
+MODES = ("sampler", "evaluator", "refined", "antipodal")
+HEAD = ("| estimator | camera | depth | views | top-50 good | AP | overconfident (> 0.4) | of which collide "
+        "| views/s |\n|---|---|---|---|---|---|---|---|---|")
+
+
 def estimators(args):
     out = {}
     for mode in ("sampler", "evaluator", "refined"):
+        if mode not in args.modes:
+            continue
         c = configlib.load_config(f"{REPO / 'configs' / 'graspnet6dof.py'}:{mode}")
         s = c.graspnet6dof
         s.vae, s.evaluator = args.vae, args.evaluator
         s.num_samples, s.refine_steps = int(args.samples), int(args.refine_steps)
         out[f"g6d_{mode}"] = make_estimator(None, c)
-    out["antipodal"] = make_estimator("antipodal", configlib.load_config(str(REPO / "configs" / "estimator.py")))
+    if "antipodal" in args.modes:
+        out["antipodal"] = make_estimator("antipodal", configlib.load_config(str(REPO / "configs" / "estimator.py")))
     return out
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--data-root", required=True)
-    ap.add_argument("--vae", required=True)
-    ap.add_argument("--evaluator", required=True)
-    ap.add_argument("--scenes", type=int, nargs="+", required=True)
-    ap.add_argument("--cameras", nargs="+", default=["kinect", "realsense"])
-    ap.add_argument("--depths", nargs="+", default=["clean", "noisy"])
-    ap.add_argument("--samples", type=int, default=64)
-    ap.add_argument("--refine-steps", type=int, default=10)
-    ap.add_argument("--label", default="")
-    args = ap.parse_args()
-    ests = estimators(args)
-    rows = {}
+def row_line(name, cam, kind, r) -> str:
     fmt = lambda x, f: "n/a" if x is None else format(x, f)  # noqa: E731
-    head = ("| estimator | camera | depth | views | top-50 good | AP | overconfident (> 0.4) | of which collide "
-            "| views/s |\n|---|---|---|---|---|---|---|---|---|")
-    print(head, flush=True)
-    for kind in args.depths:
-        for cam in args.cameras:
+    return (f"| {name} | {cam} | {kind} | {r['views']} | {r['top50_good']:.3f} | {r['ap']:.1f} | "
+            f"{fmt(r['overconfident'], '.3f')} | {fmt(r['collision_share'], '.3f')} | {r['views_per_s']:.2f} |")
+
+
+def quality(ests: dict, data_root, scenes, cameras=("kinect", "realsense"), depths=("clean", "noisy"),
+            out=print) -> dict:
+    """{(estimator name, camera, depth): figures} of every estimator ``est(view, rng)`` on every view
+    of ``scenes`` (the module docstring); each estimator gets the rng (scene, view, 7). ``out``
+    prints the table's lines as each (depth, camera) block finishes (None: silent)."""
+    rows = {}
+    if out:
+        out(HEAD)
+    for kind in depths:
+        for cam in cameras:
             per = {k: dict(top=[], score=[], lad=[], view=[], obj=[], over=0, over_coll=0, n_hi=0, secs=0.0)
                    for k in ests}
             vi = 0
-            for s in args.scenes:
-                for v in graspnet.view_ids(args.data_root, s, cam):
-                    view = graspnet.load_view(args.data_root, s, cam, v)
+            for s in scenes:
+                for v in graspnet.view_ids(data_root, s, cam):
+                    view = graspnet.load_view(data_root, s, cam, v)
                     if kind == "clean":
                         view = dataclasses.replace(view, depth_m=view.depth_clean_m)
-                    meshes = graspnet.load_meshes(args.data_root, view.object_ids)
+                    meshes = graspnet.load_meshes(data_root, view.object_ids)
                     for name, est in ests.items():
                         t0 = time.perf_counter()
                         g = est(view, np.random.default_rng([s, v, 7]))
@@ -104,10 +115,35 @@ def main() -> int:
                     overconfident=(p["over"] / p["n_hi"]) if p["n_hi"] else None,
                     collision_share=(p["over_coll"] / p["over"]) if p["over"] else None,
                     views_per_s=vi / max(p["secs"], 1e-9))
-                r = rows[(name, cam, kind)]
-                print(f"| {name} | {cam} | {kind} | {r['views']} | {r['top50_good']:.3f} | {r['ap']:.1f} | "
-                      f"{fmt(r['overconfident'], '.3f')} | {fmt(r['collision_share'], '.3f')} | {r['views_per_s']:.2f} |",
-                      flush=True)
+                if out:
+                    out(row_line(name, cam, kind, rows[(name, cam, kind)]))
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data-root", help="a generated world with dense labels (without it: skipped, as make bench runs it)")
+    ap.add_argument("--vae")
+    ap.add_argument("--evaluator")
+    ap.add_argument("--scenes", type=int, nargs="+")
+    ap.add_argument("--cameras", nargs="+", default=["kinect", "realsense"])
+    ap.add_argument("--depths", nargs="+", default=["clean", "noisy"])
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES,
+                    help="graspnet6dof modes and/or antipodal (default: all four)")
+    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--refine-steps", type=int, default=10)
+    ap.add_argument("--label", default="")
+    args = ap.parse_args(argv)
+    if not args.data_root:   # make bench runs every benchmarks/*.py without arguments
+        reason = "no world and trained networks given; run it with --data-root W --vae DIR --evaluator DIR --scenes ..."
+        print(f"g6d_quality: skipped: {reason}", file=sys.stderr)
+        _common.emit("g6d_quality", {"skipped": reason}, {}, {})
+        return 0
+    if not args.scenes or (set(args.modes) - {"antipodal"} and not args.vae) or \
+            (set(args.modes) & {"evaluator", "refined"} and not args.evaluator):
+        ap.error("--scenes, --vae (any g6d mode) and --evaluator (evaluator, refined) are needed with --data-root")
+    rows = quality(estimators(args), args.data_root, args.scenes, args.cameras, args.depths,
+                   out=lambda line: print(line, flush=True))
     print(json.dumps({"label": args.label, "rows": {"/".join(k): v for k, v in rows.items()}}))
     return 0
 

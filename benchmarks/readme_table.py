@@ -144,6 +144,17 @@ def _cgn_quality(r):
             "")
 
 
+def _g6d_train(r):
+    f, b, q = r["figures"], r["baseline"], r["ratio"]
+    keys = [k for k in (f"{n}_{p}" for p in ("quick", "paper", "tiny") for n in ("vae", "evaluator")) if k in f][:4]
+    return ("; ".join(f"{k.replace('_', ' ')} {num(f[k]['clouds_per_s'])} clouds/s ({num(f[k]['grasps_per_s'])} grasps/s, "
+                      f"{num(f[k]['flops_per_cloud'] / 1e9)} GFLOP/cloud)" for k in keys),
+            f"{b['matmul_n']}x{b['matmul_n']} f32 matmul, interleaved: "
+            + " / ".join(num(b[f"{k}_matmul_flops_per_s"] / 1e9) for k in keys) + " GFLOP/s",
+            " / ".join(num(q[f"{k}_fraction_of_matmul"]) for k in keys) + " of matmul FLOP/s",
+            "")
+
+
 def _filter(r):
     f, b, q = r["figures"], r["baseline"], r["ratio"]
     sizes = [k for k in ("quick", "paper") if k in f]
@@ -176,7 +187,7 @@ def _world_sdf(r):
 
 ROWS = {"render": _render, "labels": _labels, "estimate": _estimate, "records": _records,
         "train": _train, "sweep": _sweep, "detector": _detector, "cgn_quality": _cgn_quality,
-        "filter": _filter, "world_labels": _world_labels, "world_sdf": _world_sdf}
+        "g6d_train": _g6d_train, "filter": _filter, "world_labels": _world_labels, "world_sdf": _world_sdf}
 
 
 def _generic(r):

@@ -144,3 +144,21 @@ def test_cli_exit_2_on_corrupt_results(tmp_path, capsys):
     assert rt.main([str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(bad) in err
+
+
+def test_g6d_train_row_known_answer():
+    # the presets in the order quick, paper, tiny (at most 4), each network's clouds/s, grasps/s and GFLOP/cloud
+    def fig(c, g, fl):
+        return {"clouds_per_s": c, "grasps_per_s": g, "flops_per_cloud": fl}
+    rec = {"benchmark": "g6d_train",
+           "figures": {"vae_tiny": fig(60.51, 242.04, 1.3476e7), "vae_quick": fig(1.234, 19.744, 2.5e9),
+                       "evaluator_quick": fig(3.0, 48.0, 1.25e9)},
+           "baseline": {"matmul_n": 1024, "vae_quick_matmul_flops_per_s": 3e10, "evaluator_quick_matmul_flops_per_s": 2.9e10,
+                        "vae_tiny_matmul_flops_per_s": 1.3447e10},
+           "ratio": {"vae_quick_fraction_of_matmul": 0.0123, "evaluator_quick_fraction_of_matmul": 0.00456,
+                     "vae_tiny_fraction_of_matmul": 0.0637}}
+    assert rt.row_cells(rec) == (
+        "vae quick 1.23 clouds/s (19.7 grasps/s, 2.5 GFLOP/cloud); evaluator quick 3 clouds/s (48 grasps/s, "
+        "1.25 GFLOP/cloud); vae tiny 60.5 clouds/s (242 grasps/s, 0.0135 GFLOP/cloud)",
+        "1024x1024 f32 matmul, interleaved: 30 / 29 / 13.4 GFLOP/s",
+        "0.0123 / 0.00456 / 0.0637 of matmul FLOP/s", "")

@@ -64,6 +64,12 @@ def estimators(args):
     return out
 
 
+def good_mask(r: dict) -> np.ndarray:
+    """Good grasps of an ``evaluate_view_grasps`` result: force closure at mu <= 0.4, no collision."""
+    lad = np.asarray(r["min_friction_ladder"], np.float32)
+    return (lad > 0) & (lad <= 0.4) & ~np.asarray(r["collision"], bool)
+
+
 def row_line(name, cam, kind, r) -> str:
     fmt = lambda x, f: "n/a" if x is None else format(x, f)  # noqa: E731
     return (f"| {name} | {cam} | {kind} | {r['views']} | {r['top50_good']:.3f} | {r['ap']:.1f} | "
@@ -95,7 +101,7 @@ def quality(ests: dict, data_root, scenes, cameras=("kinect", "realsense"), dept
                         per[name]["secs"] += time.perf_counter() - t0
                         r = evaluate_view_grasps(g, view, meshes)
                         lad = np.asarray(r["min_friction_ladder"], np.float32)
-                        good = (lad > 0) & (lad <= 0.4) & ~np.asarray(r["collision"], bool)
+                        good = good_mask(r)
                         order = np.argsort(-g[:, 0], kind="stable")[:TOP]
                         p = per[name]
                         p["top"].append(float(good[order].mean()) if len(order) else 0.0)

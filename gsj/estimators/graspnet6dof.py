@@ -132,6 +132,12 @@ class GraspNet6DofEstimator:
         ok = np.isfinite(R).all(axis=(1, 2)) & np.isfinite(t).all(axis=1) & np.isfinite(score)
         return orthonormal(R[ok]), t[ok], np.clip(score[ok], 0.0, 1.0)
 
+    def candidates(self, view, object_id: int, points: np.ndarray, rng: np.random.Generator):
+        """(R, t, score) of one segmented object (id ``object_id``) of ``view``, camera frame:
+        ``object_grasps``. The seam of experiments/g6d-recipe/oracle.py, whose subclass puts the
+        dense labels' grasps or the ground truth's score here and keeps the rest of ``__call__``."""
+        return self.object_grasps(points, rng)
+
     def openings(self, points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
         """(S,) openings: twice the object's farthest extent from the grasp point along the closing
         axis within the closing slab at the canonical depth, + width_margin_m, at most max width."""
@@ -159,7 +165,7 @@ class GraspNet6DofEstimator:
         out = []
         for lab in ids[keep].tolist():   # one object at a time; everything inside is vectorised
             points = pts_all[seg == lab]
-            R, t, score = self.object_grasps(points, rng)
+            R, t, score = self.candidates(view, lab - 1, points, rng)
             if len(t) == 0:
                 continue
             g = make_grasps(R, t, self.openings(points, R, t), scores=score, heights=self.gripper.height,

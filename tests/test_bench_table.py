@@ -162,3 +162,16 @@ def test_g6d_train_row_known_answer():
         "1.25 GFLOP/cloud); vae tiny 60.5 clouds/s (242 grasps/s, 0.0135 GFLOP/cloud)",
         "1024x1024 f32 matmul, interleaved: 30 / 29 / 13.4 GFLOP/s",
         "0.0123 / 0.00456 / 0.0637 of matmul FLOP/s", "")
+
+
+def test_g6d_quality_without_arguments_skips_as_make_bench_runs_it():
+    # run_all.py runs every benchmarks/*.py without arguments: g6d_quality needs a world and networks,
+    # so it says skipped (exit 0, one JSON line) instead of argparse's exit 2 (a failed make bench)
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "g6d_quality.py")], capture_output=True, text=True,
+                       timeout=120, cwd=REPO)
+    rec = json.loads(r.stdout.strip().splitlines()[-1])
+    assert r.returncode == 0 and rec["benchmark"] == "g6d_quality" and "skipped" in rec["figures"]
+    assert rt.row_cells(rec)[0] == "skipped: no world and trained networks given"

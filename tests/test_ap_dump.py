@@ -48,6 +48,9 @@ def _dump_view(rng, root, scene, camera, view, meshes, n=90):
     return g
 
 
+pytestmark = pytest.mark.xdist_group("ap_dump")   # one worker builds the module fixture once
+
+
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
     from gsj import atomic

@@ -18,6 +18,9 @@ from gsj.train import loop
 STEPS = 400
 
 
+pytestmark = pytest.mark.xdist_group("g6d_evaluator")   # one worker builds the module fixture once
+
+
 @pytest.fixture(scope="module")
 def trained():
     mcfg = g6d.G6dConfig(**TINY)

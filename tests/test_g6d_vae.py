@@ -22,6 +22,9 @@ def optim(lr):
                                           decay_epochs=(), decay_factor=1.0))
 
 
+pytestmark = pytest.mark.xdist_group("g6d_vae")   # one worker builds the module fixture once
+
+
 @pytest.fixture(scope="module")
 def trained():
     mcfg = g6d.G6dConfig(**TINY)

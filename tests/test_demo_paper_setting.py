@@ -19,6 +19,8 @@ from gsj import configlib
 from gsj.demo import REPO_ROOT, pairs, plan, run_demo, stage_seconds
 from gsj.errors import GsjError
 
+pytestmark = pytest.mark.xdist_group("demo_paper_setting")   # one worker runs the mini demo once
+
 OUT = Path("/tmp/out")
 PAIRS = [(e, c) for e in ("cgn", "g6d") for c in ("kinect", "realsense")]
 

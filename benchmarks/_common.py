@@ -242,6 +242,16 @@ def time_train_step(par, step, state, batch, steps: int) -> dict:
     return dict(t, compile_s=round(compile_s, 2), flops_step=flops, state=holder[0])
 
 
+def emit_matmul_fractions(name: str, figures: dict) -> dict:
+    """:func:`emit` for training-step benchmarks whose figures (one dict per setting, from
+    :func:`time_train_step`) carry ``matmul_flops_per_s``, ``fraction_of_matmul`` and ``matmul_n``:
+    the baseline is each setting's same-run matmul floor, the ratio its fraction of it."""
+    baseline = {f"{k}_matmul_flops_per_s": v["matmul_flops_per_s"] for k, v in figures.items()}
+    baseline["matmul_n"] = next(iter(figures.values()))["matmul_n"]
+    ratio = {f"{k}_fraction_of_matmul": v["fraction_of_matmul"] for k, v in figures.items()}
+    return emit(name, figures, baseline, ratio)
+
+
 def emit(name: str, figures: dict, baseline: dict, ratio: dict) -> dict:
     record = {"benchmark": name, "figures": figures, "baseline": baseline, "ratio": ratio,
               "machine": machine_info()}

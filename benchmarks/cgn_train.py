@@ -74,10 +74,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     presets = [p for p in args.presets.split(",") if p] + (["cgn_paper"] if args.paper else [])
     figures = {p: measure(p, args.steps) for p in presets}
-    baseline = {f"{k}_matmul_flops_per_s": v["matmul_flops_per_s"] for k, v in figures.items()}
-    baseline["matmul_n"] = next(iter(figures.values()))["matmul_n"]
-    ratio = {f"{k}_fraction_of_matmul": v["fraction_of_matmul"] for k, v in figures.items()}
-    _common.emit("cgn_train", figures, baseline, ratio)
+    _common.emit_matmul_fractions("cgn_train", figures)
     return 0
 
 

@@ -90,10 +90,7 @@ def main(argv=None) -> int:
         print(f"g6d_train: --networks {','.join(bad)}: choose from {','.join(NETWORKS)}", file=sys.stderr)
         return 2
     figures = {f"{n}_{p}": measure(n, p, args.steps) for p in presets for n in networks}
-    baseline = {f"{k}_matmul_flops_per_s": v["matmul_flops_per_s"] for k, v in figures.items()}
-    baseline["matmul_n"] = next(iter(figures.values()))["matmul_n"]
-    ratio = {f"{k}_fraction_of_matmul": v["fraction_of_matmul"] for k, v in figures.items()}
-    _common.emit("g6d_train", figures, baseline, ratio)
+    _common.emit_matmul_fractions("g6d_train", figures)
     return 0
 
 

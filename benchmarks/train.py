@@ -56,10 +56,7 @@ def main(argv=None) -> int:
         if args.paper_steps < _common.REPS:
             figures["paper"]["note"] = (f"{args.paper_steps} timed steps (fewer than {_common.REPS}: "
                                         "one paper step takes tens of seconds on this CPU)")
-    baseline = {f"{k}_matmul_flops_per_s": v["matmul_flops_per_s"] for k, v in figures.items()}
-    baseline["matmul_n"] = figures["quick"]["matmul_n"]
-    ratio = {f"{k}_fraction_of_matmul": v["fraction_of_matmul"] for k, v in figures.items()}
-    _common.emit("train", figures, baseline, ratio)
+    _common.emit_matmul_fractions("train", figures)
     return 0
 
 

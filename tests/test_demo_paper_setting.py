@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from test_demo import _table_rows  # the report's markdown tables, read as test_demo reads them
+
 from gsj import configlib
 from gsj.demo import REPO_ROOT, pairs, plan, run_demo, stage_seconds
 from gsj.errors import GsjError
@@ -134,17 +136,6 @@ def mini_run(tmp_path_factory):
     return cfg, out, text, logs
 
 
-def _table(md: str, header_start: str) -> list[list[str]]:
-    lines = md.splitlines()
-    i = next(i for i, line in enumerate(lines) if line.startswith(header_start))
-    rows = []
-    for row in lines[i + 2:]:
-        if not row.startswith("|"):
-            break
-        rows.append([c.strip() for c in row.strip("|").split("|")])
-    return rows
-
-
 def _pc(x) -> str:
     return "n/a" if x is None else f"{100 * x:.1f}%"
 
@@ -179,7 +170,7 @@ def test_mini_report_has_every_pair_and_its_baselines(mini_run):
     report = (out / "REPORT.md").read_text()
     assert report == text
     est = {"cgn": "contact_graspnet", "g6d": "graspnet6dof"}
-    summary = _table(report, "| estimator | camera | test labelled grasps |")
+    summary = _table_rows(report, "| estimator | camera | test labelled grasps |")
     assert [(r[0], r[1]) for r in summary] == [(est[e], c) for e, c in PAIRS]
     for (e, c), row in zip(PAIRS, summary):
         sec = _section(report, f"{e}, {c}")
@@ -204,9 +195,9 @@ def test_mini_report_has_every_pair_and_its_baselines(mini_run):
         auc = [bp["rows"]["supervisor"]["auc"], bp["rows"][best]["auc"] if best else None]
         assert row[6] == " vs ".join("n/a" if a is None else f"{a:.3f}" for a in auc)
         # the pair's section: the paper's rule first, every baseline row, Table I, Fig. 1
-        heads = _table(sec, "| operating point | tau_p |")
+        heads = _table_rows(sec, "| operating point | tau_p |")
         assert heads[0][0] == "ours: the paper's rule (argmax)" and heads[1][0] == f"paper, {c} (argmax)"
-        base = _table(sec, "| filter (keeps as many as the supervisor) |")
+        base = _table_rows(sec, "| filter (keeps as many as the supervisor) |")
         bpts = sj["baseline_filters"]["points"]
         want = sorted((f, p) for p in bpts for f in bpts[p]["rows"])
         got = sorted((r[0], "chosen point" if r[1].startswith("validation") else "paper point") for r in base)
@@ -240,7 +231,7 @@ def test_a_pair_without_grasps_is_reported_not_run(tmp_path):
             json.loads((out / ".done" / f"{name}.json").read_text())["not_run"]
     assert not pr.supervisor.exists() and all(": not run, no supervisor for this pair" in line for line in logs)
     text = write_report(out, cfg)
-    row = _table(text, "| estimator | camera | test labelled grasps |")
+    row = _table_rows(text, "| estimator | camera | test labelled grasps |")
     assert row[0][:2] == ["contact_graspnet", "kinect"] and row[0][2].startswith("no supervisor: its estimator left 5")
     assert "No supervisor for this pair: its estimator left 5 labelled grasps" in _section(text, "cgn, kinect")
     # enough grasps: the stage runs (its skip_if says nothing)

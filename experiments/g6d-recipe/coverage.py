@@ -29,15 +29,9 @@ from gsj import configlib, graspnet  # noqa: E402
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data-root", required=True)
-    ap.add_argument("--vae", required=True)
-    ap.add_argument("--evaluator", required=True)
-    ap.add_argument("--scenes", type=int, nargs="+", required=True)
-    ap.add_argument("--cameras", nargs="+", default=["kinect", "realsense"])
+    oracle.add_arguments(ap)
     ap.add_argument("--depth", default="clean", choices=("clean", "noisy"))
-    ap.add_argument("--samples", type=int, nargs="+", default=[32, 200])
-    ap.add_argument("--label-positives", type=int, nargs="+", default=[16, 100])
-    args = ap.parse_args(argv)
+    args = oracle.parse_args(ap, argv)   # one --label-positives per --samples (zip would drop the rest)
     ests = {}
     for n, lp in zip(args.samples, args.label_positives):
         s = configlib.load_config(f"{oracle.REPO / 'configs' / 'graspnet6dof.py'}:sampler").graspnet6dof

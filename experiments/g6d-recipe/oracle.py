@@ -122,23 +122,33 @@ class OracleEstimator(GraspNet6DofEstimator):
         return R, t, score
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    """The world, networks, views and candidate budgets (this script's and coverage.py's)."""
     ap.add_argument("--data-root", required=True)
     ap.add_argument("--vae", required=True)
     ap.add_argument("--evaluator", required=True)
     ap.add_argument("--scenes", type=int, nargs="+", required=True)
     ap.add_argument("--cameras", nargs="+", default=["kinect", "realsense"])
-    ap.add_argument("--depths", nargs="+", default=["clean", "noisy"])
     ap.add_argument("--samples", type=int, nargs="+", default=[32, 200],
                     help="candidate budgets per object: VAE latents (g6d_quality's --samples; 200 the estimator's default)")
     ap.add_argument("--label-positives", type=int, nargs="+", default=[16, 100],
                     help="label positives per object (and as many negatives), one per --samples (the same budget)")
-    ap.add_argument("--no-trained", action="store_true", help="skip g6d_evaluator and antipodal")
-    ap.add_argument("--out")
+
+
+def parse_args(ap: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     if len(args.samples) != len(args.label_positives):
         ap.error("give one --label-positives per --samples")
+    return args
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    ap.add_argument("--depths", nargs="+", default=["clean", "noisy"])
+    ap.add_argument("--no-trained", action="store_true", help="skip g6d_evaluator and antipodal")
+    ap.add_argument("--out")
+    args = parse_args(ap, argv)
     ests = {}
     if not args.no_trained:
         ests["antipodal"] = make_estimator("antipodal", configlib.load_config(str(REPO / "configs" / "estimator.py")))

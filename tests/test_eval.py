@@ -244,6 +244,33 @@ def test_training_curve_panels():
     plots.png_bytes(fig)
 
 
+def test_cross_score_grid_panels():
+    # Hand-made matrices: each panel writes exactly its non-zero counts, in its own title; a 3-panel
+    # grid of 2 columns hides the fourth axis; the single figure draws the same cells as a panel.
+    from gsj.eval import plots, tables
+    m1 = tables.cross_score_matrix([0.05, 0.45, 0.45, 0.95], [0.2, 0.2, -1, 1.2], [False, False, False, False],
+                                   [False, False, False, False])
+    m2 = tables.cross_score_matrix([0.55, 0.65], [-1, -1], [True, False], [False, False])
+    m3 = tables.cross_score_matrix([0.35], [0.4], [False], [False])
+
+    def cells(ax):
+        return sorted((round(t.get_position()[0], 2), round(t.get_position()[1]), t.get_text()) for t in ax.texts)
+
+    fig = plots.cross_score_grid([("a", m1), ("b", m2), ("c", m3)], ncols=2, tau_score=0.4, tau_mu=0.4)
+    panels = [ax for ax in fig.axes if ax.get_visible() and ax.get_title()]
+    assert [ax.get_title() for ax in panels] == ["a", "b", "c"]
+    assert sum(not ax.get_visible() for ax in fig.axes) == 1
+    rows = {lab: i for i, lab in enumerate(m1["row_labels"])}
+    assert cells(panels[0]) == sorted([(0.05, rows["mu 0.2"], "1"), (0.45, rows["mu 0.2"], "1"),
+                                       (0.45, rows["fails at 1.2"], "1"), (0.95, rows["mu 1.2"], "1")])
+    assert cells(panels[1]) == sorted([(0.55, rows["empty / colliding"], "1"), (0.65, rows["fails at 1.2"], "1")])
+    one = plots.cross_score_figure(m1, "a", 0.4, 0.4)
+    assert cells(one.axes[0]) == cells(panels[0])
+    plots.png_bytes(fig)
+    with pytest.raises(GsjError, match="no panels"):
+        plots.cross_score_grid([])
+
+
 def test_prediction_camera_comes_from_the_records(tmp_path):
     # A supervisor preset names a default camera; the records' prep.json says which one they are.
     from gsj.errors import GsjError

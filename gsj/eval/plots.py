@@ -13,6 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from gsj import atomic
+from gsj.errors import require
 from gsj.eval.sweep import grid_index
 
 
@@ -39,10 +40,35 @@ def cross_score_figure(matrix: dict, title: str = "", tau_score: float | None = 
 
     matrix: ``tables.cross_score_matrix`` output. Dashed lines mark the labelling thresholds.
     """
+    fig, ax = _subplots(figsize=(7.5, 4.2))
+    _draw_cross_score(fig, ax, matrix, title or "cross-score matrix", tau_score, tau_mu)
+    return fig
+
+
+def cross_score_grid(panels: list[tuple[str, dict]], ncols: int = 2, tau_score: float | None = None,
+                     tau_mu: float | None = None):
+    """Several Fig. 1 matrices side by side (e.g. one per estimator-camera pair, as the paper's Fig. 1).
+
+    panels: (title, ``tables.cross_score_matrix`` output) per panel, filled row by row; each panel
+    has its own colour scale (its counts' log10 range), as ``cross_score_figure``.
+    """
+    n = len(panels)
+    require(n > 0, "cross_score_grid: no panels")
+    ncols = max(1, min(int(ncols), n))
+    nrows = -(-n // ncols)
+    fig, axes = _subplots(nrows, ncols, figsize=(7.5 * ncols, 4.2 * nrows), squeeze=False)
+    for ax, (title, matrix) in zip(axes.flat, panels):
+        _draw_cross_score(fig, ax, matrix, title, tau_score, tau_mu)
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    fig.subplots_adjust(hspace=0.45, wspace=0.3)
+    return fig
+
+
+def _draw_cross_score(fig, ax, matrix: dict, title: str, tau_score: float | None, tau_mu: float | None) -> None:
     counts = np.asarray(matrix["counts"], np.float64)
     edges = np.asarray(matrix["score_edges"])
     labels = [str(s) for s in matrix["row_labels"]]
-    fig, ax = _subplots(figsize=(7.5, 4.2))
     im = ax.imshow(np.log10(counts + 1), cmap="Greys", aspect="auto",
                    extent=(edges[0], edges[-1], len(labels) - 0.5, -0.5))
     logc = np.log10(counts + 1)
@@ -66,8 +92,7 @@ def cross_score_figure(matrix: dict, title: str = "", tau_score: float | None = 
         row = np.searchsorted(np.asarray(mus, np.float32), np.float32(tau_mu), side="right") - 0.5
         ax.axhline(row, color="tab:red", ls="--", lw=1)
     fig.colorbar(im, ax=ax, label="log10(count + 1)")
-    ax.set_title(title or "cross-score matrix")
-    return fig
+    ax.set_title(title)
 
 
 def pr_figure(grid: dict, tau_score: float, tau_mu: float, marks: dict[str, float] | None = None, title: str = ""):

@@ -138,6 +138,35 @@ def test_fitted_on_train_chosen_on_val_never_on_test():
         bl.baseline_summary(test, {"paper point": 0.5}, tau_score=0.4, tau_mu=0.4, compare={"points": other})
 
 
+def test_view_bootstrap_gain_equals_the_hand_resamples():
+    # 3 views (grasps 0-1, 2-3, 4); set a keeps 0, 2, 3 (all confident), set b keeps 0, 1, 3, 4 (2 confident)
+    view, over = [0, 0, 1, 1, 2], np.array([0, 1, 0, 0, 1], bool)
+    a, b = np.array([1, 0, 1, 1, 0], bool), np.array([1, 1, 0, 1, 1], bool)
+    W = [[1, 1, 1], [3, 0, 0], [0, 0, 3], [0, 3, 0], [2, 1, 0]]
+    # per resample a - b: 1 - 2/4; 1 - 1/2; a keeps nothing (left out); 1 - 1; (2+2)/(2+2) - (2+1)/(4+1)
+    g = bl.view_bootstrap_gain(view, over, a, b, weights=W)
+    assert g["gain"] == pytest.approx(0.5) and g["n_boot"] == 4 and g["n_views"] == 3
+    assert g["share_not_ahead"] == pytest.approx(0.25)
+    assert g["lo"] == pytest.approx(np.percentile([0.5, 0.5, 0.0, 0.4], 2.5)) == pytest.approx(0.03)
+    assert g["hi"] == pytest.approx(0.5)
+    # seeded draws: reproducible, V views each; one view: no spread
+    g1, g2 = bl.view_bootstrap_gain(view, over, a, b, seed=3), bl.view_bootstrap_gain(view, over, a, b, seed=3)
+    assert g1 == g2 and g1["n_boot"] <= bl.BOOT_RESAMPLES
+    one = bl.view_bootstrap_gain([0] * 5, over, a, b, n_boot=50)
+    assert one["lo"] == one["hi"] == pytest.approx(one["gain"]) == pytest.approx(0.5)
+    with pytest.raises(GsjError, match="weights must be"):
+        bl.view_bootstrap_gain(view, over, a, b, weights=[[1, 1]])
+
+
+def test_summary_rows_carry_the_supervisors_gain_per_filter():
+    res = bl.baseline_summary(hand_preds(), {"paper point": 0.5}, tau_score=0.4, tau_mu=0.4)
+    est = res["points"]["paper point"]["rows"][bl.EST_SCORE]
+    # the hand table above: the supervisor keeps 60% confident, est score 40%; one grasp per view here
+    assert est["supervisor_gain"]["gain"] == pytest.approx(0.2) and est["supervisor_gain"]["n_views"] == 10
+    assert est["supervisor_gain"]["lo"] <= 0.2 <= est["supervisor_gain"]["hi"]
+    assert "supervisor_gain" not in res["points"]["paper point"]["rows"]["supervisor"]
+
+
 def test_the_table_lists_every_row_and_says_when_the_supervisor_loses():
     train, val, test = _split(300, 4, 0, True), _split(150, 5, 1, True), _split(150, 6, 2, True)
     variant = dict(test, p_overconfident=np.random.default_rng(9).random(150).astype(np.float32))
@@ -155,6 +184,15 @@ def test_the_table_lists_every_row_and_says_when_the_supervisor_loses():
     # the supervisor's p here is noise, the classifiers see the width: it loses, and the verdict says so
     verdict = tables.baseline_verdict(res)
     assert len(verdict) == 2 and all("does NOT beat" in line for line in verdict)
+    # the margin column: blank for the supervisor, the gain in points with its view-bootstrap interval otherwise
+    pp = res["points"]["paper point"]
+    for line in [r for r in md.splitlines() if r.startswith("| the paper's rule (argmax), p > 0.5 |")]:
+        fname, cell = line.split("|")[2].strip(), line.split("|")[10].strip()
+        g = pp["rows"][fname].get("supervisor_gain")
+        assert cell == ("" if fname == "supervisor" else f"{100 * g['gain']:+.1f} [{100 * g['lo']:+.1f}, {100 * g['hi']:+.1f}]")
+    best = pp["rows"][pp["versus"]["best"]]["supervisor_gain"]
+    assert f"Resampling the {best['n_views']} test views" in verdict[0]
+    assert verdict[0].endswith("cannot tell the two apart.") == (best["lo"] <= 0 <= best["hi"])
 
 
 def test_table_poses_and_the_height_column_come_from_the_data_root(tmp_path):

@@ -22,6 +22,12 @@ The filters:
   (c) other supervisors' p_overconfident on the same test grasps (e.g. ``model.mode=points`` /
       ``depth`` runs), when given.
 
+How sure is a difference on so few test grasps? Per operating point and other filter, the
+supervisor's confident-after minus that filter's, with a 95% interval from resampling the test
+VIEWS with replacement (``view_bootstrap_gain``: the kept sets stay as chosen on the whole test
+split; a view's grasps are resampled together, as neighbouring grasps of one view are not
+independent) and the share of resamples in which the supervisor does not come out ahead.
+
 Pure and numeric: arrays in, dicts of Python numbers out (``baseline_summary``); files are read
 at the edges (``gsj.eval.reports``).
 """
@@ -117,6 +123,42 @@ def kept_figures(overconfident, kept) -> dict:
     return dict(n_labelled=n, n_confident=n_conf, kept=k, kept_confident_count=k_conf, confident_before=before,
                 confident_after=after, lift=after / before if k and n_conf else math.nan,
                 kept_confident=k_conf / n_conf if n_conf else math.nan)
+
+
+BOOT_RESAMPLES = 2000
+
+
+def view_bootstrap_gain(view_index, overconfident, kept_a, kept_b, *, n_boot: int = BOOT_RESAMPLES,
+                        seed: int = 0, weights=None) -> dict:
+    """Confident-after of kept set a minus that of kept set b, over resamples of the views.
+
+    view_index: (n,) int, the view (0..V-1) of each labelled grasp; overconfident, kept_a, kept_b:
+    (n,) bool. weights: (B, V) how often each view is drawn in each resample (None: ``n_boot``
+    multinomial draws of V views out of V, seeded). A resample's confident-after of a set is the
+    weighted confident kept count over the weighted kept count (resamples where a set keeps nothing
+    are left out). Returns dict(gain (on the views as they are), lo, hi (2.5 / 97.5 percentiles),
+    share_not_ahead (the share of resamples with gain <= 0), n_boot (resamples used), n_views).
+    """
+    v = np.asarray(view_index, np.int64).reshape(-1)
+    over = np.asarray(overconfident, bool).reshape(-1)
+    ka, kb = np.asarray(kept_a, bool).reshape(-1), np.asarray(kept_b, bool).reshape(-1)
+    require(v.size == over.size == ka.size == kb.size, "view_bootstrap_gain: arrays of different lengths")
+    n_views = int(v.max()) + 1 if v.size else 0
+    conf = ~over
+    per = np.stack([np.bincount(v, w, minlength=n_views) for w in (ka & conf, ka, kb & conf, kb)]).astype(np.float64)
+    W = (np.random.default_rng(seed).multinomial(n_views, np.full(n_views, 1.0 / max(n_views, 1)), size=int(n_boot))
+         if weights is None else np.asarray(weights, np.float64))
+    require(W.ndim == 2 and W.shape[1] == n_views, f"view_bootstrap_gain: weights must be (B, {n_views})")
+    ca, na, cb, nb = (W @ per.T).T
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g = ca / na - cb / nb
+    g = g[np.isfinite(g)]
+    gain = (per[0].sum() / per[1].sum() - per[2].sum() / per[3].sum()) if per[1].sum() and per[3].sum() else math.nan
+    if g.size == 0:
+        return dict(gain=gain, lo=math.nan, hi=math.nan, share_not_ahead=math.nan, n_boot=0, n_views=n_views)
+    lo, hi = np.percentile(g, [2.5, 97.5])
+    return dict(gain=float(gain), lo=float(lo), hi=float(hi), share_not_ahead=float(np.mean(g <= 0)),
+                n_boot=int(g.size), n_views=n_views)
 
 
 def labelled(preds: dict, tau_score: float, tau_mu: float, friction: str) -> tuple[np.ndarray, np.ndarray]:
@@ -244,13 +286,19 @@ def baseline_summary(test: dict, tau_p: dict[str, float], *, tau_score: float, t
                 risks[f"{kind} ({len(features)} numbers)"] = model.predict_proba(X["test"])[:, 1].astype(np.float64)
     auc = {name: roc_auc(over, r) for name, r in risks.items()}
     p = np.asarray(test["p_overconfident"], np.float32)[elig]
+    _, view_index = np.unique(np.column_stack([np.asarray(test["scene"], np.int64)[elig],
+                                               np.asarray(test["view"], np.int64)[elig]]), axis=0, return_inverse=True)
     points = {}
     for name, t in tau_p.items():
         k = int((p <= np.float32(t)).sum())   # the supervisor keeps what it predicts confident
-        rows = {}
+        rows, kept_sets = {}, {}
         for fname, r in risks.items():
-            kept = (p <= np.float32(t)) if fname == SUPERVISOR else keep_lowest(r, k)
+            kept = kept_sets[fname] = (p <= np.float32(t)) if fname == SUPERVISOR else keep_lowest(r, k)
             rows[fname] = dict(kept_figures(over, kept), auc=auc[fname])
+        for fname in rows:
+            if fname != SUPERVISOR:
+                rows[fname]["supervisor_gain"] = view_bootstrap_gain(view_index.reshape(-1), over,
+                                                                     kept_sets[SUPERVISOR], kept_sets[fname], seed=seed)
         base = rows[SUPERVISOR]
         points[name] = dict(tau_p=float(t), k=k, n_labelled=base["n_labelled"], n_confident=base["n_confident"],
                             confident_before=base["confident_before"], rows=rows, versus=versus(rows))

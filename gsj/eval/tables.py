@@ -306,7 +306,8 @@ def baseline_table(res: dict, camera: str | None = None, split: str = "test") ->
         for fname in filter_order(pt["rows"]):
             r = pt["rows"][fname]
             rows.append([label, fname, int(r["kept"]), int(r["n_labelled"]), _pct(r["confident_before"]),
-                         _pct(r["confident_after"]), r["lift"], _pct(r["kept_confident"]), r["auc"]])
+                         _pct(r["confident_after"]), r["lift"], _pct(r["kept_confident"]), r["auc"],
+                         gain_text(r.get("supervisor_gain"))])
     feats = ", ".join(res["features"]) if res["features"] else "none (not fitted)"
     fits = "; ".join(f"{k}: {', '.join(f'{a}={b:g}' for a, b in v['params'].items())} (val AUC {v['val_auc']:.3f})"
                      for k, v in res["fits"].items())
@@ -315,10 +316,22 @@ def baseline_table(res: dict, camera: str | None = None, split: str = "test") ->
             "AUC = ROC AUC of its risk for 'overconfident' over the same labelled grasps; est score: risk = "
             f"-est_score; classifiers on [{feats}], standardised, fitted on train, chosen on val by AUC "
             f"(seed {res['seed']})" + (f": {fits}" if fits else "") +
-            ("; " + "; ".join(res["notes"]) if res["notes"] else ""))
+            ("; " + "; ".join(res["notes"]) if res["notes"] else "") +
+            "; supervisor - filter: the supervisor's confident % after minus the filter's, in points, with a 95% "
+            f"interval from resampling the {split} views with replacement (the kept sets fixed)")
     return Table(f"Baselines at the supervisor's kept count ({camera or 'data'}, {split})",
                  ["operating point", "filter", "kept", "of labelled", "confident % before", "confident % after",
-                  "lift", "kept confident %", "AUC"], rows, note, col_digits={8: 3})
+                  "lift", "kept confident %", "AUC", "supervisor - filter, points [95% over views]"], rows, note,
+                 col_digits={8: 3})
+
+
+def gain_text(g: dict | None) -> str:
+    """'+12.4 [+3.1, +21.0]' (points) from ``baselines.view_bootstrap_gain``; '' for the supervisor's own row."""
+    if not g:
+        return ""
+    if g["gain"] is None or (isinstance(g["gain"], float) and math.isnan(g["gain"])):
+        return "n/a"
+    return f"{100 * g['gain']:+.1f} [{_signed(100 * g['lo'], 1)}, {_signed(100 * g['hi'], 1)}]"
 
 
 def baseline_verdict(res: dict) -> list[str]:
@@ -340,6 +353,11 @@ def baseline_verdict(res: dict) -> list[str]:
                 f"{pc(b['confident_after'])} for the best baseline ({v['best']}): lift "
                 f"{_unit(s['lift'], 2, 'x')} vs {_unit(b['lift'], 2, 'x')} ({_signed(v['lift_gain'], 2)}), AUC "
                 f"{_fmt(s['auc'], 3)} vs {_fmt(b['auc'], 3)} ({_signed(v['auc_gain'], 3)}).")
+        g = b.get("supervisor_gain")
+        if g and g.get("n_boot"):
+            line += (f" Resampling the {g['n_views']} test views, the supervisor's margin over it is "
+                     f"{gain_text(g)} points (95%), not ahead in {100 * g['share_not_ahead']:.0f}% of resamples"
+                     + (": these views cannot tell the two apart." if g["lo"] <= 0 <= g["hi"] else "."))
         if v["beats_classifiers"] is False:
             line += (" The supervisor does NOT beat the small classifier(s) on the grasp's own numbers here ("
                      + ", ".join(v["losing_to"]) + ": as good or better in confident rate after or AUC).")

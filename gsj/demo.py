@@ -530,7 +530,8 @@ def pair_intro(out: Path, pr: Pair) -> list[str]:
 
 SUMMARY_HEADER = ["| estimator | camera | test labelled grasps | confident before -> after (paper's rule) | kept "
                   "| best baseline at the same kept count: confident after | AUC (overconfident): supervisor vs "
-                  "best baseline |", "|---|---|---|---|---|---|---|"]
+                  "best baseline | supervisor - best baseline, points [95% over test views] |",
+                  "|---|---|---|---|---|---|---|---|"]
 
 
 def pairs_summary(out: Path, cfg, prs: list[Pair]) -> list[str]:
@@ -539,29 +540,31 @@ def pairs_summary(out: Path, cfg, prs: list[Pair]) -> list[str]:
     lines = ["## Summary: one row per (estimator, camera) pair", "",
              "Held-out test scenes, the paper's rule (argmax, tau_p = 0.5); each baseline keeps as many labelled "
              "test grasps as the supervisor (the sections below have every row).", ""] + SUMMARY_HEADER
+    from gsj.eval.tables import gain_text
     for pr in prs:
         head = f"| {_estimator_name(pr)} | {pr.camera} |"
         why = not_run(out, pr)
         sweep_json = pr.supervisor / "sweep" / "sweep.json"
         if why or not sweep_json.is_file():
             lines.append(head + " no supervisor: " + (why or f"{sweep_json} missing").removeprefix(
-                "no supervisor for this pair: ") + " | | | | |")
+                "no supervisor for this pair: ") + " | | | | | |")
             continue
         sj = _read_json(sweep_json, f"sweep-{pr.suffix}")
         pt = supervisor_summary(sj).get("paper point")
         if pt is None:
             lines.append(head + " no paper point in sweep.json | | | | |")
             continue
-        best_txt, auc_txt = "n/a", "n/a"
+        best_txt, auc_txt, gain_txt = "n/a", "n/a", "n/a"
         bp = (sj.get("baseline_filters") or {}).get("points", {}).get("paper point")
         if bp:
             s, best = bp["rows"].get("supervisor", {}), bp["versus"]["best"]
             b = bp["rows"][best] if best is not None else None
             if b is not None:
                 best_txt = f"{best}: {_pct(b['confident_after'])}"
+                gain_txt = gain_text(b.get("supervisor_gain")) or "n/a"
             auc_txt = f"{_num(s.get('auc'), 3)} vs {_num(b['auc'] if b else None, 3)}"
         lines.append(f"{head} {pt['n_eligible']:,} | {_pct(pt['before'])} -> {_pct(pt['after'])} | "
-                     f"{pt['n_remaining']:,} | {best_txt} | {auc_txt} |")
+                     f"{pt['n_remaining']:,} | {best_txt} | {auc_txt} | {gain_txt} |")
     return lines + [""]
 
 

@@ -192,6 +192,8 @@ def test_mini_report_has_every_pair_and_its_baselines(mini_run):
         else:
             ca = bp["rows"][best]["confident_after"]
             assert row[5] == f"{best}: {_pc(ca)}"
+            g = bp["rows"][best]["supervisor_gain"]
+            assert row[7] == f"{100 * g['gain']:+.1f} [{100 * g['lo']:+.1f}, {100 * g['hi']:+.1f}]"
         auc = [bp["rows"]["supervisor"]["auc"], bp["rows"][best]["auc"] if best else None]
         assert row[6] == " vs ".join("n/a" if a is None else f"{a:.3f}" for a in auc)
         # the pair's section: the paper's rule first, every baseline row, Table I, Fig. 1
@@ -252,7 +254,8 @@ def test_summary_row_is_the_pairs_sweep(tmp_path):
     pr = pairs(cfg, tmp_path)[0]
     (pr.supervisor / "sweep").mkdir(parents=True)
     rows = {"supervisor": dict(confident_after=0.5, auc=0.75),
-            "gradient-boosted trees": dict(confident_after=0.625, auc=0.8125),
+            "gradient-boosted trees": dict(confident_after=0.625, auc=0.8125,
+                                           supervisor_gain=dict(gain=-0.125, lo=-0.2031, hi=0.0449, n_boot=2000)),
             "est score (higher threshold)": dict(confident_after=0.25, auc=0.5)}
     sj = {"points": {"paper point": dict(confident_rate=0.125, remaining_confident_rate=0.5, n_eligible=1234,
                                          n_remaining=40)},
@@ -260,4 +263,4 @@ def test_summary_row_is_the_pairs_sweep(tmp_path):
     (pr.supervisor / "sweep" / "sweep.json").write_text(json.dumps(sj))
     lines = pairs_summary(tmp_path, cfg, [pr])
     assert lines[-2] == ("| graspnet6dof | realsense | 1,234 | 12.5% -> 50.0% | 40 | gradient-boosted trees: 62.5% "
-                         "| 0.750 vs 0.812 |")
+                         "| 0.750 vs 0.812 | -12.5 [-20.3, +4.5] |")

@@ -167,6 +167,21 @@ def test_summary_rows_carry_the_supervisors_gain_per_filter():
     assert "supervisor_gain" not in res["points"]["paper point"]["rows"]["supervisor"]
 
 
+def test_auc_by_failure_kind_equals_the_hand_count():
+    # rows 0-1 confident, 2-3 collide, 4-5 collision-free but need friction 0.8 (> tau_mu 0.4); all labelled
+    d = hand_preds(est=[0.9] * 6, p=[0.1, 0.6, 0.9, 0.3, 0.5, 0.2], over=[0, 0, 1, 1, 0, 0])
+    d["min_friction"] = d["min_friction_ladder"] = np.array([0.2, 0.2, 0.2, 0.2, 0.8, 0.8], np.float32)
+    res = bl.baseline_summary(d, {"paper point": 0.5}, tau_score=0.4, tau_mu=0.4)
+    sup = "supervisor"
+    # collision: 0.9 beats 0.1 and 0.6, 0.3 beats 0.1 -> 3 of 4 pairs; friction: 0.5 and 0.2 beat only 0.1 -> 2 of 4
+    assert res["auc_by_failure"]["collision or empty"][sup] == pytest.approx(3 / 4)
+    assert res["auc_by_failure"]["friction only"][sup] == pytest.approx(2 / 4)
+    assert res["auc"][sup] == pytest.approx(5 / 8)
+    assert res["share_by_failure"] == pytest.approx({"collision or empty": 2 / 6, "friction only": 2 / 6})
+    md = tables.to_markdown(tables.failure_auc_table(res, "kinect"))
+    assert "| supervisor | 0.625 | 0.750 | 0.500 |" in md and "collision or empty 33.3%" in md
+
+
 def test_the_table_lists_every_row_and_says_when_the_supervisor_loses():
     train, val, test = _split(300, 4, 0, True), _split(150, 5, 1, True), _split(150, 6, 2, True)
     variant = dict(test, p_overconfident=np.random.default_rng(9).random(150).astype(np.float32))

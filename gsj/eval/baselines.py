@@ -244,7 +244,9 @@ def baseline_summary(test: dict, tau_p: dict[str, float], *, tau_score: float, t
     (NAME)"); poses: split -> (N, 4, 4) T_table_cam per grasp (all three splits, or None: no
     height feature); grid: classifier -> list of params (default ``DEFAULT_GRID``); notes: why
     rows are missing, carried into the result. Returns dict(tau_score, tau_mu, n_labelled, features,
-    fits, auc, points: {name: dict(tau_p, k, n_labelled, n_confident, confident_before, rows:
+    fits, auc, auc_by_failure ({"collision or empty" | "friction only": {filter: the AUC over the
+    confident grasps and the overconfident ones of that kind}}), share_by_failure (each kind's share
+    of the labelled grasps), points: {name: dict(tau_p, k, n_labelled, n_confident, confident_before, rows:
     {filter: kept_figures + auc})}, notes).
     """
     notes = list(notes)
@@ -285,6 +287,12 @@ def baseline_summary(test: dict, tau_p: dict[str, float], *, tau_score: float, t
             with threadpool_limits(1):
                 risks[f"{kind} ({len(features)} numbers)"] = model.predict_proba(X["test"])[:, 1].astype(np.float64)
     auc = {name: roc_auc(over, r) for name, r in risks.items()}
+    # which failures each filter sees: AUC of its risk over the confident grasps and one kind of overconfident
+    col = np.asarray(test["collision"], bool)[elig] | np.asarray(test["empty"], bool)[elig]
+    kinds = {"collision or empty": over & col, "friction only": over & ~col}
+    auc_by_failure = {kind: {name: roc_auc(m[m | ~over], r[m | ~over]) for name, r in risks.items()}
+                      for kind, m in kinds.items()}
+    share_by_failure = {kind: float(m.mean()) if m.size else math.nan for kind, m in kinds.items()}
     p = np.asarray(test["p_overconfident"], np.float32)[elig]
     _, view_index = np.unique(np.column_stack([np.asarray(test["scene"], np.int64)[elig],
                                                np.asarray(test["view"], np.int64)[elig]]), axis=0, return_inverse=True)
@@ -303,7 +311,8 @@ def baseline_summary(test: dict, tau_p: dict[str, float], *, tau_score: float, t
         points[name] = dict(tau_p=float(t), k=k, n_labelled=base["n_labelled"], n_confident=base["n_confident"],
                             confident_before=base["confident_before"], rows=rows, versus=versus(rows))
     return dict(tau_score=float(tau_score), tau_mu=float(tau_mu), n_labelled=int(elig.sum()), features=features,
-                fits=fits, auc=auc, points=points, notes=notes, seed=int(seed),
+                fits=fits, auc=auc, auc_by_failure=auc_by_failure, share_by_failure=share_by_failure, points=points,
+                notes=notes, seed=int(seed),
                 tie_break="equal risks: the grasp earlier in the test predictions file is kept first")
 
 

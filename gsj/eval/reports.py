@@ -70,8 +70,8 @@ SWEEP_MARKER = "sweep.json"
 REPORT_MARKER = "report.json"
 
 
-_SWEEP_STEMS = ("headline", "baselines", "table1", "table2_paper_point", "table3_paper_point", "table2_chosen_point",
-                "table3_chosen_point", "graspnet_ap", "calibration", "operating_points", "fig1_cross_score")
+_SWEEP_STEMS = ("headline", "baselines", "baselines_by_failure", "table1", "table2_paper_point", "table3_paper_point",
+                "table2_chosen_point", "table3_chosen_point", "graspnet_ap", "calibration", "operating_points", "fig1_cross_score")
 _SWEEP_FILES = frozenset([f"{s}.{e}" for s in _SWEEP_STEMS for e in ("md", "csv")] + [
     "SUMMARY.md", "grid.npz", "fig1_cross_score.png", "pr_curves.png", "heatmap_confident_rate.png",
     "heatmap_confident_rate_chosen.png", "graspnet_precision_at_k.png", "reliability.png"])
@@ -253,6 +253,8 @@ def write_sweep_dir(preds: dict, out_dir, cfg, *, split: str = "test", source: s
         md.append(_write_table(tmp, "headline", tables.headline_table(points, camera)))
         md.append(_write_table(tmp, "baselines", tables.baseline_table(summary["baseline_filters"], camera, split)))
         md.append("\n".join(tables.baseline_verdict(summary["baseline_filters"])) + "\n")
+        md.append(_write_table(tmp, "baselines_by_failure",
+                               tables.failure_auc_table(summary["baseline_filters"], camera, split)))
         t1 = {}
         if other_splits:
             t1 = dataset_tables(other_splits, camera=camera, tau_score=pp.tau_score, tau_mu=pp.tau_mu,

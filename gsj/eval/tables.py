@@ -334,6 +334,22 @@ def gain_text(g: dict | None) -> str:
     return f"{100 * g['gain']:+.1f} [{_signed(100 * g['lo'], 1)}, {_signed(100 * g['hi'], 1)}]"
 
 
+def failure_auc_table(res: dict, camera: str | None = None, split: str = "test") -> Table:
+    """Which failures each filter ranks: its ROC AUC for 'overconfident' over all labelled grasps, and over the
+    confident ones with only the overconfident of one kind (``baselines.baseline_summary``'s auc_by_failure)."""
+    kinds = list(res.get("auc_by_failure") or {})
+    share = res.get("share_by_failure") or {}
+    rows = [[f, res["auc"][f], *[res["auc_by_failure"][k].get(f, math.nan) for k in kinds]]
+            for f in filter_order(res["auc"])]
+    note = ("AUC of each filter's risk; 'collision or empty': the confident grasps against the overconfident ones "
+            "that collide or close on nothing; 'friction only': against those that are collision-free but need more "
+            "friction than tau_mu. Their shares of the labelled grasps: "
+            + ", ".join(f"{k} {_pct(v):.1f}%" for k, v in share.items()))
+    return Table(f"Which failures each filter ranks ({camera or 'data'}, {split})",
+                 ["filter", "AUC: all", *[f"AUC: {k}" for k in kinds]], rows, note,
+                 col_digits={i: 3 for i in range(1, 2 + len(kinds))})
+
+
 def baseline_verdict(res: dict) -> list[str]:
     """One plain sentence per operating point: what the supervisor adds over the best other filter, and
     whether it beats the small classifiers (b)."""

@@ -63,6 +63,9 @@ def figures_of(sj: dict) -> dict[str, float | None]:
                 out[f"{name}: confident after, {f} (same kept)"] = r["confident_after"]
     for f, a in bf.get("auc", {}).items():
         out[f"AUC: {f}"] = a
+    for kind, per in (bf.get("auc_by_failure") or {}).items():   # absent in older sweeps
+        for f, a in per.items():
+            out[f"AUC, {kind}: {f}"] = a
     return out
 
 

@@ -70,6 +70,26 @@ def _fmt(m: float, sd: float, n: int, pct: bool, digits: int) -> str:
     return body + (" %" if pct else "")
 
 
+def collect_variants(variants: dict[str, Path], seeds: list[int]) -> dict:
+    """name -> "<est>/<camera>" -> stats over seeds of a supervisor variant trained by seeds.py into
+    DIR/<est>/supervisor/<camera>/seed_<s> (every seed there, seed 0 included)."""
+    sd_mod = _seeds_module()
+    out = {}
+    for name, root in variants.items():
+        for est in ESTIMATORS:
+            for cam in CAMERAS:
+                figs = {}
+                for s in seeds:
+                    p = root / est / "supervisor" / cam / f"seed_{s}" / "sweep" / "sweep.json"
+                    if p.is_file():
+                        figs[s] = sd_mod.figures_of(json.loads(p.read_text()))
+                if figs:
+                    keys = list(dict.fromkeys(k for f in figs.values() for k in f))
+                    out.setdefault(name, {})[f"{est}/{cam}"] = dict(
+                        seeds=sorted(figs), stats={k: sd_mod.mean_std([f.get(k) for f in figs.values()]) for k in keys})
+    return out
+
+
 def collect(run: Path, seeds_out: Path | None, seeds: list[int]) -> dict:
     sd_mod = _seeds_module()
     from gsj.eval import predict, tables
@@ -108,7 +128,7 @@ def collect(run: Path, seeds_out: Path | None, seeds: list[int]) -> dict:
     return pairs
 
 
-def markdown(pairs: dict) -> str:
+def markdown(pairs: dict, variants: dict | None = None) -> str:
     names = list(pairs)
     head = "| | " + " | ".join(f"{ESTIMATORS[p['estimator']].split(' (')[0]}, {p['camera']}" for p in pairs.values()) + " |"
     sep = "|---|" + "---|" * len(names)
@@ -133,7 +153,11 @@ def markdown(pairs: dict) -> str:
           f"{', '.join(map(str, seeds))})", "", head.replace("| |", "| figure |", 1), sep]
     rows = [("confident before", "confident before", True, 2), ("argmax: confident after", "argmax (p > 0.5): confident after", True, 2),
             ("argmax: lift", "argmax: lift", False, 2), ("argmax: kept confident", "argmax: kept confident", True, 1),
-            ("argmax: confident F1", "argmax: confident F1 (Table II)", False, 3), ("argmax: accuracy", "argmax: accuracy", False, 3),
+            ("argmax: confident precision", "argmax: confident precision (Table II)", False, 3),
+            ("argmax: confident recall", "argmax: confident recall (Table II)", False, 3),
+            ("argmax: confident F1", "argmax: confident F1 (Table II)", False, 3),
+            ("argmax: overconfident F1", "argmax: overconfident F1 (Table II)", False, 3),
+            ("argmax: accuracy", "argmax: accuracy", False, 3),
             ("val-chosen: tau_p", "validation-chosen tau_p", False, 2),
             ("val-chosen: confident after", "val-chosen: confident after", True, 2), ("val-chosen: lift", "val-chosen: lift", False, 2),
             ("val-chosen: kept confident", "val-chosen: kept confident", True, 1),
@@ -145,9 +169,11 @@ def markdown(pairs: dict) -> str:
                                              for p in pairs.values()) + " |")
     L.append("| kept grasps at argmax / val-chosen (per seed) | " + " | ".join(
         ", ".join(f"{k['paper point']}/{k['chosen point']}" for _, k in sorted(p["kept"].items())) for p in pairs.values()) + " |")
-    L.append("| paper (Contact-GraspNet, argmax): before -> after, confident F1 | " + " | ".join(
-        "{:.2f} -> {:.2f} %, {:.2f}".format(p["paper"]["table1"][p["camera"]]["test"][2], p["paper"]["table3"][p["camera"]][2],
-                                            p["paper"]["table2"][p["camera"]]["confident"][3]) for p in pairs.values()) + " |")
+    L.append("| paper (Contact-GraspNet, argmax): before -> after; confident precision / recall / F1; overconfident F1 | "
+             + " | ".join("{:.2f} -> {:.2f} %; {:.2f} / {:.2f} / {:.2f}; {:.2f}".format(
+                 p["paper"]["table1"][p["camera"]]["test"][2], p["paper"]["table3"][p["camera"]][2],
+                 *p["paper"]["table2"][p["camera"]]["confident"][1:4], p["paper"]["table2"][p["camera"]]["overconfident"][3])
+                 for p in pairs.values()) + " |")
     L += ["", "*AP: gsj ap's GraspNet AP over the test views (the estimator's grasps ranked by its score, or re-ranked "
           "by est x (1 - p)). The paper reports no AP and no validation-chosen point.*", ""]
 
@@ -193,7 +219,7 @@ def markdown(pairs: dict) -> str:
         L += ["### One branch only (seed 0, at the fused supervisor's kept count; `gsj sweep --compare`)", "",
               head.replace("| |", "| supervisor: confident after at argmax / val-chosen (AUC) |", 1), sep]
         names_ob = list(dict.fromkeys(f for p in pairs.values() if p["one_branch"] for f in p["one_branch"]["auc"]
-                                      if f in ("supervisor", "points", "depth")))
+                                      if f in ("supervisor", "supervisor (points)", "supervisor (depth)")))
         for f in names_ob:
             cells = []
             for p in pairs.values():
@@ -204,8 +230,31 @@ def markdown(pairs: dict) -> str:
                 a, c = ob["paper point"].get(f), ob["chosen point"].get(f)
                 cells.append(f"{100 * a:.2f} / {100 * c:.2f} % ({ob['auc'][f]:.3f})" if c is not None
                              else f"{100 * a:.2f} % ({ob['auc'][f]:.3f})")
-            label = {"supervisor": "fused (seed 0)", "points": "points only (model.mode=points)",
-                     "depth": "depth only (model.mode=depth)"}[f]
+            label = {"supervisor": "fused (seed 0)", "supervisor (points)": "points only (model.mode=points)",
+                     "supervisor (depth)": "depth only (model.mode=depth)"}[f]
+            L.append(f"| {label} | " + " | ".join(cells) + " |")
+        L.append("")
+    for vname, per in (variants or {}).items():
+        L += [f"### The supervisor variant `{vname}` over its own training seeds (test scenes, its own kept count)", "",
+              head.replace("| |", "| figure: fused / this variant |", 1), sep]
+        for key, label in (("AUC: supervisor", "AUC (overconfident)"),
+                           ("AUC, collision or empty: supervisor", "AUC, collision or empty"),
+                           ("AUC, friction only: supervisor", "AUC, friction only")):
+            cells = []
+            for name, p in pairs.items():
+                v = per.get(name)
+                fused = _fmt(*p["stats"].get(key, (float("nan"),) * 2 + (0,)), False, 3)
+                mine = _fmt(*v["stats"].get(key, (float("nan"),) * 2 + (0,)), False, 3) if v else "n/a"
+                cells.append(f"{fused} / {mine}" + (f" ({len(v['seeds'])} seeds)" if v else ""))
+            L.append(f"| {label} | " + " | ".join(cells) + " |")
+        for key, label in (("argmax: confident after", "argmax: confident after"),
+                           ("val-chosen: confident after", "val-chosen: confident after")):
+            cells = []
+            for name, p in pairs.items():
+                v = per.get(name)
+                fused = _fmt(*p["stats"].get(key, (float("nan"),) * 2 + (0,)), True, 2)
+                mine = _fmt(*v["stats"].get(key, (float("nan"),) * 2 + (0,)), True, 2) if v else "n/a"
+                cells.append(f"{fused} / {mine}")
             L.append(f"| {label} | " + " | ".join(cells) + " |")
         L.append("")
     L += ["![Fig. 1 per pair](fig1_four_pairs.png)", ""]
@@ -218,6 +267,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds-out", default=None, help="seeds.py outputs, one subdirectory per estimator")
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--out", default=str(REPO / "experiments" / "paper-setting"))
+    ap.add_argument("--variant", action="append", default=[], metavar="NAME=DIR",
+                    help="a supervisor variant's seeds.py runs (DIR/<est>/supervisor/<camera>/seed_<s>), tabulated "
+                         "beside the fused supervisor (repeatable), e.g. points=S/points")
     args = ap.parse_args(argv)
     from gsj import atomic
     from gsj.errors import GsjError
@@ -228,14 +280,21 @@ def main(argv=None) -> int:
                         [int(s) for s in args.seeds.split(",") if s.strip()])
         if not pairs:
             raise GsjError(f"{run}: no supervisor/<est>/<camera>/sweep/sweep.json; run the paper_setting demo first")
+        specs = {}
+        for spec in args.variant:
+            name, sep, where = spec.partition("=")
+            if not (sep and name and where and Path(where).is_dir()):
+                raise GsjError(f"--variant {spec!r}: expected NAME=DIR with DIR an existing directory")
+            specs[name] = Path(where)
+        variants = collect_variants(specs, [int(s) for s in args.seeds.split(",") if s.strip()])
     except GsjError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    md = markdown(pairs)
+    md = markdown(pairs, variants)
     atomic.write_text(out / "results.md", md)
-    atomic.write_text(out / "results.json", json.dumps(pairs, indent=1, default=float))
+    atomic.write_text(out / "results.json", json.dumps(dict(pairs=pairs, variants=variants), indent=1, default=float))
     panels = [(f"{ESTIMATORS[p['estimator']].split(' (')[0]}, {p['camera']} (test scenes)",
                {k: np.asarray(v) for k, v in p["matrix"].items()}) for p in pairs.values()]
     plots.save_png(plots.cross_score_grid(panels, ncols=2, tau_score=0.4, tau_mu=0.4), out / "fig1_four_pairs.png", dpi=90)

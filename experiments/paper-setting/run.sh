@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # After `gsj demo --config configs/demo.py:paper_setting --out D`: training seeds 1 and 2 of every
-# pair's supervisor, the one-branch supervisors (seed 0), their comparison at the fused supervisor's
-# kept count, then collect.py's tables and figure. Resumable: every finished step is skipped.
+# pair's supervisor, the one-branch supervisors (points only: seeds 0-2; depth only: seed 0), their
+# comparison at the fused supervisor's kept count (seed 0), then collect.py's tables and figure. Resumable: every finished step is skipped.
 #
 #   experiments/paper-setting/run.sh D S [OUT]      # S: a scratch directory for the extra runs
 #   ABLATE=cgn experiments/paper-setting/run.sh D S # the one-branch runs for these estimators only
@@ -16,8 +16,10 @@ for est in cgn g6d; do
   $PY $SEEDS --out "$S/$est" --world "$D/world" --records "$D/records/$est" --no-prep --seeds 1,2 \
       --demo-config configs/demo.py:paper_setting
   case " $ABLATE " in *" $est "*) ;; *) continue ;; esac
-  for mode in points depth; do
-    $PY $SEEDS --out "$S/$mode/$est" --world "$D/world" --records "$D/records/$est" --no-prep --seeds 0 \
+  # the point branch alone over the same 3 seeds; the depth branch alone, seed 0
+  for mode_seeds in points:0,1,2 depth:0; do
+    mode=${mode_seeds%%:*}
+    $PY $SEEDS --out "$S/$mode/$est" --world "$D/world" --records "$D/records/$est" --no-prep --seeds "${mode_seeds#*:}" \
         --demo-config configs/demo.py:paper_setting --train-override=--config.model.mode=$mode
   done
   for cam in kinect realsense; do
@@ -26,4 +28,4 @@ for est in cgn g6d; do
         --compare points="$S/points/$est/supervisor/$cam/seed_0" depth="$S/depth/$est/supervisor/$cam/seed_0" --out "$cmp"
   done
 done
-$PY experiments/paper-setting/collect.py --run "$D" --seeds-out "$S" --out "$OUT"
+$PY experiments/paper-setting/collect.py --run "$D" --seeds-out "$S" --variant points="$S/points" --out "$OUT"

@@ -158,6 +158,13 @@ def test_view_bootstrap_gain_equals_the_hand_resamples():
         bl.view_bootstrap_gain(view, over, a, b, weights=[[1, 1]])
 
 
+def test_gain_text_says_what_is_missing():
+    assert tables.gain_text(None) == "" and tables.gain_text({}) == ""
+    assert tables.gain_text(dict(gain=0.124, lo=0.052, hi=0.197)) == "+12.4 [+5.2, +19.7]"
+    assert tables.gain_text(dict(gain=None, lo=None, hi=None)) == "n/a"       # as sweep.json stores NaN
+    assert tables.gain_text(dict(gain=-0.05, lo=None, hi=None)) == "-5.0 [no resample kept a grasp of both]"
+
+
 def test_summary_rows_carry_the_supervisors_gain_per_filter():
     res = bl.baseline_summary(hand_preds(), {"paper point": 0.5}, tau_score=0.4, tau_mu=0.4)
     est = res["points"]["paper point"]["rows"][bl.EST_SCORE]

@@ -193,7 +193,8 @@ def test_mini_report_has_every_pair_and_its_baselines(mini_run):
             ca = bp["rows"][best]["confident_after"]
             assert row[5] == f"{best}: {_pc(ca)}"
             g = bp["rows"][best]["supervisor_gain"]
-            assert row[7] == f"{100 * g['gain']:+.1f} [{100 * g['lo']:+.1f}, {100 * g['hi']:+.1f}]"
+            assert row[7] == ("n/a" if g["gain"] is None else
+                              f"{100 * g['gain']:+.1f} [{100 * g['lo']:+.1f}, {100 * g['hi']:+.1f}]")
         auc = [bp["rows"]["supervisor"]["auc"], bp["rows"][best]["auc"] if best else None]
         assert row[6] == " vs ".join("n/a" if a is None else f"{a:.3f}" for a in auc)
         # the pair's section: the paper's rule first, every baseline row, Table I, Fig. 1

@@ -44,6 +44,9 @@ def figures_of(sj: dict) -> dict[str, float | None]:
         out[f"{name}: kept confident"] = pt["kept_confident_fraction"]
         out[f"{name}: confident after"] = pt["remaining_confident_rate"]
         out[f"{name}: confident F1"] = pt["f1_confident"]
+        out[f"{name}: confident precision"] = pt["precision_confident"]
+        out[f"{name}: confident recall"] = pt["recall_confident"]
+        out[f"{name}: overconfident F1"] = pt["f1_overconfident"]
         out[f"{name}: accuracy"] = pt["accuracy"]
     if sj.get("chosen"):
         out["val-chosen: tau_p"] = sj["chosen"]["tau_p"]

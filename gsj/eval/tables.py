@@ -329,9 +329,13 @@ def gain_text(g: dict | None) -> str:
     """'+12.4 [+3.1, +21.0]' (points) from ``baselines.view_bootstrap_gain``; '' for the supervisor's own row."""
     if not g:
         return ""
-    if g["gain"] is None or (isinstance(g["gain"], float) and math.isnan(g["gain"])):
+    def bad(x):
+        return x is None or (isinstance(x, float) and math.isnan(x))
+    if bad(g.get("gain")):
         return "n/a"
-    return f"{100 * g['gain']:+.1f} [{_signed(100 * g['lo'], 1)}, {_signed(100 * g['hi'], 1)}]"
+    if bad(g.get("lo")) or bad(g.get("hi")):
+        return f"{100 * g['gain']:+.1f} [no resample kept a grasp of both]"
+    return f"{100 * g['gain']:+.1f} [{100 * g['lo']:+.1f}, {100 * g['hi']:+.1f}]"
 
 
 def failure_auc_table(res: dict, camera: str | None = None, split: str = "test") -> Table:

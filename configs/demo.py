@@ -33,6 +33,7 @@ def get_config(preset=None):
     # The size was chosen from test-split lifts before the validation split existed and has
     # not been re-decided on validation (README, "Known limits").
     c.world_overrides = ("--config.num_scenes=24", "--config.num_views=10")
+    c.world_workers = 2            # gsj world --workers: scenes in 2 processes (the same files as 1)
     c.prep = "configs/prep.py:quick"
     c.prep_overrides = ()
     c.train = "configs/supervisor.py:quick"
@@ -70,6 +71,7 @@ def get_config(preset=None):
         c.cameras = ("kinect",)
         c.world = "configs/world.py:tiny"
         c.world_overrides = ("--config.num_scenes=3",)
+        c.world_workers = 1        # 3 tiny scenes: a worker process would cost more than it saves
         c.train_overrides = ("--config.model.score_input=true",)
         c.prep = "configs/prep.py:tiny"
         c.train = "configs/supervisor.py:tiny"
@@ -96,6 +98,7 @@ def get_config(preset=None):
         c.cameras = ("kinect",)
         c.world = "configs/world.py:tiny"
         c.world_overrides = ("--config.num_scenes=3",)
+        c.world_workers = 1
         c.world_labels = "configs/world_labels.py:tiny"
         c.cgn_train = "configs/cgn_train.py:tiny"
         c.cgn_train_overrides = ("--config.max_steps=20",)
@@ -140,6 +143,7 @@ def get_config(preset=None):
             # supervisor; such networks give few grasps, often one class: cgn_mini's supervisor settings.
             c.world = "configs/world.py:tiny"
             c.world_overrides = ("--config.num_scenes=3",)
+            c.world_workers = 1
             c.cgn_train = "configs/cgn_train.py:tiny"
             # One device: its batch of 2 clouds would not split over the tests' 4 host devices.
             c.cgn_train_overrides = ("--config.max_steps=20", "--config.num_devices=1")

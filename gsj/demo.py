@@ -157,8 +157,10 @@ def plan(cfg, out: Path) -> list[Stage]:
     """The ordered stages of the demo for config ``cfg`` (configs/demo.py) writing under ``out``."""
     d = layout(out)
     world = d["world"]
+    workers = int(cfg.get("world_workers", 1))
     stages = [Stage("world", ["world", "--config", resolve_spec(cfg.world), "--out", str(world),
-                              *cfg.world_overrides], world, keep_partial=True, resume_argv=("--resume",))]
+                              *cfg.world_overrides, *(("--workers", str(workers)) if workers > 1 else ())],
+                    world, keep_partial=True, resume_argv=("--resume",))]
     filter_args = []
     if learned(cfg):  # the paper's setting: the estimators trained on the world's train scenes (clean depth)
         sp = world_splits(cfg)

@@ -22,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--for", dest="consumer", choices=("graspnetapi", "baseline", "gsj"), action="append",
                         help="with --check: list what this consumer reads that ROOT lacks (repeatable)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--workers", type=int, default=1, metavar="N",
+                        help="write the scenes in N processes (the same files as one; default 1)")
     add_config_argument(parser, default="configs/world.py:quick")
 
 
@@ -49,9 +51,12 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from gsj.world.generate import generate_world, validate_config
 
+    from gsj.errors import require
+
+    require(1 <= args.workers <= 64, f"--workers {args.workers}: give 1..64 processes")
     cfg = config_from_args(args)
     validate_config(cfg, source=f"--config {args.config}")  # names the file given
-    s = generate_world(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    s = generate_world(cfg, args.out, resume=args.resume, progress=not args.no_progress, workers=args.workers)
     print(f"world: {s['scenes']} scenes x {s['views']} views x {len(s['cameras'])} cameras "
           f"({s['width']}x{s['height']}), {s['models']} models -> {s['root']} "
           f"({s['rendered']} views rendered, {s['skipped']} kept, {s['seconds']:.1f} s)")

@@ -305,8 +305,74 @@ def write_model(root, obj_id: int, mesh, *, dexnet_models: bool, resume: bool = 
         atomic.write_bytes(sdf, dexnet.encode_sdf(*dexnet.sdf_grid(mesh, dexnet.SDF_DIM, dexnet.SDF_PADDING)))
 
 
-def generate_world(cfg, out, *, resume: bool = False, progress: bool = True) -> dict:
-    """Writes the world of ``cfg`` under ``out``; returns a summary dict (counts, seconds)."""
+def write_scene(cfg, meshes: dict, out, scene: int, pending, on_view=None) -> tuple[int, dict]:
+    """Writes scene ``scene``'s files and its ``pending`` {(camera, view)} views under ``out``.
+
+    Returns (views written, {camera: [clean pixels with no observed depth, clean pixels]}).
+    """
+    out = Path(out)
+    cameras = tuple(cfg.cameras)
+    holes = {c: [0, 0] for c in cameras}
+    done = 0
+    ids, T_table_obj, T_table_kinect = scene_layout(cfg, meshes, scene)
+    atomic.write_text(graspnet.scene_dir(out, scene) / "object_id_list.txt",
+                      "".join(f"{int(i)}\n" for i in ids))
+    renderer = render.SceneRenderer([meshes[int(i)] for i in ids], T_table_obj, ids,
+                                    table_size_m=float(cfg.table_size_m))
+    # GraspNet-1Billion's per-view realsense pose in the kinect frame (both on one arm).
+    T_table_rs = T_table_kinect @ camera_mount(cfg, "realsense")
+    atomic.save_npy(graspnet.scene_dir(out, scene) / "rs_wrt_kn.npy",
+                    geometry.invert(T_table_kinect) @ T_table_rs)
+    for camera in cameras:
+        cdir = graspnet.camera_dir(out, scene, camera)
+        K = camera_intrinsics(cfg, camera)
+        T_table_cam = T_table_kinect @ camera_mount(cfg, camera)
+        atomic.save_npy(cdir / "camK.npy", K)
+        atomic.save_npy(cdir / "camera_poses.npy", geometry.invert(T_table_cam[0]) @ T_table_cam)
+        atomic.save_npy(cdir / "cam0_wrt_table.npy", T_table_cam[0])
+        for view in range(int(cfg.num_views)):
+            if (camera, view) not in pending:
+                continue
+            images = render_view(cfg, renderer, T_table_cam[view], camera, scene, view)
+            seen = images["depth_clean_m"] > 0
+            holes[camera][0] += int(np.count_nonzero(seen & (images["depth_m"] == 0)))
+            holes[camera][1] += int(np.count_nonzero(seen))
+            poses = geometry.invert(T_table_cam[view]) @ T_table_obj
+            write_view(out, scene, camera, view, images, ids, poses, K)
+            done += 1
+            if on_view is not None:
+                on_view()
+    return done, holes
+
+
+_WORKER: dict = {}
+
+
+def _worker_context():
+    """'fork' (no imports to repeat: about 1.5 s of CPU less per worker than 'spawn') unless JAX is
+    loaded in this process (its threads make a fork unsafe) or the platform has no fork."""
+    import multiprocessing
+    import sys
+
+    fork = "fork" in multiprocessing.get_all_start_methods() and "jax" not in sys.modules
+    return multiprocessing.get_context("fork" if fork else "spawn")
+
+
+def _worker_init(cfg) -> None:
+    """A world worker process: the config and its meshes (the same seed: the same meshes)."""
+    _WORKER["cfg"] = cfg
+    _WORKER["meshes"] = objects.make_object_meshes(np.random.default_rng([int(cfg.seed), 0]), cfg)
+
+
+def _worker_scene(out: str, scene: int, pending) -> tuple[int, dict]:
+    return write_scene(_WORKER["cfg"], _WORKER["meshes"], out, scene, pending)
+
+
+def generate_world(cfg, out, *, resume: bool = False, progress: bool = True, workers: int = 1) -> dict:
+    """Writes the world of ``cfg`` under ``out``; returns a summary dict (counts, seconds).
+
+    workers > 1: scenes are written by that many processes (the same files as one process).
+    """
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -332,42 +398,40 @@ def generate_world(cfg, out, *, resume: bool = False, progress: bool = True) -> 
     total = len(scene_list) * num_views * len(cameras)
     done = skipped = 0
     holes = {c: [0, 0] for c in cameras}  # per camera: clean pixels with no observed depth, clean pixels
-    bar = tqdm(total=total, desc="gsj world", unit="view", disable=not progress, dynamic_ncols=True)
+    todo = []  # (scene, pending (camera, view) pairs), in scene order
+    for scene in scene_list:
+        pending = {(c, v) for c in cameras for v in range(num_views)
+                   if not (resume and view_is_done(out, scene, c, v))}
+        skipped += total // len(scene_list) - len(pending)
+        if pending or not resume:
+            todo.append((scene, pending))
+    bar = tqdm(total=total, initial=skipped, desc="gsj world", unit="view", disable=not progress, dynamic_ncols=True)
+
+    def add(result) -> None:
+        nonlocal done
+        n, scene_holes = result
+        done += n
+        for c, (a, b) in scene_holes.items():
+            holes[c][0] += a
+            holes[c][1] += b
+
+    workers = max(1, min(int(workers), len(todo)))
     try:
-        for scene in scene_list:
-            pending = {(c, v) for c in cameras for v in range(num_views)
-                       if not (resume and view_is_done(out, scene, c, v))}
-            skipped += total // len(scene_list) - len(pending)
-            bar.update(total // len(scene_list) - len(pending))
-            if not pending and resume:
-                continue
-            ids, T_table_obj, T_table_kinect = scene_layout(cfg, meshes, scene)
-            atomic.write_text(graspnet.scene_dir(out, scene) / "object_id_list.txt",
-                              "".join(f"{int(i)}\n" for i in ids))
-            renderer = render.SceneRenderer([meshes[int(i)] for i in ids], T_table_obj, ids,
-                                            table_size_m=float(cfg.table_size_m))
-            # GraspNet-1Billion's per-view realsense pose in the kinect frame (both on one arm).
-            T_table_rs = T_table_kinect @ camera_mount(cfg, "realsense")
-            atomic.save_npy(graspnet.scene_dir(out, scene) / "rs_wrt_kn.npy",
-                            geometry.invert(T_table_kinect) @ T_table_rs)
-            for camera in cameras:
-                cdir = graspnet.camera_dir(out, scene, camera)
-                K = camera_intrinsics(cfg, camera)
-                T_table_cam = T_table_kinect @ camera_mount(cfg, camera)
-                atomic.save_npy(cdir / "camK.npy", K)
-                atomic.save_npy(cdir / "camera_poses.npy", geometry.invert(T_table_cam[0]) @ T_table_cam)
-                atomic.save_npy(cdir / "cam0_wrt_table.npy", T_table_cam[0])
-                for view in range(num_views):
-                    if (camera, view) not in pending:
-                        continue
-                    images = render_view(cfg, renderer, T_table_cam[view], camera, scene, view)
-                    seen = images["depth_clean_m"] > 0
-                    holes[camera][0] += int(np.count_nonzero(seen & (images["depth_m"] == 0)))
-                    holes[camera][1] += int(np.count_nonzero(seen))
-                    poses = geometry.invert(T_table_cam[view]) @ T_table_obj
-                    write_view(out, scene, camera, view, images, ids, poses, K)
-                    done += 1
-                    bar.update(1)
+        if workers == 1:
+            for scene, pending in todo:
+                add(write_scene(cfg, meshes, out, scene, pending, on_view=lambda: bar.update(1)))
+        else:
+            # Scenes in worker processes: each scene draws only from its own seeds, so the files are
+            # the same bytes whichever process writes them (tests/test_world_generate.py).
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            with ProcessPoolExecutor(max_workers=workers, mp_context=_worker_context(),
+                                     initializer=_worker_init, initargs=(cfg,)) as pool:
+                futures = {pool.submit(_worker_scene, str(out), scene, pending): len(pending)
+                           for scene, pending in todo}
+                for f in as_completed(futures):
+                    add(f.result())
+                    bar.update(futures[f])
     finally:
         bar.close()
     return dict(root=str(out), scenes=len(scene_list), views=num_views, cameras=list(cameras),

@@ -123,6 +123,21 @@ def test_support_plane_fit_and_extrusion():
     assert len(ep) == 0
 
 
+def test_slab_contacts_ties_go_to_the_lowest_point_index():
+    # Five points on the fingertip line (x = depth 0.02, z = 0) of one grasp at the origin (identity
+    # rotation: closing axis y): the extremes y = -0.01 (points 2, 4) and y = +0.03 (points 1, 3)
+    # are each held by two points; the contacts are the lower index of each pair, 2 and 1. A
+    # second candidate, rotated about x by 180 degrees (y -> -y), swaps the jaws: i1 = 1, i2 = 2.
+    pts = np.array([[0.02, 0.0, 0.0], [0.02, 0.03, 0.0], [0.02, -0.01, 0.0], [0.02, 0.03, 0.0],
+                    [0.02, -0.01, 0.0]])
+    nrm = np.tile([1.0, 0.0, 0.0], (5, 1))
+    flip = np.diag([1.0, -1.0, -1.0])
+    out = slab_contacts(pts, np.zeros((2, 3)), np.stack([np.eye(3), flip]), (0.02,), GripperModel(),
+                        normals=nrm)
+    assert out["i1"][0].tolist() == [2, 1] and out["i2"][0].tolist() == [1, 2]
+    assert np.allclose(out["cos1"][0], 0.0) and np.allclose(out["cos2"][0], 0.0)  # normals along x
+
+
 def test_slab_contacts_two_walls():
     # Two walls y = -0.02 and y = +0.03 (x from 0.001 to 0.049, z from -0.019 to 0.019, 2 mm
     # grids off the slab's bounds) with normals -y / +y; the grasp at the origin closes along y

@@ -157,13 +157,17 @@ def slab_contacts(points: np.ndarray, t: np.ndarray, R: np.ndarray, depths, grip
         # Grasp-frame coordinates in one GEMM: rows (c, axis) of R^T times the points, minus
         # axis_c . t_c (a contiguous copy of R^T: strided operands make matmul 10x slower).
         axes = np.ascontiguousarray(R32[s:e].transpose(0, 2, 1)).reshape(-1, 3)
-        local = (axes @ pts32.T).reshape(e - s, 3, P) - tR[s:e, :, None]
+        local = (axes @ pts32.T).reshape(e - s, 3, P)
+        local -= tR[s:e, :, None]
         x, y, z = local[:, 0], local[:, 1], local[:, 2]
         box = (np.abs(z) < h2) & (x > -db) & (x < x_hi) & (np.abs(y) < wmax)
-        ci, pi = np.nonzero(box)  # row-major: sorted by candidate, then point index
-        xs, ys, zs = x[ci, pi], y[ci, pi], z[ci, pi]
-        if nrm32 is not None:
-            nys = np.einsum("kd,kd->k", nrm32[pi], axes.reshape(e - s, 3, 3)[ci, 1])
+        # The pairs in row-major order (sorted by candidate, then point index), gathered by flat index.
+        flat = np.flatnonzero(box)
+        ci, pi = np.divmod(flat, P)
+        at = flat + ci * (2 * P)  # x of pair (c, p) in local's buffer; y, z follow P and 2P later
+        lf = local.reshape(-1)
+        xs, ys, zs = lf[at], lf[at + P], lf[at + 2 * P]
+        yaxes = axes.reshape(e - s, 3, 3)[:, 1] if nrm32 is not None else None
         for k, d in enumerate(depths):
             # Slab extremes (opening) and count.
             m = xs < d
@@ -171,9 +175,10 @@ def slab_contacts(points: np.ndarray, t: np.ndarray, R: np.ndarray, depths, grip
             if cs.size:
                 st = _group_starts(cs)
                 rows = cs[st] + s
+                ym = ys[m]
                 out["count"][k, rows] = np.diff(np.r_[st, cs.size])
-                out["y_min"][k, rows] = np.minimum.reduceat(ys[m], st)
-                out["y_max"][k, rows] = np.maximum.reduceat(ys[m], st)
+                out["y_min"][k, rows] = np.minimum.reduceat(ym, st)
+                out["y_max"][k, rows] = np.maximum.reduceat(ym, st)
             # Jaw contacts on the fingertip line.
             tm = (np.abs(zs) < tube) & (np.abs(xs - d) < tube)
             tc, ty, tp = ci[tm], ys[tm], pi[tm]
@@ -181,15 +186,17 @@ def slab_contacts(points: np.ndarray, t: np.ndarray, R: np.ndarray, depths, grip
                 continue
             st = _group_starts(tc)
             rows = tc[st] + s
-            # Per candidate: the first point of the lowest y, the first of the highest y.
-            o_lo = np.lexsort((tp, ty, tc))
-            o_hi = np.lexsort((tp, -ty, tc))
-            lo_idx, hi_idx = o_lo[st], o_hi[st]
+            # Per candidate: the first point of the lowest y, the first of the highest y (the runs
+            # are in point order, so the first position holding the run's extreme is that point).
+            grp = np.repeat(np.arange(st.size), np.diff(np.r_[st, tc.size]))
+            pos = np.arange(tc.size)
+            lo_idx = np.minimum.reduceat(np.where(ty == np.minimum.reduceat(ty, st)[grp], pos, tc.size), st)
+            hi_idx = np.minimum.reduceat(np.where(ty == np.maximum.reduceat(ty, st)[grp], pos, tc.size), st)
             out["i1"][k, rows] = tp[lo_idx]
             out["i2"][k, rows] = tp[hi_idx]
             if nrm32 is not None:
-                tny = nys[tm]
-                grp = np.repeat(np.arange(st.size), np.diff(np.r_[st, tc.size]))
+                # n . y of the tube points only (the same per-pair product as over every slab pair)
+                tny = np.einsum("kd,kd->k", nrm32[tp], yaxes[tc])
                 near1 = ty <= ty[lo_idx][grp] + contact_tol_m
                 near2 = ty >= ty[hi_idx][grp] - contact_tol_m
                 out["cos1"][k, rows] = np.minimum.reduceat(np.where(near1, -tny, np.inf), st)

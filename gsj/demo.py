@@ -617,14 +617,53 @@ def write_report(out: Path, cfg) -> str:
     return text
 
 
+JAX_CACHE = ".jax_cache"
+
+
+class _CompilationCache:
+    """JAX's persistent compilation cache in OUT/.jax_cache while the demo runs (the stages run in this
+    process): a stage that compiles what an earlier one did (the second camera's train step, its eval
+    and sweep programs) loads the executable instead of compiling it again: the same program, so the
+    same numbers. A cache the user configured (JAX_COMPILATION_CACHE_DIR, jax_compilation_cache_dir)
+    is kept; on exit the process's JAX settings are as before."""
+
+    def __init__(self, out: Path):
+        self.path = str((Path(out) / JAX_CACHE).absolute())
+        self.set_env = self.set_config = False
+
+    def __enter__(self):
+        import os
+        if "jax" in sys.modules:  # imported already (e.g. a test process): set for this run
+            import jax
+            if not jax.config.jax_compilation_cache_dir:
+                jax.config.update("jax_compilation_cache_dir", self.path)
+                self.set_config = True
+        elif "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # read when the first stage imports JAX
+            os.environ["JAX_COMPILATION_CACHE_DIR"] = self.path
+            self.set_env = True
+        return self
+
+    def __exit__(self, *exc):
+        import os
+        if self.set_env:
+            os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+        if (self.set_env or self.set_config) and "jax" in sys.modules:
+            import jax
+            from jax.experimental.compilation_cache import compilation_cache
+            jax.config.update("jax_compilation_cache_dir", None)
+            compilation_cache.reset_cache()  # the next compile reads the (restored) setting again
+        return False
+
+
 def run_demo(cfg, out, log=print) -> str:
     """Runs every stage (skipping finished ones), writes OUT/REPORT.md and returns its text."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stages = plan(cfg, out)
     t0 = time.perf_counter()
-    for i, st in enumerate(stages, 1):
-        run_stage(out, st, i, len(stages), log=log)
+    with _CompilationCache(out):
+        for i, st in enumerate(stages, 1):
+            run_stage(out, st, i, len(stages), log=log)
     text = write_report(out, cfg)
     log(f"demo: finished in {time.perf_counter() - t0:.1f} s this run; report: {out / 'REPORT.md'}")
     return text

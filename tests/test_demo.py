@@ -28,6 +28,51 @@ def _table_rows(md: str, header_start: str) -> list[list[str]]:
     raise AssertionError(f"no table starting with {header_start!r} in the report")
 
 
+_CACHE_CHILD = """
+import os, sys
+from gsj.demo import JAX_CACHE, _CompilationCache
+out = sys.argv[1]
+with _CompilationCache(out) as c:
+    assert c.path == os.path.join(out, JAX_CACHE) and os.environ["JAX_COMPILATION_CACHE_DIR"] == c.path
+    import jax, jax.numpy as jnp
+    assert jax.config.jax_compilation_cache_dir == c.path
+    jax.jit(lambda x: jnp.sin(x) * 2.0)(jnp.ones(3)).block_until_ready()
+assert "JAX_COMPILATION_CACHE_DIR" not in os.environ and not jax.config.jax_compilation_cache_dir
+print(len(os.listdir(c.path)))
+"""
+
+
+def test_compilation_cache_is_the_demos_only_while_it_runs(tmp_path, monkeypatch):
+    # A fresh process (JAX not imported yet, as under `gsj demo`): the demo's OUT/.jax_cache through
+    # JAX_COMPILATION_CACHE_DIR, filled by a compile, then unset. With JAX loaded (this process):
+    # through jax.config, restored on exit; a cache the user set is left alone.
+    import os
+    import subprocess
+    import sys
+
+    import jax
+
+    from gsj.demo import _CompilationCache
+
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    r = subprocess.run([sys.executable, "-c", _CACHE_CHILD, str(tmp_path / "a")], env=env, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert int(r.stdout.split()[-1]) >= 1  # the jitted function's executable
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    before = jax.config.jax_compilation_cache_dir
+    if not before:
+        with _CompilationCache(tmp_path / "b") as c:
+            assert jax.config.jax_compilation_cache_dir == c.path
+        assert not jax.config.jax_compilation_cache_dir
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))
+    r = subprocess.run([sys.executable, "-c", "import os, sys\nfrom gsj.demo import _CompilationCache\n"
+                        "with _CompilationCache(sys.argv[1]):\n    print(os.environ['JAX_COMPILATION_CACHE_DIR'])",
+                        str(tmp_path / "c")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == str(tmp_path / "mine"), r.stderr
+
+
 def test_every_stage_ran_and_left_a_marker(mini_demo):
     cfg, out, _, logs = mini_demo
     names = [s.name for s in plan(cfg, out)]

@@ -93,17 +93,19 @@ def test_resume_regenerates_deleted_views_identically(world_root, tmp_path, caps
 
 
 def test_worker_processes_write_the_same_bytes_and_resume(world_root, tmp_path, capsys):
-    # --workers 2: the scenes in two processes give the one-process files byte for byte, and a
-    # resumed run redoes only the lost view.
+    # --workers 2 on a copy with views lost in both scenes (one pool, each worker a scene that it
+    # lays out, renders and writes again): the one-process files byte for byte.
+    import shutil
+
     root = tmp_path / "w2"
-    rc, cap = _world(["--out", str(root), "--workers", "2"], capsys)
-    assert rc == 0 and "(8 views rendered, 0 kept" in cap.out
-    assert _hashes(root) == _hashes(world_root)
-    for p in graspnet.view_files(root, 0, "realsense", 1):
-        p.unlink()
-    generate.done_marker(root, 0, "realsense", 1).unlink()
+    shutil.copytree(world_root, root)
+    for scene, camera, view in ((0, "realsense", 1), (1, "kinect", 0), (1, "kinect", 1)):
+        for p in graspnet.view_files(root, scene, camera, view):
+            p.unlink()
+        generate.done_marker(root, scene, camera, view).unlink()
+    (graspnet.scene_dir(root, 1) / "object_id_list.txt").unlink()
     rc, cap = _world(["--out", str(root), "--resume", "--workers", "2"], capsys)
-    assert rc == 0 and "(1 views rendered, 7 kept" in cap.out
+    assert rc == 0 and "(3 views rendered, 5 kept" in cap.out
     assert _hashes(root) == _hashes(world_root)
     rc, cap = _world(["--out", str(tmp_path / "w0"), "--workers", "0"], capsys)
     assert rc == 2 and "--workers 0" in cap.err and not (tmp_path / "w0").exists()

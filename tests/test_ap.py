@@ -178,3 +178,30 @@ def test_ece_and_reliability_bins_by_hand():
     assert perfect["ece"] == 0.0
     with pytest.raises(Exception, match="0 or 1"):
         calibration.reliability(np.array([0.5]), np.array([-1]))
+
+
+def test_prefetch_sdfs_makes_the_labelling_sdfs_in_threads(tmp_path):
+    # Two watertight boxes without textured.sdf: made in 2 threads, cached on each mesh, the values
+    # of gsj.labels.dexnet.sdf_of_mesh on a fresh copy; a box's SDF at its centre is minus half its
+    # smallest side (20 mm box: -0.01). A model with textured.sdf on disk, or one made before, is left.
+    import trimesh
+
+    from gsj.labels import dexnet
+    from gsj.labels.evaluate import model_sdf
+
+    box, ball = trimesh.creation.box(extents=(0.02, 0.04, 0.06)), trimesh.creation.box(extents=(0.05, 0.03, 0.04))
+    assert ap.prefetch_sdfs({0: box, 1: ball}, tmp_path, workers=2) == 2
+    for mesh in (box, ball):
+        got = mesh.metadata["_gsj_labels_cache"]["_gsj_dexnet_sdf"]
+        ref = dexnet.sdf_of_mesh(mesh.copy())
+        assert np.array_equal(got.data, ref.data) and np.array_equal(got.origin, ref.origin)
+        assert model_sdf(mesh, 0) is got  # what the labelling reads
+    sdf = box.metadata["_gsj_labels_cache"]["_gsj_dexnet_sdf"]
+    centre = np.rint(-sdf.origin / sdf.resolution).astype(int)  # the grid point at the box's centre
+    assert abs(sdf.data[tuple(centre)] - (-0.01)) < 1e-6
+    (tmp_path / "models" / "002").mkdir(parents=True)
+    (tmp_path / "models" / "002" / "textured.sdf").write_text("x")
+    other, fresh = trimesh.creation.box(extents=(0.03, 0.03, 0.03)), trimesh.creation.box(extents=(0.03, 0.02, 0.03))
+    # left: 0 and 1 (made), 2 (on disk); 3 alone is not worth a thread pool (the labelling makes it)
+    assert ap.prefetch_sdfs({0: box, 1: ball, 2: other, 3: fresh}, tmp_path, workers=2) == 0
+    assert "_gsj_labels_cache" not in other.metadata and "_gsj_labels_cache" not in fresh.metadata

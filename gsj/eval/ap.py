@@ -136,6 +136,33 @@ def ranking_inputs(preds: dict, filters: dict[str, float] | None = None) -> dict
     return out
 
 
+def prefetch_sdfs(meshes: dict, data_root=None, workers: int | None = None) -> int:
+    """Makes, in ``workers`` threads (default: up to 2 per core count), the dex-net SDFs that mode
+    ``dexnet`` would make from the meshes one by one (models without ``models/%03d/textured.sdf``
+    under data_root, e.g. the quick world's): ``gsj.labels.evaluate.model_sdf``, cached on each mesh,
+    so the same values as made later in the labelling (~1.6x on 2 cores: NumPy releases the GIL).
+    meshes: {model id: Trimesh}. Returns how many were made."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+    from pathlib import Path
+
+    from gsj.labels.evaluate import model_sdf
+
+    def made(mesh) -> bool:
+        return "_gsj_dexnet_sdf" in mesh.metadata.get("_gsj_labels_cache", {})
+
+    def on_disk(oid) -> bool:
+        return data_root is not None and (Path(data_root) / "models" / f"{int(oid):03d}" / "textured.sdf").is_file()
+
+    todo = [(int(o), m) for o, m in sorted(meshes.items()) if not on_disk(o) and not made(m)]
+    n = max(1, min(len(todo), int(workers) if workers else min(2, os.cpu_count() or 1)))
+    if len(todo) < 2 or n < 2:
+        return 0
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        list(pool.map(lambda om: model_sdf(om[1], om[0], None), todo))
+    return len(todo)
+
+
 def dexnet_labels(preds: dict, data_root) -> dict:
     """graspnetAPI's labels of every predicted grasp (mode ``dexnet``): dict(object_id (N,) int32,
     min_friction_ladder (N,) float32), one vectorised labelling per view. Needs ``preds["grasp"]``
@@ -156,12 +183,14 @@ def dexnet_labels(preds: dict, data_root) -> dict:
     lad = np.full(len(g), -1.0, np.float32)
     meshes: dict = {}
     pairs = np.unique(np.stack([scene, view], 1), axis=0) if len(g) else np.zeros((0, 2), np.int64)
-    for s, v in pairs.tolist():                       # one labelling per view
-        rows = np.flatnonzero((scene == s) & (view == v))
-        ev = EvalView(data_root, s, camera, v)
+    views = [EvalView(data_root, s, camera, v) for s, v in pairs.tolist()]
+    for ev in views:
         missing = [o for o in ev.object_ids.tolist() if o not in meshes]
         if missing:
             meshes.update(graspnet.load_meshes(data_root, missing))
+    prefetch_sdfs(meshes, data_root)
+    for (s, v), ev in zip(pairs.tolist(), views):     # one labelling per view
+        rows = np.flatnonzero((scene == s) & (view == v))
         gv = g[rows].copy()
         gv[:, 16] = -1
         r = evaluate_view_grasps(gv, ev, meshes, cfg)

@@ -554,7 +554,7 @@ def pairs_summary(out: Path, cfg, prs: list[Pair]) -> list[str]:
         sj = _read_json(sweep_json, f"sweep-{pr.suffix}")
         pt = supervisor_summary(sj).get("paper point")
         if pt is None:
-            lines.append(head + " no paper point in sweep.json | | | | |")
+            lines.append(head + " no paper point in sweep.json | | | | | |")
             continue
         best_txt, auc_txt, gain_txt = "n/a", "n/a", "n/a"
         bp = (sj.get("baseline_filters") or {}).get("points", {}).get("paper point")

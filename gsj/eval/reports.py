@@ -23,9 +23,12 @@ sweep.json with the keys
   baselines: {"all overconfident": P, "all confident": P},
   baseline_filters: the simpler filters at the supervisor's kept count (``gsj.eval.baselines.baseline_summary``):
           {tau_score, tau_mu, n_labelled, features, seed, tie_break, notes, auc: {filter: ROC AUC},
+           auc_by_failure: {"collision or empty" | "friction only": {filter: ROC AUC}}, share_by_failure,
            fits: {classifier: {params, val_auc, grid, n_train, n_val}},
            points: {"paper point" | "chosen point": {tau_p, k, n_labelled, n_confident, confident_before,
-                    rows: {filter: {kept, kept_confident_count, confident_after, lift, kept_confident, auc, ..}},
+                    rows: {filter: {kept, kept_confident_count, confident_after, lift, kept_confident, auc,
+                                    supervisor_gain (other filters: {gain, lo, hi, share_not_ahead, n_boot,
+                                    n_views}, ``baselines.view_bootstrap_gain``), ..}},
                     versus: {best, lift_gain, after_gain, auc_gain, beats_classifiers, losing_to}}}},
   table1: {split: {n_total, n_eligible, n_overconfident, n_confident, overconfident_rate,
           confident_rate}} for the swept split and, when the workdir's records are readable, the others

@@ -128,6 +128,11 @@ def kept_figures(overconfident, kept) -> dict:
 BOOT_RESAMPLES = 2000
 
 
+def view_resamples(n_views: int, n_boot: int = BOOT_RESAMPLES, seed: int = 0) -> np.ndarray:
+    """(n_boot, n_views) how often each view is drawn: n_boot seeded multinomial draws of n_views of n_views."""
+    return np.random.default_rng(seed).multinomial(n_views, np.full(n_views, 1.0 / max(n_views, 1)), size=int(n_boot))
+
+
 def view_bootstrap_gain(view_index, overconfident, kept_a, kept_b, *, n_boot: int = BOOT_RESAMPLES,
                         seed: int = 0, weights=None) -> dict:
     """Confident-after of kept set a minus that of kept set b, over resamples of the views.
@@ -146,8 +151,7 @@ def view_bootstrap_gain(view_index, overconfident, kept_a, kept_b, *, n_boot: in
     n_views = int(v.max()) + 1 if v.size else 0
     conf = ~over
     per = np.stack([np.bincount(v, w, minlength=n_views) for w in (ka & conf, ka, kb & conf, kb)]).astype(np.float64)
-    W = (np.random.default_rng(seed).multinomial(n_views, np.full(n_views, 1.0 / max(n_views, 1)), size=int(n_boot))
-         if weights is None else np.asarray(weights, np.float64))
+    W = view_resamples(n_views, n_boot, seed) if weights is None else np.asarray(weights, np.float64)
     require(W.ndim == 2 and W.shape[1] == n_views, f"view_bootstrap_gain: weights must be (B, {n_views})")
     ca, na, cb, nb = (W @ per.T).T
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -296,6 +300,8 @@ def baseline_summary(test: dict, tau_p: dict[str, float], *, tau_score: float, t
     p = np.asarray(test["p_overconfident"], np.float32)[elig]
     _, view_index = np.unique(np.column_stack([np.asarray(test["scene"], np.int64)[elig],
                                                np.asarray(test["view"], np.int64)[elig]]), axis=0, return_inverse=True)
+    view_index = view_index.reshape(-1)
+    resamples = view_resamples(int(view_index.max()) + 1 if view_index.size else 0, seed=seed)  # one draw for all
     points = {}
     for name, t in tau_p.items():
         k = int((p <= np.float32(t)).sum())   # the supervisor keeps what it predicts confident
@@ -305,8 +311,8 @@ def baseline_summary(test: dict, tau_p: dict[str, float], *, tau_score: float, t
             rows[fname] = dict(kept_figures(over, kept), auc=auc[fname])
         for fname in rows:
             if fname != SUPERVISOR:
-                rows[fname]["supervisor_gain"] = view_bootstrap_gain(view_index.reshape(-1), over,
-                                                                     kept_sets[SUPERVISOR], kept_sets[fname], seed=seed)
+                rows[fname]["supervisor_gain"] = view_bootstrap_gain(view_index, over, kept_sets[SUPERVISOR],
+                                                                     kept_sets[fname], weights=resamples)
         base = rows[SUPERVISOR]
         points[name] = dict(tau_p=float(t), k=k, n_labelled=base["n_labelled"], n_confident=base["n_confident"],
                             confident_before=base["confident_before"], rows=rows, versus=versus(rows))

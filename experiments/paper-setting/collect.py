@@ -70,6 +70,16 @@ def _fmt(m: float, sd: float, n: int, pct: bool, digits: int) -> str:
     return body + (" %" if pct else "")
 
 
+def _stats(figs: dict, sd_mod) -> dict:
+    """figure -> (mean, sample std, n) over the seeds' figure dicts (seeds.py's mean_std)."""
+    keys = list(dict.fromkeys(k for f in figs.values() for k in f))
+    return {k: sd_mod.mean_std([f.get(k) for f in figs.values()]) for k in keys}
+
+
+def _cell(stats: dict, key: str, pct: bool, digits: int) -> str:
+    return _fmt(*stats.get(key, (float("nan"), float("nan"), 0)), pct, digits)
+
+
 def collect_variants(variants: dict[str, Path], seeds: list[int]) -> dict:
     """name -> "<est>/<camera>" -> stats over seeds of a supervisor variant trained by seeds.py into
     DIR/<est>/supervisor/<camera>/seed_<s> (every seed there, seed 0 included)."""
@@ -84,15 +94,13 @@ def collect_variants(variants: dict[str, Path], seeds: list[int]) -> dict:
                     if p.is_file():
                         figs[s] = sd_mod.figures_of(json.loads(p.read_text()))
                 if figs:
-                    keys = list(dict.fromkeys(k for f in figs.values() for k in f))
-                    out.setdefault(name, {})[f"{est}/{cam}"] = dict(
-                        seeds=sorted(figs), stats={k: sd_mod.mean_std([f.get(k) for f in figs.values()]) for k in keys})
+                    out.setdefault(name, {})[f"{est}/{cam}"] = dict(seeds=sorted(figs), stats=_stats(figs, sd_mod))
     return out
 
 
 def collect(run: Path, seeds_out: Path | None, seeds: list[int]) -> dict:
     sd_mod = _seeds_module()
-    from gsj.eval import predict, tables
+    from gsj.eval import baselines, predict, tables
     pairs = {}
     for est in ESTIMATORS:
         for cam in CAMERAS:
@@ -101,16 +109,16 @@ def collect(run: Path, seeds_out: Path | None, seeds: list[int]) -> dict:
                 continue
             sweeps = {s: json.loads((wd / "sweep" / "sweep.json").read_text()) for s, wd in dirs.items()}
             figs = {s: sd_mod.figures_of(sj) for s, sj in sweeps.items()}
-            keys = list(dict.fromkeys(k for f in figs.values() for k in f))
             first = sweeps[min(sweeps)]
             preds = predict.load_predictions(dirs[min(dirs)] / "predictions" / "test.npz")
             matrix = tables.cross_score_matrix(preds["est_score"], preds["min_friction_ladder"], preds["collision"],
                                                preds["empty"])
-            lab = np.asarray(preds["est_score"]) > 0.4
+            # the failure kinds among the labelled grasps, labelled as the sweep labels them
+            bf0 = first["baseline_filters"]
+            lab, over = baselines.labelled(preds, bf0["tau_score"], bf0["tau_mu"], first["config"]["friction"])
             col, emp = np.asarray(preds["collision"], bool)[lab], np.asarray(preds["empty"], bool)[lab]
-            fr = np.asarray(preds["min_friction"], np.float64)[lab]
             why = dict(n=int(lab.sum()), collision=float(col.mean()), empty=float((emp & ~col).mean()),
-                       friction=float((~col & ~emp & ~(fr <= 0.4 + 1e-6)).mean()))
+                       friction=float((over & ~col & ~emp).mean()))
             compare = run / "supervisor" / est / cam / "sweep_compare" / "sweep.json"
             one_branch = None
             if compare.is_file():
@@ -120,7 +128,7 @@ def collect(run: Path, seeds_out: Path | None, seeds: list[int]) -> dict:
                 one_branch["auc"] = bf["auc"]
             pairs[f"{est}/{cam}"] = dict(
                 estimator=est, camera=cam, seeds=sorted(figs), per_seed=figs,
-                stats={k: sd_mod.mean_std([f.get(k) for f in figs.values()]) for k in keys},
+                stats=_stats(figs, sd_mod),
                 table1=first["table1"], paper=first["paper"], matrix={k: np.asarray(v).tolist() for k, v in matrix.items()},
                 kept={s: {pt: (sj["baseline_filters"]["points"].get(pt) or {}).get("k")
                           for pt in ("paper point", "chosen point")} for s, sj in sweeps.items()},
@@ -165,7 +173,7 @@ def markdown(pairs: dict, variants: dict | None = None) -> str:
             ("AP %: re-ranked", "AP %: re-ranked by est x (1 - p)", False, 2),
             ("AP %: filtered argmax", "AP %: filtered at argmax", False, 2), ("ECE", "ECE of p", False, 3)]
     for key, label, pct, digits in rows:
-        L.append(f"| {label} | " + " | ".join(_fmt(*p["stats"].get(key, (float("nan"),) * 2 + (0,)), pct, digits)
+        L.append(f"| {label} | " + " | ".join(_cell(p["stats"], key, pct, digits)
                                              for p in pairs.values()) + " |")
     L.append("| kept grasps at argmax / val-chosen (per seed) | " + " | ".join(
         ", ".join(f"{k['paper point']}/{k['chosen point']}" for _, k in sorted(p["kept"].items())) for p in pairs.values()) + " |")
@@ -190,8 +198,8 @@ def markdown(pairs: dict, variants: dict | None = None) -> str:
             key = f"{pt}: confident after" if f == "supervisor" else f"{pt}: confident after, {f} (same kept)"
             cells = []
             for p in pairs.values():
-                a = _fmt(*p["stats"].get(key, (float("nan"),) * 2 + (0,)), True, 2)
-                u = _fmt(*p["stats"].get(f"AUC: {f}", (float("nan"),) * 2 + (0,)), False, 3)
+                a = _cell(p["stats"], key, True, 2)
+                u = _cell(p["stats"], f"AUC: {f}", False, 3)
                 cells.append(f"{a} ({u})")
             L.append(f"| {ptn}: {f} | " + " | ".join(cells) + " |")
         cells = []
@@ -212,7 +220,7 @@ def markdown(pairs: dict, variants: dict | None = None) -> str:
         for kind in kinds:
             for f in filters:
                 L.append(f"| {kind}: {f} | " + " | ".join(
-                    _fmt(*p["stats"].get(f"AUC, {kind}: {f}", (float("nan"),) * 2 + (0,)), False, 3)
+                    _cell(p["stats"], f"AUC, {kind}: {f}", False, 3)
                     for p in pairs.values()) + " |")
         L.append("")
     if any(p["one_branch"] for p in pairs.values()):
@@ -237,24 +245,16 @@ def markdown(pairs: dict, variants: dict | None = None) -> str:
     for vname, per in (variants or {}).items():
         L += [f"### The supervisor variant `{vname}` over its own training seeds (test scenes, its own kept count)", "",
               head.replace("| |", "| figure: fused / this variant |", 1), sep]
-        for key, label in (("AUC: supervisor", "AUC (overconfident)"),
-                           ("AUC, collision or empty: supervisor", "AUC, collision or empty"),
-                           ("AUC, friction only: supervisor", "AUC, friction only")):
+        for key, label, pct, digits in (("AUC: supervisor", "AUC (overconfident)", False, 3),
+                                        ("AUC, collision or empty: supervisor", "AUC, collision or empty", False, 3),
+                                        ("AUC, friction only: supervisor", "AUC, friction only", False, 3),
+                                        ("argmax: confident after", "argmax: confident after", True, 2),
+                                        ("val-chosen: confident after", "val-chosen: confident after", True, 2)):
             cells = []
             for name, p in pairs.items():
                 v = per.get(name)
-                fused = _fmt(*p["stats"].get(key, (float("nan"),) * 2 + (0,)), False, 3)
-                mine = _fmt(*v["stats"].get(key, (float("nan"),) * 2 + (0,)), False, 3) if v else "n/a"
-                cells.append(f"{fused} / {mine}" + (f" ({len(v['seeds'])} seeds)" if v else ""))
-            L.append(f"| {label} | " + " | ".join(cells) + " |")
-        for key, label in (("argmax: confident after", "argmax: confident after"),
-                           ("val-chosen: confident after", "val-chosen: confident after")):
-            cells = []
-            for name, p in pairs.items():
-                v = per.get(name)
-                fused = _fmt(*p["stats"].get(key, (float("nan"),) * 2 + (0,)), True, 2)
-                mine = _fmt(*v["stats"].get(key, (float("nan"),) * 2 + (0,)), True, 2) if v else "n/a"
-                cells.append(f"{fused} / {mine}")
+                mine = _cell(v["stats"], key, pct, digits) + (f" ({len(v['seeds'])} seeds)" if not pct else "") if v else "n/a"
+                cells.append(f"{_cell(p['stats'], key, pct, digits)} / {mine}")
             L.append(f"| {label} | " + " | ".join(cells) + " |")
         L.append("")
     L += ["![Fig. 1 per pair](fig1_four_pairs.png)", ""]

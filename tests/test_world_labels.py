@@ -3,6 +3,7 @@ dense grasp labels and collision labels (GraspNet-1Billion's grasp_label / colli
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -415,3 +416,21 @@ def test_mode_graspnetapi_refuses_a_coarse_model_ply_before_writing(world_root, 
     assert "models/001/nontextured.ply: too coarse for graspnetAPI's vertex cloud" in r.stderr
     assert "--config.scene.mode=exact" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (root / "grasp_label").exists()
+
+
+def test_labelling_units_spread_over_the_beam_workers(tmp_path, monkeypatch):
+    # --direct_num_workers=2 in multi_processing must run the units on both workers: a Create
+    # fused with the labelling Map is one bundle, all on one worker (a 200-scene world took twice
+    # as long as it should on 2 cores)
+    from gsj.labelling import world_labels
+    from _beam_pids import record_pid
+
+    tests_dir = str(Path(__file__).parent)
+    monkeypatch.setenv("PYTHONPATH", tests_dir + ":" + os.environ.get("PYTHONPATH", ""))
+    monkeypatch.setenv("GSJ_TEST_PID_DIR", str(tmp_path))
+    units = list(range(12))
+    world_labels._run_beam(record_pid, "scene", tmp_path, units,
+                           ["--direct_num_workers=2", "--direct_running_mode=multi_processing"])
+    done = [p.name.split(".") for p in tmp_path.iterdir() if p.name[0].isdigit()]
+    assert sorted(int(u) for u, _ in done) == units          # every unit once
+    assert len({pid for _, pid in done}) == 2                 # on both workers

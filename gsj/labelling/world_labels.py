@@ -270,7 +270,10 @@ def _run_beam(fn, kind: str, root, units: list, beam_options) -> None:
                 options = PipelineOptions(quiet + list(beam_options))
                 runner = FnApiDirectRunner() if parsed.get("runner") in DIRECT_RUNNER_NAMES else None
                 with beam.Pipeline(runner=runner, options=options) as p:
+                    # Reshuffle: Create alone is one fused stage fed by one impulse, which the
+                    # DirectRunner runs on one worker whatever direct_num_workers says.
                     _ = (p | "units" >> beam.Create(units, reshuffle=False)
+                         | "spread" >> beam.Reshuffle()
                          | "label" >> beam.Map(functools.partial(_unit, fn, kind, str(root))))
             except Exception as e:
                 failure = (e, _beam_failure(e), worker_log())

@@ -10,6 +10,8 @@ prints a progress bar over views and then a summary line such as
   graspnet  190 scenes (0-99 train, 100-189 test) x 256 views at 1280x720, 88 models, 5-10
             objects (as GraspNet-1Billion; graspnet-baseline's loader asserts 1280x720, 256 views),
             with dex-net models for graspnetAPI's evaluation (dexnet_models: textured.obj/.sdf)
+  cgn_train 200 scenes of the quick world, with dex-net models (Contact-GraspNet's CPU training
+            world: experiments/cgn-world/make_world.sh makes and labels it)
   tiny      2 scenes x 2 views, resolution 0.25, 6 models (unit tests)
 Override any value, e.g. --config.num_scenes=3 --config.resolution=0.25.
 """
@@ -118,6 +120,9 @@ def get_config(preset=None):
 
     if preset == "quick":
         c.dexnet_models = False
+    elif preset == "cgn_train":
+        # the quick world's scenes, 25x as many (a labelled scene ~25 CPU-s at world_labels tiny)
+        c.num_scenes = 200
     elif preset == "graspnet":
         # GraspNet-1Billion's numbering: scenes 0-99 train, 100-189 test (seen / similar /
         # novel: 100-129 / 130-159 / 160-189), as graspnetAPI's and graspnet-baseline's splits read.
@@ -136,5 +141,5 @@ def get_config(preset=None):
         c.max_objects = 4
         c.dexnet_models = False
     else:
-        raise ValueError(f"unknown preset {preset!r} (known: quick, graspnet, tiny)")
+        raise ValueError(f"unknown preset {preset!r} (known: quick, cgn_train, graspnet, tiny)")
     return c

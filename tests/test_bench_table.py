@@ -164,14 +164,16 @@ def test_g6d_train_row_known_answer():
         "0.0123 / 0.00456 / 0.0637 of matmul FLOP/s", "")
 
 
-def test_g6d_quality_without_arguments_skips_as_make_bench_runs_it():
-    # run_all.py runs every benchmarks/*.py without arguments: g6d_quality needs a world and networks,
-    # so it says skipped (exit 0, one JSON line) instead of argparse's exit 2 (a failed make bench)
+@pytest.mark.parametrize("name, why", [("g6d_quality", "no world and trained networks given"),
+                                       ("cgn_train_quality", "no world given")])
+def test_quality_benchmarks_without_arguments_skip_as_make_bench_runs_them(name, why):
+    # run_all.py runs every benchmarks/*.py without arguments: the quality tables need a world and
+    # networks, so they say skipped (exit 0, one JSON line) instead of argparse's exit 2 (a failed make bench)
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "g6d_quality.py")], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / f"{name}.py")], capture_output=True, text=True,
                        timeout=120, cwd=REPO)
     rec = json.loads(r.stdout.strip().splitlines()[-1])
-    assert r.returncode == 0 and rec["benchmark"] == "g6d_quality" and "skipped" in rec["figures"]
-    assert rt.row_cells(rec)[0] == "skipped: no world and trained networks given"
+    assert r.returncode == 0 and rec["benchmark"] == name and "skipped" in rec["figures"]
+    assert rt.row_cells(rec)[0] == f"skipped: {why}"

@@ -1,0 +1,159 @@
+"""Contact-GraspNet trained on the 200-scene world until validation top-50 good stops rising.
+
+Run (after make_world.sh W):
+  .venv/bin/python experiments/cgn-world/train_to_plateau.py --data-root W --workdir RUN \\
+      [--every 200] [--patience 2] [--min-gain 0.005] [--max-steps 4000] [--val-first 6] \\
+      [--set KEY=VALUE ...]
+
+`gsj cgn-train --config configs/cgn_train.py:quick --config.init=scratch` (clean depth, the
+fixed recipe) runs in segments of --every steps: each segment resumes the workdir's orbax
+checkpoint with a larger max_steps (max_steps is a resumable key: the segments are the
+uninterrupted run, each batch a function of its step), and its exported weights are copied to
+RUN/at/STEP/. After each segment the checkpoint is scored on the validation scenes (the first
+--val-first of cgn-train's val split; clean depth, both cameras) by benchmarks/_quality.py's
+top-50 good; antipodal is scored once on the same views for reference. Training stops when
+--patience evaluations in a row have not beaten the best one by --min-gain (the plateau), or at
+--max-steps. Choices are made on these validation scenes only; the test scenes are scored once,
+afterwards, by benchmarks/cgn_train_quality.py.
+
+Rerunning resumes: finished segments and evaluations are kept (RUN/at/STEP/val.json). Writes
+RUN/curve.json (step, wall seconds of the segment, validation figures; the plateau step and the
+best step) and RUN/curve.png, and prints a line per evaluation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+_HERE = Path(__file__).resolve().parent
+_REPO = _HERE.parents[1]
+sys.path[:0] = [str(_REPO / "benchmarks"), str(_REPO)]
+
+from _quality import quality  # noqa: E402
+
+from gsj import atomic, configlib  # noqa: E402
+from gsj.estimators import make_estimator  # noqa: E402
+from gsj import graspnet  # noqa: E402
+
+PRESET = "configs/cgn_train.py:quick"
+
+
+def val_scenes(root, first: int) -> list[int]:
+    """The first `first` validation scenes, as cgn-train splits the world."""
+    from gsj.train.trainer import training_scenes
+    d = configlib.load_config(str(_REPO / PRESET)).data
+    return training_scenes(d, graspnet.scene_ids(Path(root)))[1][:first]
+
+
+def score(est, root, scenes) -> dict:
+    rows = quality({"e": est}, root, scenes, depths=("clean",), out=None)
+    out = {cam: round(r["top50_good"], 4) for (_, cam, _), r in rows.items()}
+    out["mean"] = round(sum(out.values()) / len(out), 4)
+    out["ap"] = round(sum(r["ap"] for r in rows.values()) / len(rows), 2)
+    return out
+
+
+def cgn_estimator(path):
+    cfg = configlib.load_config(str(_REPO / "configs" / "cgn.py"))
+    return make_estimator(None, configlib.apply_overrides(cfg, {"contact_graspnet.checkpoint": str(path)},
+                                                          source="train_to_plateau"))
+
+
+def plot(curve: list, antipodal: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    steps = [c["step"] for c in curve]
+    for cam, style in (("kinect", "o-"), ("realsense", "s-")):
+        ax.plot(steps, [c["val"][cam] for c in curve], style, label=f"trained CGN, {cam}")
+        ax.axhline(antipodal[cam], ls="--", lw=1, color="C0" if cam == "kinect" else "C1",
+                   label=f"antipodal, {cam}")
+    ax.set_xlabel("training step (batch 2)")
+    ax.set_ylabel("validation top-50 good (clean depth)")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic.atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data-root", required=True)
+    ap.add_argument("--workdir", required=True)
+    ap.add_argument("--every", type=int, default=200)
+    ap.add_argument("--patience", type=int, default=2)
+    ap.add_argument("--min-gain", type=float, default=0.005)
+    ap.add_argument("--max-steps", type=int, default=4000)
+    ap.add_argument("--val-first", type=int, default=6)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                    help="another cgn-train config value (--config.KEY=VALUE), e.g. data.depth=mixed")
+    args = ap.parse_args(argv)
+    root, run = Path(args.data_root), Path(args.workdir)
+    scenes = val_scenes(root, args.val_first)
+    print(f"validation scenes {scenes} (clean depth, kinect + realsense)", flush=True)
+    (run / "at").mkdir(parents=True, exist_ok=True)
+    ref = run / "at" / "antipodal_val.json"
+    if not ref.is_file():
+        est = make_estimator("antipodal", configlib.load_config(str(_REPO / "configs" / "estimator.py")))
+        atomic.write_json(ref, score(est, root, scenes))
+    antipodal = json.loads(ref.read_text())
+    print(f"antipodal: {antipodal}", flush=True)
+
+    curve, best, since_best, step = [], None, 0, 0
+    while step < args.max_steps and since_best < args.patience:
+        step = min(step + args.every, args.max_steps)
+        at = run / "at" / str(step)
+        if not (at / "val.json").is_file():
+            t0 = time.time()
+            cmd = [str(_REPO / ".venv" / "bin" / "gsj"), "cgn-train", "--config", PRESET, "--workdir", str(run),
+                   f"--config.data.data_root={root}", "--config.init=scratch", f"--config.max_steps={step}",
+                   f"--config.checkpoint_every_steps={args.every}", "--config.progress=false",
+                   *[f"--config.{s}" for s in args.sets]]
+            r = subprocess.run(cmd, cwd=_REPO)
+            if r.returncode != 0:
+                print(f"train_to_plateau: cgn-train failed at step {step} (exit {r.returncode})", file=sys.stderr)
+                return r.returncode
+            seconds = time.time() - t0
+            tmp = run / "at" / f".{step}.tmp"
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir()
+            shutil.copytree(run / "weights", tmp / "weights")
+            shutil.copy2(run / "cgn.json", tmp / "cgn.json")
+            t1 = time.time()
+            val = score(cgn_estimator(tmp), root, scenes)
+            atomic.write_json(tmp / "val.json", dict(step=step, train_s=round(seconds, 1),
+                                                     val_s=round(time.time() - t1, 1), val=val))
+            shutil.rmtree(at, ignore_errors=True)
+            os.replace(tmp, at)
+        rec = json.loads((at / "val.json").read_text())
+        curve.append(rec)
+        if best is None or rec["val"]["mean"] >= best["val"]["mean"] + args.min_gain:
+            best, since_best = rec, 0
+        else:
+            since_best += 1
+        print(f"step {step}: validation top-50 good {rec['val']} (segment {rec['train_s']:.0f} s); "
+              f"best step {best['step']}", flush=True)
+    plateau = since_best >= args.patience
+    atomic.write_json(run / "curve.json", dict(
+        validation_scenes=scenes, antipodal=antipodal, curve=curve, best_step=best["step"], plateau=plateau,
+        stopped_at=step, rule=dict(every=args.every, patience=args.patience, min_gain=args.min_gain,
+                                   max_steps=args.max_steps), sets=args.sets))
+    plot(curve, antipodal, run / "curve.png")
+    print(f"{'plateau' if plateau else 'max steps'} at step {step}; best validation step {best['step']} "
+          f"({best['val']}) -> {run / 'curve.json'}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

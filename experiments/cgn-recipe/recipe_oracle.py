@@ -7,6 +7,7 @@ label of the nearest positive point of ANOTHER draw of the view) and its candida
 same with the old recipe (CGN's per-step draw, contact positives, one label per point).
 
     PYTHONPATH=. .venv/bin/python experiments/cgn-recipe/recipe_oracle.py W [--preset quick] [--far 0.010]
+        [--views kinect:0,kinect:1 | --views SCENE:CAMERA:VIEW,...] [--depths clean,noisy]
 
 Prints one JSON line per view and depth. Used by one_view_fit.py (the oracle top-50 it compares to).
 """
@@ -122,7 +123,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("root")
     ap.add_argument("--preset", default="quick")
-    ap.add_argument("--views", default="kinect:0,kinect:1")
+    ap.add_argument("--views", default="kinect:0,kinect:1",
+                    help="CAMERA:VIEW (scene 0) or SCENE:CAMERA:VIEW, comma-separated")
     ap.add_argument("--depths", default="clean,noisy")
     ap.add_argument("--old", action="store_true", help="the old recipe (per-step draw, contact positives)")
     ap.add_argument("--set", nargs="*", default=[], help="config overrides key=value")
@@ -131,9 +133,10 @@ def main(argv=None):
     cfg = recipe_cfg(a.preset, a.old, **over)
     t0 = time.time()
     for spec in a.views.split(","):
-        cam, v = spec.split(":")
+        parts = spec.split(":")
+        scene, cam, v = (0, *parts) if len(parts) == 2 else parts
         for depth in a.depths.split(","):
-            r = oracle(cfg, a.root, (0, cam, int(v)), depth)
+            r = oracle(cfg, a.root, (int(scene), cam, int(v)), depth)
             r.update(recipe="old" if a.old else "issue27", seconds=round(time.time() - t0, 1), **over)
             print(json.dumps(r), flush=True)
 

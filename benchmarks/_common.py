@@ -23,6 +23,7 @@ import json
 import os
 import platform
 import statistics
+import sys
 import time
 
 REPS = 5                       # timed reps after warm-up, everywhere (the median is reported)
@@ -250,6 +251,14 @@ def emit_matmul_fractions(name: str, figures: dict) -> dict:
     baseline["matmul_n"] = next(iter(figures.values()))["matmul_n"]
     ratio = {f"{k}_fraction_of_matmul": v["fraction_of_matmul"] for k, v in figures.items()}
     return emit(name, figures, baseline, ratio)
+
+
+def skipped(name: str, reason: str) -> int:
+    """A benchmark that needs inputs ``make bench`` does not give: the reason on stderr, a skipped
+    JSON line (readme_table shows it), exit status 0."""
+    print(f"{name}: skipped: {reason}", file=sys.stderr)
+    emit(name, {"skipped": reason}, {}, {})
+    return 0
 
 
 def emit(name: str, figures: dict, baseline: dict, ratio: dict) -> dict:

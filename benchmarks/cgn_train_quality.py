@@ -61,7 +61,6 @@ def estimators(specs: dict, imported: bool, antipodal: bool) -> tuple[dict, str]
         try:
             out["imported"] = make_estimator(None, base)
         except GsjError as e:   # no gsj cgn-import yet: the row is left out, and the table says why
-            out.pop("imported", None)
             why = str(e)
     for name, path in specs.items():
         cfg = configlib.apply_overrides(base, {"contact_graspnet.checkpoint": str(path)}, source="--checkpoint")
@@ -87,10 +86,7 @@ def main(argv=None) -> int:
     ap.add_argument("--label", default="")
     args = ap.parse_args(argv)
     if not args.data_root:   # make bench runs every benchmarks/*.py without arguments
-        reason = "no world given; run it with --data-root W --checkpoint NAME=RUN"
-        print(f"cgn_train_quality: skipped: {reason}", file=sys.stderr)
-        _common.emit("cgn_train_quality", {"skipped": reason}, {}, {})
-        return 0
+        return _common.skipped("cgn_train_quality", "no world given; run it with --data-root W --checkpoint NAME=RUN")
     specs = {}
     for item in args.checkpoint:
         name, sep, path = item.partition("=")

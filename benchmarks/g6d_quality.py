@@ -70,10 +70,8 @@ def main(argv=None) -> int:
     ap.add_argument("--label", default="")
     args = ap.parse_args(argv)
     if not args.data_root:   # make bench runs every benchmarks/*.py without arguments
-        reason = "no world and trained networks given; run it with --data-root W --vae DIR --evaluator DIR --scenes ..."
-        print(f"g6d_quality: skipped: {reason}", file=sys.stderr)
-        _common.emit("g6d_quality", {"skipped": reason}, {}, {})
-        return 0
+        return _common.skipped("g6d_quality", "no world and trained networks given; run it with "
+                               "--data-root W --vae DIR --evaluator DIR --scenes ...")
     if not args.scenes or (set(args.modes) - {"antipodal"} and not args.vae) or \
             (set(args.modes) & {"evaluator", "refined"} and not args.evaluator):
         ap.error("--scenes, --vae (any g6d mode) and --evaluator (evaluator, refined) are needed with --data-root")

@@ -37,19 +37,12 @@ _REPO = _HERE.parents[1]
 sys.path[:0] = [str(_REPO / "benchmarks"), str(_REPO)]
 
 from _quality import quality  # noqa: E402
+from cgn_train_quality import estimators, held_out  # noqa: E402  (the benchmark's split and estimators)
 
-from gsj import atomic, configlib  # noqa: E402
-from gsj.estimators import make_estimator  # noqa: E402
-from gsj import graspnet  # noqa: E402
+from gsj import atomic  # noqa: E402
+from gsj.errors import GsjError  # noqa: E402
 
 PRESET = "configs/cgn_train.py:quick"
-
-
-def val_scenes(root, first: int) -> list[int]:
-    """The first `first` validation scenes, as cgn-train splits the world."""
-    from gsj.train.trainer import training_scenes
-    d = configlib.load_config(str(_REPO / PRESET)).data
-    return training_scenes(d, graspnet.scene_ids(Path(root)))[1][:first]
 
 
 def score(est, root, scenes) -> dict:
@@ -58,12 +51,6 @@ def score(est, root, scenes) -> dict:
     out["mean"] = round(sum(out.values()) / len(out), 4)
     out["ap"] = round(sum(r["ap"] for r in rows.values()) / len(rows), 2)
     return out
-
-
-def cgn_estimator(path):
-    cfg = configlib.load_config(str(_REPO / "configs" / "cgn.py"))
-    return make_estimator(None, configlib.apply_overrides(cfg, {"contact_graspnet.checkpoint": str(path)},
-                                                          source="train_to_plateau"))
 
 
 def plot(curve: list, antipodal: dict, path: Path) -> None:
@@ -99,14 +86,21 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                     help="another cgn-train config value (--config.KEY=VALUE), e.g. data.depth=mixed")
     args = ap.parse_args(argv)
+    try:
+        return run_to_plateau(args)
+    except GsjError as e:
+        print(f"train_to_plateau: {e}", file=sys.stderr)
+        return 2
+
+
+def run_to_plateau(args) -> int:
     root, run = Path(args.data_root), Path(args.workdir)
-    scenes = val_scenes(root, args.val_first)
+    scenes = held_out(root, "val")[:args.val_first]
     print(f"validation scenes {scenes} (clean depth, kinect + realsense)", flush=True)
     (run / "at").mkdir(parents=True, exist_ok=True)
     ref = run / "at" / "antipodal_val.json"
     if not ref.is_file():
-        est = make_estimator("antipodal", configlib.load_config(str(_REPO / "configs" / "estimator.py")))
-        atomic.write_json(ref, score(est, root, scenes))
+        atomic.write_json(ref, score(estimators({}, imported=False, antipodal=True)[0]["antipodal"], root, scenes))
     antipodal = json.loads(ref.read_text())
     print(f"antipodal: {antipodal}", flush=True)
 
@@ -131,7 +125,7 @@ def main(argv=None) -> int:
             shutil.copytree(run / "weights", tmp / "weights")
             shutil.copy2(run / "cgn.json", tmp / "cgn.json")
             t1 = time.time()
-            val = score(cgn_estimator(tmp), root, scenes)
+            val = score(estimators({"trained": tmp}, imported=False, antipodal=False)[0]["trained"], root, scenes)
             atomic.write_json(tmp / "val.json", dict(step=step, train_s=round(seconds, 1),
                                                      val_s=round(time.time() - t1, 1), val=val))
             shutil.rmtree(at, ignore_errors=True)

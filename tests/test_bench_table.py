@@ -177,3 +177,19 @@ def test_quality_benchmarks_without_arguments_skip_as_make_bench_runs_them(name,
     rec = json.loads(r.stdout.strip().splitlines()[-1])
     assert r.returncode == 0 and rec["benchmark"] == name and "skipped" in rec["figures"]
     assert rt.row_cells(rec)[0] == f"skipped: {why}"
+
+
+def test_cgn_train_quality_forward_passes_rows_and_bad_count():
+    # one row per checkpoint and pass count: 'NAME' for 1 pass (the rows of earlier tables), 'NAME xP'
+    # beyond; a count below 1 is refused before any world is read (argparse's exit 2, one line)
+    import subprocess
+    import sys
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import cgn_train_quality as q
+
+    assert [q.row_name("s1600", p) for p in (1, 2, 4)] == ["s1600", "s1600 x2", "s1600 x4"]
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "cgn_train_quality.py"), "--data-root", "/nonexistent",
+                        "--forward-passes", "1", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 2 and "--forward-passes [1, 0]: each must be >= 1" in r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""

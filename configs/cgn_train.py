@@ -18,8 +18,9 @@ Presets:
   quick      CPU-sized: 4,096 points and 512 / 128 / 32 centres, the same layer widths (so the
              imported weights load), batch 2, 200 steps.
   tiny       the unit tests' network: small layers, 384 points, 96 / 24 / 8 centres, from scratch.
-init = 'imported' (fine-tune gsj cgn-import's weights from cache_dir) or 'scratch' (flax
-initialisation from `seed`).
+init = 'imported' (fine-tune gsj cgn-import's weights from cache_dir), 'scratch' (flax
+initialisation from `seed`) or 'trained' (fine-tune the exported network of the gsj cgn-train
+workdir init_from, every array as exported, with a fresh optimiser: e.g. a lower lr after a plateau).
 """
 
 import ml_collections
@@ -43,7 +44,8 @@ def get_config(preset=None):
     preset = preset or "quick"
     c = ml_collections.ConfigDict()
     c.seed = 0
-    c.init = "imported"            # 'imported' (gsj cgn-import's weights) or 'scratch'
+    c.init = "imported"            # 'imported' (gsj cgn-import's weights), 'scratch' or 'trained' (init_from's)
+    c.init_from = ""               # init='trained': a gsj cgn-train workdir (or its weights/ + cgn.json) to fine-tune
     c.cache_dir = ""               # imported weights ('' = $GSJ_CACHE/cgn or ~/.cache/gsj/cgn)
     c.batch_size = 3
     c.max_steps = 200

@@ -501,8 +501,46 @@ def test_a_checkpoint_of_another_network_size_is_refused_in_one_line(tmp_path, c
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=jax.tree_util.keystr(path))
 
 
+def test_fine_tuning_a_trained_workdir_starts_from_every_exported_array(tmp_path, capsys):
+    """init='trained' (e.g. a lower lr after a plateau): the trainer's initial state is the export
+    of init_from, every array as saved (the width bins' head too: unlike init='imported' nothing is
+    re-initialised); an export of another size is one line naming the key; and a workdir written
+    before the key init_from existed still resumes (the key only decides the state before step 0)."""
+    from gsj.train import workdir as wd
+    src = tiny_cfg(seed=7)
+    model, _, state = _fresh(src)
+    cgn.export_weights(tmp_path / "a", src, model.cfg, state["params"], state["batch_stats"], 5)
+    ok = tiny_cfg(init="trained", init_from=str(tmp_path / "a"))      # seed 0: its own init would differ
+    logs = []
+    got = cgn.init_state(ok, cgn.make_model(ok), *loop.make_optimizer(ok.optim, 1), log=logs.append)
+    assert any(f"init: the trained weights of {tmp_path / 'a'}" in line and "step 5" in line for line in logs), logs
+    saved = jax.tree_util.tree_leaves_with_path({"params": state["params"], "batch_stats": state["batch_stats"]})
+    loaded = jax.tree_util.tree_leaves_with_path({"params": got["params"], "batch_stats": got["batch_stats"]})
+    assert [p for p, _ in saved] == [p for p, _ in loaded] and len(saved) > 10
+    for (path, a), (_, b) in zip(saved, loaded):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=jax.tree_util.keystr(path))
+    own = _fresh(tiny_cfg())[2]["params"]["head_3_conv_1"]["kernel"]
+    assert not np.array_equal(np.asarray(own), np.asarray(got["params"]["head_3_conv_1"]["kernel"]))
+    rc = main(["cgn-train", "--config", TINY, "--config.init=trained", f"--config.init_from={tmp_path / 'a'}",
+               "--config.model.head_hidden=24", "--workdir", str(tmp_path / "w")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert "another size (head_hidden 16 there, 24 in config key model.head_hidden)" in err[0] and "init_from" in err[0]
+    assert not (tmp_path / "w").exists()
+    # a workdir of the config before init_from existed (its config.json lacks the key) resumes
+    old = tmp_path / "old"
+    (old / "checkpoints" / "5").mkdir(parents=True)
+    text = configlib.config_to_json(tiny_cfg(init="scratch"))
+    import json
+    d = json.loads(text)
+    d.pop("init_from")
+    (old / "config.json").write_text(json.dumps(d))
+    assert wd.check(old, tiny_cfg(init="scratch"), "cgn", cgn.RESUMABLE_KEYS) == "resume"
+
+
 def test_bad_settings_are_one_line(tmp_path, capsys):
-    for flag, want in (("--config.init=pretrained", "--config.init='pretrained': choose one of imported, scratch"),
+    for flag, want in (("--config.init=pretrained", "--config.init='pretrained': choose one of imported, scratch, trained"),
+                       ("--config.init=trained", "--config.init=trained needs --config.init_from=DIR"),
                        ("--config.data.num_points=50", "fewer than the 96 centres"),
                        ("--config.loss.adds_gt=mesh", "adds_gt='mesh'"),
                        ("--config.inference.batch_norm=batch", "--config.inference.batch_norm='batch': choose one of running, cloud"),

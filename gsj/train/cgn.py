@@ -50,7 +50,10 @@ from gsj.train import parallel as par
 from gsj.train import workdir as wd
 from gsj.train.workdir import require_family
 
-INITS = ("imported", "scratch")
+INITS = ("imported", "scratch", "trained")
+# init_from only decides the state before step 0 (a resumed run starts from its own checkpoint), and
+# workdirs written before the key existed must still resume: it may differ on resume.
+RESUMABLE_KEYS = loop.RESUMABLE_KEYS + ("init_from",)
 SELF_LOOPS = ("cgn", "centre")
 DEPTHS = targets.DEPTH_KINDS   # 'noisy', 'clean', 'mixed' (each example one of the two, by its rng)
 # The fields of CgnConfig that decide the parameters' shapes (a checkpoint must agree on them).
@@ -108,6 +111,9 @@ def check_config(cfg) -> None:
     configlib.check_settings(cfg, TRAIN_RULES, "the cgn-train config")
     if cfg.init not in INITS:
         raise GsjError(f"--config.init={cfg.init!r}: choose one of {', '.join(INITS)}")
+    if cfg.init == "trained" and not str(cfg.get("init_from", "")):
+        raise GsjError("--config.init=trained needs --config.init_from=DIR: a 'gsj cgn-train' workdir (or a copy "
+                       "of its weights/ + cgn.json) whose network to fine-tune")
     if cfg.data.depth not in DEPTHS:
         raise GsjError(f"--config.data.depth={cfg.data.depth!r}: choose one of {', '.join(DEPTHS)}")
     if cfg.loss.adds_gt not in cl.ADDS_GT:
@@ -315,8 +321,17 @@ Prefetcher = trainer.Prefetcher   # cgn-train's input threads (data.workers): th
 # ----------------------------------------------------------------------------- state
 
 def load_imported(cfg, log=print):
-    """The weights ``init='imported'`` starts from: (variables, meta), checked to have the size of
+    """The weights ``init='imported'`` (gsj cgn-import's) or ``init='trained'`` (the export of the
+    gsj cgn-train workdir ``init_from``) starts from: (variables, meta), checked to have the size of
     ``cfg.model`` (GsjError in one line otherwise); None for ``init='scratch'``."""
+    if cfg.init == "trained":
+        from gsj.estimators.contact_graspnet.estimator import load_trained
+        icfg, variables, meta = load_trained(cfg.init_from)
+        where = f"{cfg.init_from} (config key init_from)"
+        check_same_size(icfg, model_config(cfg), where, "fine-tune a workdir of this network's size, or change "
+                        "the model keys to its cgn.json's")
+        log(f"init: the trained weights of {where} at its step {meta.get('step')}")
+        return variables, meta
     if cfg.init != "imported":
         return None
     icfg, variables, meta = convert.load_weights(cfg.cache_dir or None)
@@ -330,7 +345,11 @@ def load_imported(cfg, log=print):
 
 def init_variables(cfg, model: ContactGraspNet, log=print, imported=None) -> tuple[dict, dict]:
     """(params, batch_stats): the imported weights (``init='imported'``: ``imported`` from
-    ``load_imported``, loaded here if None) or flax's init from ``seed``."""
+    ``load_imported``, loaded here if None), the trained ones (``init='trained'``: as they were
+    exported, every array) or flax's init from ``seed``."""
+    if cfg.init == "trained":
+        variables, _ = imported if imported is not None else load_imported(cfg, log)
+        return variables["params"], variables["batch_stats"]
     if cfg.init == "imported":
         variables, meta = imported if imported is not None else load_imported(cfg, log)
         params = rescale_width_head(variables["params"], float(meta.get("model", {}).get("width_scale", 1.0)),
@@ -466,6 +485,7 @@ def export_weights(workdir: Path, cfg, mcfg: CgnConfig, params, batch_stats, ste
     """workdir/weights + workdir/cgn.json: the trained network as ``convert.load_weights`` reads it,
     with how the estimator must feed it (camera frame, the trained cloud size, the pose clamp)."""
     meta = {"source": "gsj cgn-train", "step": int(step), "init": str(cfg.init), "model": mcfg.to_dict(),
+            **({"init_from": str(cfg.init_from)} if cfg.init == "trained" else {}),
             INFERENCE: {"frame": "camera", "num_points": int(cfg.data.num_points),
                         "gripper_depth_m": float(mcfg.gripper_depth), "gripper_width_m": float(mcfg.gripper_width),
                         **{k: v for k, v in placement_of(cfg).items() if k.endswith("clearance_m")},
@@ -509,12 +529,12 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     log(f"devices: {par_.describe()}; global batch {cfg.batch_size}")
 
     # --- workdir, config, data (a workdir that never made a checkpoint is replaced: gsj.train.workdir)
-    wd.check(workdir, cfg, "cgn", loop.RESUMABLE_KEYS)
+    wd.check(workdir, cfg, "cgn", RESUMABLE_KEYS)
     train_src, val_src = sources if sources is not None else make_sources(cfg, log)
     if len(train_src) == 0:
         raise GsjError("no training examples")
     log(f"data: {len(train_src)} training views" + (f", {len(val_src)} validation views" if val_src else ""))
-    trainer.claim(workdir, cfg, "cgn", loop.RESUMABLE_KEYS, log=log)
+    trainer.claim(workdir, cfg, "cgn", RESUMABLE_KEYS, log=log)
 
     # --- model, optimiser, state
     model = make_model(cfg)
@@ -544,7 +564,7 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
 
     every, eval_every = int(cfg.checkpoint_every_steps), int(cfg.eval_every_steps)
     family = trainer.Family(
-        name="cgn", resumable=loop.RESUMABLE_KEYS, state=state, total_steps=total, batch_size=bsz,
+        name="cgn", resumable=RESUMABLE_KEYS, state=state, total_steps=total, batch_size=bsz,
         log_every=int(cfg.log_every_steps), keep=int(cfg.keep_checkpoints),
         make_step=lambda ax: make_train_step(model, tx, loss_kw, axis_name=ax),
         # 0-based step s's batch trains step s + 1; module lookup at call time: tests replace step_batch

@@ -8,6 +8,20 @@ import sys
 import numpy as np
 
 
+def view_arguments(ap, seeds=(0, 1)) -> None:
+    """The arguments of the one-view diagnostics (one_view_nms, one_view_targets): the world, the
+    cgn-train workdir, the view, its depth and the estimator seeds."""
+    from gsj import graspnet
+
+    ap.add_argument("--data-root", required=True)
+    ap.add_argument("--checkpoint", required=True, help="a gsj cgn-train workdir")
+    ap.add_argument("--scene", type=int, default=0)
+    ap.add_argument("--camera", default="kinect", choices=graspnet.CAMERAS)
+    ap.add_argument("--view", type=int, default=0)
+    ap.add_argument("--depth", default="clean", choices=("noisy", "clean"))
+    ap.add_argument("--seeds", type=int, nargs="+", default=list(seeds))
+
+
 def trained_estimator(checkpoint: str, prog: str, batch_norm: str | None = None):
     """The estimator of a ``gsj cgn-train`` workdir (its cgn.json settings: frame, size, crop,
     BatchNorm, placement), ``batch_norm`` overriding the checkpoint's; None after one line on

@@ -37,16 +37,10 @@ def main(argv=None) -> int:
     from gsj.grasps.nms import nms_grasps
     from gsj.labels.evaluate import evaluate_view_grasps
 
-    from _cgn import centres, trained_estimator, with_depth
+    from _cgn import centres, trained_estimator, view_arguments, with_depth
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data-root", required=True)
-    ap.add_argument("--checkpoint", required=True, help="a gsj cgn-train workdir")
-    ap.add_argument("--scene", type=int, default=0)
-    ap.add_argument("--camera", default="kinect", choices=graspnet.CAMERAS)
-    ap.add_argument("--view", type=int, default=0)
-    ap.add_argument("--depth", default="clean", choices=("noisy", "clean"))
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    view_arguments(ap, (0, 1))
     args = ap.parse_args(argv)
 
     est = trained_estimator(args.checkpoint, "one_view_nms")

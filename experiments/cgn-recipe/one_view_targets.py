@@ -44,24 +44,23 @@ def main(argv=None) -> int:
     from gsj.estimators.contact_graspnet import targets
     from gsj.train import cgn
 
-    from _cgn import centres, trained_estimator, with_depth
+    from _cgn import centres, trained_estimator, view_arguments, with_depth
     from recipe_oracle import top50
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data-root", required=True)
-    ap.add_argument("--checkpoint", required=True, help="a gsj cgn-train workdir")
-    ap.add_argument("--scene", type=int, default=0)
-    ap.add_argument("--camera", default="kinect", choices=graspnet.CAMERAS)
-    ap.add_argument("--view", type=int, default=0)
-    ap.add_argument("--depth", default="clean", choices=("noisy", "clean"))
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    view_arguments(ap, (0, 1, 2))
     args = ap.parse_args(argv)
 
     est = trained_estimator(args.checkpoint, "one_view_targets")
     if est is None:
         return 2
-    with open(os.path.join(args.checkpoint, "config.json")) as f:
-        cfg = ConfigDict(json.load(f))
+    try:
+        with open(os.path.join(args.checkpoint, "config.json")) as f:
+            cfg = ConfigDict(json.load(f))
+    except (OSError, ValueError) as e:
+        print(f"one_view_targets: {os.path.join(args.checkpoint, 'config.json')}: unreadable ({type(e).__name__}); "
+              "give the cgn-train workdir (its config.json holds the training rows' settings)", file=sys.stderr)
+        return 2
     d, m = cfg.data, cfg.model
     placement, bins = cgn.placement_of(cfg), tuple(m.get("width_bins") or ())
     gd = float(m.gripper_depth)

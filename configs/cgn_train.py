@@ -118,6 +118,13 @@ def get_config(preset=None):
     # half the gripper's opening of each object. Written to cgn.json: the estimator crops alike.
     d.crop_margin = 0.05
     d.num_points = 20000
+    # Training-view augmentation (validation and inference never): each example is, with probability
+    # `mirror`, the left-right mirror image of its view (a mirrored camera sees a mirrored scene:
+    # force closure and collisions are mirror-symmetric, the cameras stay upright), then rolled
+    # about the optical axis by a uniform angle in +-roll_deg (the generated cameras never roll).
+    # 0 / 0 = the views as they are (every run before these keys).
+    d.mirror = 0.0
+    d.roll_deg = 0.0
     # Input threads: each computes one step's batch (cloud, targets), up to this many steps ahead.
     # 1 is enough beside a CPU step (a quick step ~3 s here, its batch ~0.3 s); on an accelerator
     # the paper step outruns one thread (benchmarks/cgn_targets.py: ~16 cgn-sized views/s a

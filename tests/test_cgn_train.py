@@ -534,8 +534,87 @@ def test_fine_tuning_a_trained_workdir_starts_from_every_exported_array(tmp_path
     import json
     d = json.loads(text)
     d.pop("init_from")
+    d["data"].pop("mirror"), d["data"].pop("roll_deg")   # nor the augmentation keys (their 0 = no augmentation)
     (old / "config.json").write_text(json.dumps(d))
     assert wd.check(old, tiny_cfg(init="scratch"), "cgn", cgn.RESUMABLE_KEYS) == "resume"
+    with pytest.raises(GsjError, match=r"data.mirror: 0.0 there, 0.5 now"):
+        wd.check(old, tiny_cfg(init="scratch", **{"data.mirror": 0.5}), "cgn", cgn.RESUMABLE_KEYS)
+
+
+def _unit(v):
+    return (v / np.linalg.norm(v, axis=-1, keepdims=True)).astype(np.float32)
+
+
+def _candidate_example(rng, m=12, k=3):
+    """m prediction points with k candidate grasps each (approach perpendicular to baseline), half positive."""
+    contact = (np.arange(m) % 2 == 0).astype(np.float32)
+    cb = _unit(rng.normal(size=(m, k, 3)))
+    ca = _unit(np.cross(cb, rng.normal(size=(m, k, 3))))
+    cw = rng.uniform(0.01, 0.07, (m, k)).astype(np.float32)
+    cv = (rng.random((m, k)) < 0.7) & (contact[:, None] > 0)
+    cv[:, 0] = contact > 0
+    return dict(points=rng.uniform(-0.1, 0.1, (m, 3)).astype(np.float32), contact=contact, baseline=cb[:, 0],
+                approach=ca[:, 0], width=cw[:, 0], cand_baseline=cb, cand_approach=ca, cand_width=cw, cand_valid=cv)
+
+
+def _prediction(contacts, b, a, w, logits):
+    pose = np.array(build_6d_grasps(jnp.asarray(contacts), jnp.asarray(b), jnp.asarray(a), jnp.asarray(w), DEPTH))
+    return dict(contacts=contacts, pose=pose, width_raw=w, baseline=pose[:, :3, 0], approach=pose[:, :3, 2], logits=logits)
+
+
+@pytest.mark.parametrize("mirror,roll", [(1.0, 0.0), (0.0, 40.0), (1.0, 170.0)])
+def test_an_augmented_view_keeps_every_loss_of_the_prediction_seen_alike(mirror, roll):
+    """data.mirror / roll_deg: a mirrored or rolled training view with the prediction seen through
+    the same map has the original's losses (ADD-S to the nearest candidate, width, baseline,
+    approach, confidence), the mirror's improper map included (the rebuilt grasp frame turns proper,
+    its control points are the mirror image); points map by hand (x -> -x under the mirror, norms
+    kept under the roll); no draw at all when both are 0 (earlier runs' examples bit for bit)."""
+    rng = np.random.default_rng(5)
+    ex = _candidate_example(rng)
+    m = len(ex["contact"])
+    pb = _unit(rng.normal(size=(m, 3)))
+    pa = _unit(np.cross(pb, rng.normal(size=(m, 3))))
+    pw = rng.uniform(0.01, 0.07, m).astype(np.float32)
+    logits = rng.normal(size=m).astype(np.float32)
+    ex["gt_poses"] = np.array(build_6d_grasps(jnp.asarray(ex["points"]), jnp.asarray(ex["baseline"]),
+                                              jnp.asarray(ex["approach"]), jnp.asarray(ex["width"]), DEPTH))
+    ex["gt_valid"] = ex["contact"] > 0
+    src = cgn.Augmented(cgn.ArraySource([ex]), mirror, roll)
+    draw = np.random.default_rng(9)
+    aug = src.example(0, draw)
+    centred = cgn.ArraySource([ex]).example(0, np.random.default_rng(9))   # the same draws before the map
+    g = np.linalg.lstsq(centred["points"].astype(np.float64), aug["points"].astype(np.float64), rcond=None)[0].T
+    np.testing.assert_allclose(g @ g.T, np.eye(3), atol=1e-5)
+    assert abs(abs(np.linalg.det(g)) - 1) < 1e-5 and (np.linalg.det(g) < 0) == (mirror == 1.0)
+    np.testing.assert_allclose(g[2], [0, 0, 1], atol=1e-5)              # the optical axis stays
+    if roll == 0:
+        np.testing.assert_array_equal(aug["points"], centred["points"] * np.float32([-1, 1, 1]))
+    else:
+        ang = np.degrees(np.arctan2(g[1, 0], g[0, 0] * (-1 if mirror else 1)))
+        assert abs(ang) <= roll
+    # adds_gt 'view': the view's grasps map to proper poses whose control points are g's image (the
+    # mirror's to 2 x 6e-5 m: the fingers' control points lie that far off the gripper's y = 0 plane)
+    assert np.allclose(np.linalg.det(aug["gt_poses"][:, :3, :3]), 1.0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(cl.control_points(jnp.asarray(aug["gt_poses"]))),
+                               np.asarray(cl.control_points(jnp.asarray(centred["gt_poses"]))) @ g.T,
+                               atol=1.3e-4 if mirror else 2e-6)
+    for k in ("contact", "width", "cand_width", "cand_valid", "gt_valid"):
+        np.testing.assert_array_equal(aug[k], centred[k], err_msg=k)
+    kw = dict(adds_gt="candidates", gripper_depth=DEPTH, width_unit=0.01,
+              weights={"confidence": 1.0, "adds": 10.0, "width": 1.0, "baseline": 1.0, "approach": 1.0})
+    mp = lambda v: (v @ g.T).astype(np.float32)   # noqa: E731
+    before = losses_of(_prediction(centred["points"], pb, pa, pw, logits), centred, **kw)
+    after = losses_of(_prediction(aug["points"], mp(pb), mp(pa), pw, logits), aug, **kw)
+    assert before[1]["adds"] > 1e-3 and before[1]["baseline"] > 1e-3
+    for k, v in before[1].items():
+        assert after[1][k] == pytest.approx(v, rel=1e-4, abs=1e-7), k
+    assert after[0] == pytest.approx(before[0], rel=1e-4)
+    # both 0: the source is the unaugmented one and draws nothing from the example's rng
+    cfg = tiny_cfg()
+    plain = cgn.ArraySource([ex])
+    assert cgn.augmented(plain, cfg) is plain
+    r = np.random.default_rng(4)
+    assert cgn.view_transform(r, 0.0, 0.0) is None and r.random() == np.random.default_rng(4).random()
 
 
 def test_bad_settings_are_one_line(tmp_path, capsys):
@@ -545,6 +624,8 @@ def test_bad_settings_are_one_line(tmp_path, capsys):
                        ("--config.loss.adds_gt=mesh", "adds_gt='mesh'"),
                        ("--config.inference.batch_norm=batch", "--config.inference.batch_norm='batch': choose one of running, cloud"),
                        ("--config.data.crop_margin=-0.01", "data.crop_margin"),
+                       ("--config.data.mirror=1.5", "data.mirror"),
+                       ("--config.data.roll_deg=-5", "data.roll_deg"),
                        ("--config.data.label_choice=far", "--config.data.label_choice='far': choose one of nearest, view"),
                        ("--config.loss.pose_targets=own", "--config.loss.pose_targets='own': choose one of point, matched"),
                        (("--config.loss.adds_gt=view", "--config.loss.pose_targets=matched"),

@@ -62,7 +62,7 @@ PER_POINT = ("points", "contact", "baseline", "approach", "width") + cl.CANDIDAT
 TRAIN_RULES = {
     "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
     "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "num_devices": "int>=0", "data.num_points": "int>0", "data.max_grasps": "int>0",
-    "data.workers": "int>0",
+    "data.workers": "int>0", "data.mirror": "[0,1]", "data.roll_deg": ">=0",
     "data.radius": ">0", "data.crop_margin": ">=0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
     "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.width_scale": ">0", "model.head_dropout": "[0,1)",
     "inference.depth_m": ">0", "inference.tip_offset_m": ">=0", "inference.near_clearance_m": ">=0",
@@ -179,6 +179,71 @@ def centre_example(ex: dict, rng: np.random.Generator) -> dict:
         poses[:, :3, 3] -= centre.astype(np.float32)
         out["gt_poses"] = poses
     return {k: out[k] for k in PER_POINT + ("gt_poses", "gt_valid") if k in out}
+
+
+# Per-point 3-vectors of an example (camera frame): an augmentation maps them with the points.
+VECTOR_KEYS = ("points", "baseline", "approach", "cand_baseline", "cand_approach")
+
+
+def view_transform(rng: np.random.Generator, mirror: float, roll_deg: float) -> np.ndarray | None:
+    """One training example's augmentation (3, 3), drawn from its rng, or None (nothing drawn, so
+    the example is bit for bit the unaugmented one): with probability ``mirror`` the image's
+    left-right mirror (camera x -> -x), then a roll about the optical axis uniform in
+    +-``roll_deg``. Both keep the camera's view direction; the mirror also keeps its upright
+    (the generated cameras have no roll), the roll does not."""
+    g = None
+    if mirror > 0 and rng.random() < mirror:
+        g = np.diag([-1.0, 1.0, 1.0])
+    if roll_deg > 0:
+        t = np.deg2rad(rng.uniform(-roll_deg, roll_deg))
+        r = np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
+        g = r if g is None else r @ g
+    return g
+
+
+def augment_example(ex: dict, g: np.ndarray) -> dict:
+    """A centred example seen through the orthogonal map ``g`` (3, 3) about the optical axis: points,
+    baselines and approaches (labels and candidates) mapped by g, widths and labels kept. Under a
+    mirror (det -1) the grasp frame [baseline, approach x baseline, approach] the loss rebuilds
+    becomes g R diag(1, -1, 1), a rotation again, whose control points (all in the gripper's y = 0
+    plane up to 6e-5 m) are g's image of the original's: the ADD-S to every candidate is unchanged.
+    ``gt_poses`` (adds_gt 'view') map the same way. Since g fixes the optical axis and the
+    example is centred, g(p - mean) = g p - mean(g p): the view of a mirrored / rolled camera."""
+    g32 = np.asarray(g, np.float32)
+    out = dict(ex)
+    for k in VECTOR_KEYS:
+        if k in ex:
+            out[k] = (np.asarray(ex[k], np.float32) @ g32.T).astype(np.float32)
+    if "gt_poses" in ex:
+        poses = np.asarray(ex["gt_poses"], np.float32).copy()
+        flip = np.diag([1.0, -1.0, 1.0]).astype(np.float32) if np.linalg.det(g) < 0 else np.eye(3, dtype=np.float32)
+        poses[:, :3, :3] = g32 @ poses[:, :3, :3] @ flip
+        poses[:, :3, 3] = poses[:, :3, 3] @ g32.T
+        out["gt_poses"] = poses
+    return out
+
+
+class Augmented:
+    """A training source whose examples are augmented (``view_transform``, ``augment_example``) with
+    draws from the example's own rng after the example's: a function of the step as before."""
+
+    def __init__(self, source, mirror: float, roll_deg: float):
+        self.source, self.mirror, self.roll_deg = source, float(mirror), float(roll_deg)
+        self.names = getattr(source, "names", None)
+
+    def __len__(self):
+        return len(self.source)
+
+    def example(self, i: int, rng: np.random.Generator) -> dict:
+        ex = self.source.example(i, rng)
+        g = view_transform(rng, self.mirror, self.roll_deg)
+        return ex if g is None else augment_example(ex, g)
+
+
+def augmented(source, cfg):
+    """``source`` augmented as ``cfg.data.mirror`` / ``roll_deg`` say (itself when both are 0)."""
+    mirror, roll = float(cfg.data.get("mirror", 0.0)), float(cfg.data.get("roll_deg", 0.0))
+    return source if mirror == 0 and roll == 0 else Augmented(source, mirror, roll)
 
 
 class ArraySource:
@@ -531,6 +596,7 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
     # --- workdir, config, data (a workdir that never made a checkpoint is replaced: gsj.train.workdir)
     wd.check(workdir, cfg, "cgn", RESUMABLE_KEYS)
     train_src, val_src = sources if sources is not None else make_sources(cfg, log)
+    train_src = augmented(train_src, cfg)   # training views only: validation sees the views as they are
     if len(train_src) == 0:
         raise GsjError("no training examples")
     log(f"data: {len(train_src)} training views" + (f", {len(val_src)} validation views" if val_src else ""))

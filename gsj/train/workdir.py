@@ -35,6 +35,9 @@ FAMILIES = {
     "graspnet6dof": ("gsj g6d-train", "configs/graspnet6dof_train.py:quick",
                      ("network", "model.latent_size", "data.grasps_per_object")),
 }
+# Keys a family gained after workdirs were written, with the value that reproduces the runs before
+# them: a stored config without such a key compares as that value (those workdirs still resume).
+ADDED_KEYS = {"cgn": {"data.mirror": 0.0, "data.roll_deg": 0.0}}
 _WHAT = {"supervisor": "a supervisor config", "cgn": "a Contact-GraspNet training config",
          "detector": "a rectangle-detector config", "graspnet6dof": "a 6-DOF GraspNet training config"}
 
@@ -152,6 +155,7 @@ def check(workdir, cfg, family: str, resumable=()) -> str:
         raise GsjError(f"workdir {workdir} holds checkpoints ({workdir / 'checkpoints'}) but no config.json, so "
                        f"nothing says what they were trained with; pass a new --workdir")
     a, b = _flat(old), _flat(_as_dict(cfg))
+    a = {**ADDED_KEYS.get(family, {}), **a}
     ok = lambda k: any(k == r or k.startswith(r + ".") for r in resumable)  # noqa: E731
     diff = [k for k in sorted(set(a) | set(b)) if not ok(k) and a.get(k) != b.get(k)]
     if diff:

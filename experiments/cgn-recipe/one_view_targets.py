@@ -109,6 +109,18 @@ def main(argv=None) -> int:
         g_near = built(q, tgt["baseline"], tgt["approach"], tgt["width"], obj)
         res = dict(seed=seed, centres_on_objects=int(len(q)), positives=int(pos.sum()),
                    candidates_per_positive=round(float(cv_[pos].sum(1).mean()), 2) if pos.any() else 0.0)
+        # before any NMS, at the positive centres: the share of grasps good under the ground truth,
+        # for the matched candidate, for every candidate (the loss's admissible answers) and the nearest row
+        if pos.any():
+            pi = np.flatnonzero(pos)
+            every = cv_[pi]
+            pr, pk = np.nonzero(every)
+            g_all = built(q[pi][pr], cb[pi][pr, pk], ca[pi][pr, pk], cw[pi][pr, pk], obj[pi][pr])
+            res["good_at_positives"] = dict(
+                matched=round(float(targets.judge_grasps(view, g_loss[pi], float(d.mu))[0].mean()), 3),
+                every_candidate=round(float(targets.judge_grasps(view, g_all, float(d.mu))[0].mean()), 3),
+                nearest=round(float(targets.judge_grasps(view, g_near[pi], float(d.mu))[0].mean()), 3),
+                network=round(float(targets.judge_grasps(view, g_net[pi], float(d.mu))[0].mean()), 3))
         for name, g, s in (("network", g_net, conf_net), ("loss targets", g_loss, conf_lab),
                            ("nearest label", g_near, conf_lab), ("loss targets, network confidence", g_loss, conf_net)):
             t, kept = top50(vw, g, s, obj)

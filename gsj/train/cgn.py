@@ -11,8 +11,9 @@ with the lr schedule as state from ``gsj.train.loop``); this module supplies the
   pure function of the step: global row ``r = step * batch + i`` takes view
   ``perm_epoch[r % n]`` (``perm_epoch`` = the seed's permutation of epoch ``r // n``) with the
   rng ``(seed, 1, r)``, so a resumed run draws exactly what the killed one would have drawn
-  (the checkpoint's data state is the step). The next batch is built in a thread while the
-  device computes.
+  (the checkpoint's data state is the step). Training views (not validation) may be mirrored
+  and rolled about the optical axis (``data.mirror``, ``data.roll_deg``; ``Augmented``) with draws
+  from the same rng. The next batch is built in a thread while the device computes.
 - **Step.** Pure ``(state, batch) -> (state, metrics)`` with ``state = {params, batch_stats,
   opt_state, step, rng, lr}``. Per cloud (vmapped): FPS + ball query, the network
   in training mode (BatchNorm statistics of that cloud, as the estimator normalises it at

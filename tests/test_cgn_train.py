@@ -589,9 +589,14 @@ def test_an_augmented_view_keeps_every_loss_of_the_prediction_seen_alike(mirror,
     np.testing.assert_allclose(g[2], [0, 0, 1], atol=1e-5)              # the optical axis stays
     if roll == 0:
         np.testing.assert_array_equal(aug["points"], centred["points"] * np.float32([-1, 1, 1]))
-    else:
-        ang = np.degrees(np.arctan2(g[1, 0], g[0, 0] * (-1 if mirror else 1)))
-        assert abs(ang) <= roll
+    else:   # the angle the example's rng gives after centre_example's permutation (and the mirror's draw)
+        replay = np.random.default_rng(9)
+        replay.permutation(m)
+        if mirror:
+            replay.random()
+        t = replay.uniform(-roll, roll)
+        ang = np.degrees(np.arctan2(g[1, 0], g[0, 0] * (-1 if mirror else 1)))   # g = R(t) diag(-1, 1, 1): -t
+        assert ang == pytest.approx(-t if mirror else t, abs=1e-3) and abs(t) <= roll
     # adds_gt 'view': the view's grasps map to proper poses whose control points are g's image (the
     # mirror's to 2 x 6e-5 m: the fingers' control points lie that far off the gripper's y = 0 plane)
     assert np.allclose(np.linalg.det(aug["gt_poses"][:, :3, :3]), 1.0, atol=1e-5)
@@ -613,6 +618,8 @@ def test_an_augmented_view_keeps_every_loss_of_the_prediction_seen_alike(mirror,
     cfg = tiny_cfg()
     plain = cgn.ArraySource([ex])
     assert cgn.augmented(plain, cfg) is plain
+    on = cgn.augmented(plain, tiny_cfg(**{"data.mirror": 0.25, "data.roll_deg": 7.5}))
+    assert isinstance(on, cgn.Augmented) and (on.mirror, on.roll_deg, on.source) == (0.25, 7.5, plain)
     r = np.random.default_rng(4)
     assert cgn.view_transform(r, 0.0, 0.0) is None and r.random() == np.random.default_rng(4).random()
 

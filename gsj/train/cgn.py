@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gsj import configlib
+from gsj import configlib, geometry
 from gsj.errors import GsjError
 from gsj.estimators.contact_graspnet import convert, targets
 from gsj.estimators.contact_graspnet import losses as cl
@@ -196,8 +196,7 @@ def view_transform(rng: np.random.Generator, mirror: float, roll_deg: float) -> 
     if mirror > 0 and rng.random() < mirror:
         g = np.diag([-1.0, 1.0, 1.0])
     if roll_deg > 0:
-        t = np.deg2rad(rng.uniform(-roll_deg, roll_deg))
-        r = np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
+        r = geometry.rot_z(np.deg2rad(rng.uniform(-roll_deg, roll_deg)))
         g = r if g is None else r @ g
     return g
 

@@ -2,7 +2,7 @@
 
 Run:  .venv/bin/python benchmarks/g6d_quality.py --data-root W --vae DIR --evaluator DIR --scenes 4 5
           [--cameras kinect realsense] [--depths clean noisy] [--samples 64] [--refine-steps 10]
-          [--modes sampler evaluator refined antipodal]
+          [--modes sampler evaluator refined antipodal] [--collision-check both|on|off]
 
 For every view of the given (held-out) scenes, camera and depth (the world's clean depth, or the
 sensor's noisy one) each estimator runs on that depth: graspnet6dof in its three modes (the VAE
@@ -13,7 +13,9 @@ per (estimator, camera, depth): top-50 good per view (the fraction of each view'
 grasps that are good, averaged over views), AP (graspnetAPI's protocol: gsj.eval.ap, top-50 per
 view, 10 per object, mu 0.2..1.2), the overconfident fraction of the grasps with est score > 0.4
 (not good) and the collision share of those, and views/s. Prints a markdown table and one JSON line.
-``--modes`` picks the estimators (default all four). ``quality(ests, ...)`` is the loop itself, for
+``--modes`` picks the estimators (default all four); ``--collision-check on`` runs each graspnet6dof
+mode with ``graspnet6dof.collision_check`` (rows ``g6d_MODE+cc``: the grasps colliding with the
+view's observed cloud dropped, as antipodal drops its own), ``both`` with and without it. ``quality(ests, ...)`` is the loop itself, for
 scripts with estimators of their own (experiments/g6d-recipe/oracle.py). Without --data-root (as
 ``make bench`` runs every benchmarks/*.py) it prints a skipped JSON line and exits 0.
 """
@@ -49,7 +51,9 @@ def estimators(args):
         s = c.graspnet6dof
         s.vae, s.evaluator = args.vae, args.evaluator
         s.num_samples, s.refine_steps = int(args.samples), int(args.refine_steps)
-        out[f"g6d_{mode}"] = make_estimator(None, c)
+        for cc in {"off": (False,), "on": (True,), "both": (False, True)}[args.collision_check]:
+            s.collision_check = cc
+            out[f"g6d_{mode}" + ("+cc" if cc else "")] = make_estimator(None, c)
     if "antipodal" in args.modes:
         out["antipodal"] = make_estimator("antipodal", configlib.load_config(str(REPO / "configs" / "estimator.py")))
     return out
@@ -67,6 +71,8 @@ def main(argv=None) -> int:
                     help="graspnet6dof modes and/or antipodal (default: all four)")
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--refine-steps", type=int, default=10)
+    ap.add_argument("--collision-check", choices=("off", "on", "both"), default="off",
+                    help="graspnet6dof.collision_check for the g6d modes (default off, the paper)")
     ap.add_argument("--label", default="")
     args = ap.parse_args(argv)
     if not args.data_root:   # make bench runs every benchmarks/*.py without arguments

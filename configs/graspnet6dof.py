@@ -38,6 +38,11 @@ def section():
     s.refine_max_translation_m = 0.01  # alpha = min(this / |grad_t|, 1) (the PyTorch port's 0.01)
     s.min_object_points = 50       # fewer segmented pixels: the object is skipped (counted)
     s.width_margin_m = 0.01        # opening = the object's extent between the fingers + this (max width at most)
+    # Off = the paper: the networks see one object's points, not the clutter around it. On: drop the
+    # grasps whose gripper holds a point of the view's observed cloud (antipodal's check; what
+    # graspnet-baseline's ModelFreeCollisionDetector does after its network).
+    s.collision_check = False
+    s.scene_voxel_m = 0.004        # the observed cloud's voxel for that check (antipodal's scene_voxel_m)
     s.min_score = 0.0
     s.nms_translation_m = 0.03
     s.nms_rotation_deg = 30.0

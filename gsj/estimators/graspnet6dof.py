@@ -17,7 +17,12 @@ with fewer than ``min_object_points`` is skipped and counted in ``last_skipped``
    points in the closing slab at that depth, ``antipodal.slab_contacts``) about the grasp point,
    times two, + ``width_margin_m``, at most the gripper's max width (the max width where the slab
    is empty), height = the gripper's, object id = the segment's;
-5. ``min_score``, pose NMS over the view, at most ``max_per_object`` per object and
+5. ``collision_check`` (off by default, as the paper): drop the grasps whose gripper holds a
+   point of the view's observed scene cloud (every valid pixel, voxel-averaged at
+   ``scene_voxel_m``: the clutter the networks do not see) in its fingers or base, antipodal's
+   test (``gsj.labels.collision.points_in_gripper``; graspnet-baseline's ModelFreeCollisionDetector
+   plays this part there); the count is ``last_collisions``;
+6. ``min_score``, pose NMS over the view, at most ``max_per_object`` per object and
    ``max_per_view`` per view, in descending score.
 
 The networks come from ``gsj g6d-train`` workdirs (``vae``, ``evaluator``: their g6d.json +
@@ -92,9 +97,11 @@ class GraspNet6DofEstimator:
         if s.mode not in MODES:
             raise GsjError(f"graspnet6dof.mode={s.mode!r}: choose one of {', '.join(MODES)}")
         if int(s.num_samples) < 1 or int(s.refine_steps) < 0 or float(s.refine_max_translation_m) <= 0 \
-                or int(s.min_object_points) < 1 or float(s.width_margin_m) < 0:
+                or int(s.min_object_points) < 1 or float(s.width_margin_m) < 0 or float(s.scene_voxel_m) <= 0:
             raise GsjError("graspnet6dof: num_samples >= 1, refine_steps >= 0, refine_max_translation_m > 0, "
-                           "min_object_points >= 1, width_margin_m >= 0")
+                           "min_object_points >= 1, width_margin_m >= 0, scene_voxel_m > 0")
+        if not isinstance(s.collision_check, bool):
+            raise GsjError(f"graspnet6dof.collision_check={s.collision_check!r}: give true or false")
         self.s = s
         self.gripper = gripper_from_config(gripper_cfg)
         if networks is None:   # (vae cfg, vae params, evaluator cfg or None, evaluator params or None)
@@ -115,6 +122,7 @@ class GraspNet6DofEstimator:
                            f"evaluator ({self.ecfg.num_points} points, depth {self.ecfg.depth} m) were trained for "
                            "different clouds or grasp depths; train them with the same model.num_points and model.depth")
         self.last_skipped = 0
+        self.last_collisions = 0
 
     def object_grasps(self, points: np.ndarray, rng: np.random.Generator):
         """(R (S, 3, 3) float64, t (S, 3) camera frame, score (S,)) of one object's cloud (M, 3)."""
@@ -174,10 +182,25 @@ class GraspNet6DofEstimator:
         if not out or sum(len(g) for g in out) == 0:
             return np.zeros((0, 17), np.float32)
         g = np.concatenate(out)
+        self.last_collisions = 0
+        if s.collision_check:
+            g = self.collision_free(g, depth, view.K)
         g = g[nms_grasps(g, translation=float(s.nms_translation_m), rotation_deg=float(s.nms_rotation_deg))]
         g = g[cap_per_object(g, int(s.max_per_object))]
         g = g[np.argsort(-g[:, SCORE].astype(np.float64), kind="stable")][:int(s.max_per_view)]
         return np.ascontiguousarray(g, dtype=np.float32)
+
+    def collision_free(self, g: np.ndarray, depth: np.ndarray, K) -> np.ndarray:
+        """The grasps of ``g`` whose fingers and base hold no point of the observed scene cloud
+        (``depth`` > 0, voxel-averaged at ``scene_voxel_m``); sets ``last_collisions``."""
+        from gsj.estimators.antipodal import observed_scene_points
+        from gsj.labels.collision import points_in_gripper
+
+        scene = observed_scene_points(np.where(np.isfinite(depth), depth, 0.0), np.asarray(K, np.float64),
+                                      float(self.s.scene_voxel_m))
+        hit = points_in_gripper(g, scene, self.gripper)["collision"]
+        self.last_collisions = int(hit.sum())
+        return g[~hit]
 
 
 @register_estimator("graspnet6dof")

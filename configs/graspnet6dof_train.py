@@ -28,6 +28,7 @@ def get_config(preset=None):
     c = ml_collections.ConfigDict()
     c.network = "vae"              # 'vae' (the sampler) or 'evaluator'
     c.seed = 0
+    c.init_from = ""               # a g6d-train workdir of the same network and sizes: start from its weights (fresh Adam)
     c.batch_size = 8               # object clouds per step (each with data.grasps_per_object grasps)
     c.max_steps = 300
     c.log_every_steps = 10
@@ -71,6 +72,11 @@ def get_config(preset=None):
     d.hard_negative_margin_m = 0.01  # a perturbed grasp nearer than this to a good one is not a negative
     d.max_cells = 4000             # good (and bad) cells kept per object and scene (a seeded subset)
     d.workers = 1                  # input threads (a batch depends only on its step)
+    # Evaluator: this share of each example's grasps are the trained VAE's own samples on the cloud
+    # (data.sampler_vae, a g6d-train vae workdir), labelled by gsj's ground truth (0 = the paper's data).
+    d.sampler_vae = ""
+    d.sampler_fraction = 0.0
+    d.sampler_width_margin_m = 0.01  # their opening: the object's extent + this (the estimator's width_margin_m)
 
     lo = c.loss = ml_collections.ConfigDict()
     lo.kl_weight = 0.01            # PyTorch port kl_loss_weight

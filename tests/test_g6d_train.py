@@ -148,3 +148,130 @@ def test_config_guard_and_nan_policy(tmp_path, monkeypatch):
     manager = ck.make_manager(tmp_path / "n")
     assert manager.all_steps() == [2]
     manager.close()
+
+
+# ------------------------------------------------------------------ the sampler's own samples (data.sampler_*)
+
+@pytest.fixture(scope="module")
+def box_world(tmp_path_factory):
+    """1 scene x 2 views x 2 cameras of one generated box, labelled (dense + collision labels)."""
+    from gsj.labelling.world_labels import label_world
+    from gsj.world.generate import generate_world
+    from world_fixtures import REPO, tiny_config
+
+    cfg = tiny_config(num_scenes=1, num_models=1, min_objects=1, max_objects=1)
+    cfg.families = ("box",)
+    root = tmp_path_factory.mktemp("g6d_box") / "world"
+    generate_world(cfg, root, progress=False)
+    label_world(root, configlib.load_config(str(REPO / "configs" / "world_labels.py") + ":tiny"))
+    return root
+
+
+def _vae_export(cfg, where, seed=3):
+    mcfg = T.model_config(cfg)
+    g6d.save_export(where, "vae", mcfg, g6d.init_params(g6d.make_network("vae", mcfg), mcfg, seed), {"step": 0})
+    return where
+
+
+def test_sampler_grasps_are_the_vaes_decoded_samples_labelled_by_the_ground_truth(box_world, tmp_path):
+    """data.sampler_fraction 0.5 of 8: slots 0-3 are the paper's example (the same draws as an
+    example of 4), slots 4-7 the VAE's samples on that example's cloud, replayed here from the
+    example's rng through the decoder, posed back by the centre, opened as the estimator opens
+    them, and labelled good exactly where gsj's ground truth says force closure at mu without
+    collision."""
+    import jax.numpy as jnp
+
+    from gsj import graspnet
+    from gsj.estimators.graspnet6dof import object_openings
+    from gsj.grasps.array import make_grasps
+    from gsj.grasps.gripper import GripperModel
+    from gsj.labels import evaluate_view_grasps
+
+    vae = _vae_export(tiny_cfg(network="vae"), tmp_path / "vae")
+    over = {"network": "evaluator", "data.data_root": str(box_world), "data.grasps_per_object": 8,
+            "data.sampler_vae": str(vae), "data.sampler_fraction": 0.5}
+    cfg = tiny_cfg(**over)
+    src = T.world_items(cfg, [0], log=lambda s: None)
+    assert src.n_sampled == 4 and len(src) > 0
+    s, c, v, k = src.items[0]
+    ex = src.example(0, np.random.default_rng(7))
+    assert ex["cp"].shape == (8, 6, 3) and ex["label"].shape == (8,)
+    # replay: the paper's part (4 grasps), then 4 latents from the same rng
+    view = graspnet.load_view(box_world, s, c, v)
+    cloud = T.object_cloud(view, k, "clean")
+    cells = T.scene_cells(box_world, s, view.object_ids, mu=0.4, depth0=float(cfg.model.depth),
+                          max_cells=int(cfg.data.max_cells), seed=int(cfg.seed))[k]
+    gR, gt = T.posed(cells.good_R, cells.good_t, view.poses[k])
+    bR, bt = T.posed(cells.bad_R, cells.bad_t, view.poses[k])
+    rng = np.random.default_rng(7)
+    part = T.object_example(cloud, gR, gt, bR, bt, "evaluator", cfg.data, src.cp, 128, rng, grasps=4)
+    np.testing.assert_array_equal(ex["cp"][:4], part["cp"])
+    np.testing.assert_array_equal(ex["label"][:4], part["label"])
+    z = rng.standard_normal((4, int(cfg.model.latent_size))).astype(np.float32)
+    vcfg, vp, _ = g6d.load_export(vae, "vae")
+    R, t, _ = jax.jit(lambda p, x, zz: g6d.sample_grasps(g6d.GraspVAE(vcfg), p, x, zz))(
+        vp, jnp.asarray(part["points"]), jnp.asarray(z))
+    u, _, vt = np.linalg.svd(np.asarray(R, np.float64))            # nearest rotation, det +1
+    u[:, :, 2] *= np.sign(np.linalg.det(u @ vt))[:, None]
+    R = u @ vt
+    t = np.asarray(t, np.float64)
+    cp = np.einsum("kij,pj->kpi", R, src.cp) + t[:, None]
+    np.testing.assert_allclose(ex["cp"][4:], cp, atol=2e-6)
+    t_cam = t + part["centre"].astype(np.float64)
+    grip = GripperModel()
+    w = object_openings(cloud, R, t_cam, 0.02, grip, 0.01)
+    g = make_grasps(R, t_cam, w, scores=np.zeros(4), heights=grip.height, depths=0.02,
+                    object_ids=int(view.object_ids[k]))
+    r = evaluate_view_grasps(g, view, graspnet.load_meshes(box_world, view.object_ids))
+    lad = np.asarray(r["min_friction_ladder"], np.float32)
+    np.testing.assert_array_equal(ex["label"][4:], ((lad > 0) & (lad <= 0.4) & ~r["collision"]).astype(np.float32))
+    assert not ex["label"][4:].any()        # an untrained VAE's samples: none good
+    # a decoder that returns 4 of the labels' good grasps (centred by the example's centre): good by
+    # the ground truth too, so the labels can say 1
+    from gsj.estimators import graspnet6dof as est
+    pick = np.arange(0, len(gt), max(1, len(gt) // 4))[:4]
+    fixed = (jnp.asarray(gR[pick], jnp.float32), jnp.asarray(gt[pick] - part["centre"], jnp.float32))
+    real = est.network_fn
+    est.network_fn = lambda *a: (lambda vp, ep, x, zz: (*fixed, jnp.ones(4)))
+    try:
+        ex2 = src.example(0, np.random.default_rng(7))
+    finally:
+        est.network_fn = real
+    t2 = gt[pick].astype(np.float64)
+    g2 = make_grasps(gR[pick], t2, object_openings(cloud, gR[pick], t2, 0.02, grip, 0.01), scores=np.zeros(4),
+                     heights=grip.height, depths=0.02, object_ids=int(view.object_ids[k]))
+    r2 = evaluate_view_grasps(g2, view, graspnet.load_meshes(box_world, view.object_ids))
+    lad2 = np.asarray(r2["min_friction_ladder"], np.float32)
+    want = ((lad2 > 0) & (lad2 <= 0.4) & ~r2["collision"]).astype(np.float32)
+    np.testing.assert_array_equal(ex2["label"][4:], want)
+    assert want.sum() >= 3, want
+
+
+def test_sampler_and_init_from_settings_refused_in_one_line(box_world, tmp_path):
+    vae = _vae_export(tiny_cfg(network="vae"), tmp_path / "vae")
+    with pytest.raises(GsjError, match="use it with --config.network=evaluator"):
+        T.check_config(tiny_cfg(network="vae", **{"data.sampler_fraction": 0.5, "data.sampler_vae": str(vae)}))
+    with pytest.raises(GsjError, match="needs --config.data.sampler_vae"):
+        T.check_config(tiny_cfg(network="evaluator", **{"data.sampler_fraction": 0.5}))
+    other = _vae_export(tiny_cfg(network="vae", **{"model.num_points": 64}), tmp_path / "vae64")
+    with pytest.raises(GsjError, match="trained on 64 points"):
+        T.load_sampler(tiny_cfg(network="evaluator", **{"data.sampler_vae": str(other)}))
+    with pytest.raises(GsjError, match="holds the 'vae' network"):   # a VAE as the evaluator's start
+        _run(tiny_cfg(network="evaluator", init_from=str(vae)), tmp_path / "w")
+
+
+def test_init_from_starts_from_the_exported_weights(tmp_path):
+    cfg = tiny_cfg(network="evaluator", max_steps=2)
+    _run(cfg, tmp_path / "a")
+    _, want, _ = g6d.load_export(tmp_path / "a", "evaluator")
+    fine = tiny_cfg(network="evaluator", max_steps=2, init_from=str(tmp_path / "a"), seed=5)
+    mcfg = T.model_config(fine)
+    tx, schedule = loop.make_optimizer(fine.optim, 10)
+    got = T.init_state(fine, "evaluator", mcfg, tx, schedule)["params"]
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), got, want)
+    scratch = T.init_state(tiny_cfg(network="evaluator", seed=5), "evaluator", mcfg, tx, schedule)["params"]
+    assert not all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in
+                   zip(jax.tree_util.tree_leaves(scratch), jax.tree_util.tree_leaves(want)))
+    with pytest.raises(GsjError, match="other sizes"):
+        T.init_state(tiny_cfg(network="evaluator", init_from=str(tmp_path / "a"), **{"model.fc": 32}), "evaluator",
+                     T.model_config(tiny_cfg(network="evaluator", **{"model.fc": 32})), tx, schedule)

@@ -76,6 +76,20 @@ def network_fn(vcfg, ecfg, mode: str, steps: int, max_t: float):
     return _FNS[key]
 
 
+def object_openings(points: np.ndarray, R: np.ndarray, t: np.ndarray, depth: float, gripper,
+                    margin: float) -> np.ndarray:
+    """(S,) openings: twice the object's farthest extent from the grasp point along the closing
+    axis within the closing slab at ``depth``, + ``margin``, at most the gripper's max width (the
+    max width where the slab is empty). The estimator's rule; gsj.train.graspnet6dof labels the
+    sampler's grasps with it."""
+    from gsj.estimators.antipodal import slab_contacts
+
+    sc = slab_contacts(np.asarray(points, np.float64), t, R, [float(depth)], gripper)
+    half = np.maximum(np.abs(sc["y_min"][0]), np.abs(sc["y_max"][0]))
+    w = np.where(sc["count"][0] > 0, 2 * half + float(margin), gripper.max_width)
+    return np.minimum(w, gripper.max_width)
+
+
 def orthonormal(R: np.ndarray) -> np.ndarray:
     """The nearest rotations (k, 3, 3) float64 (SVD, determinant +1)."""
     u, _, vt = np.linalg.svd(np.asarray(R, np.float64))
@@ -147,14 +161,8 @@ class GraspNet6DofEstimator:
         return self.object_grasps(points, rng)
 
     def openings(self, points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """(S,) openings: twice the object's farthest extent from the grasp point along the closing
-        axis within the closing slab at the canonical depth, + width_margin_m, at most max width."""
-        from gsj.estimators.antipodal import slab_contacts
-
-        sc = slab_contacts(np.asarray(points, np.float64), t, R, [float(self.vcfg.depth)], self.gripper)
-        half = np.maximum(np.abs(sc["y_min"][0]), np.abs(sc["y_max"][0]))
-        w = np.where(sc["count"][0] > 0, 2 * half + float(self.s.width_margin_m), self.gripper.max_width)
-        return np.minimum(w, self.gripper.max_width)
+        """(S,) openings of the grasps on the object's points: ``object_openings``."""
+        return object_openings(points, R, t, float(self.vcfg.depth), self.gripper, float(self.s.width_margin_m))
 
     def __call__(self, view, rng: np.random.Generator) -> np.ndarray:
         from gsj import geometry

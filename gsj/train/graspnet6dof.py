@@ -18,7 +18,13 @@
   +-``perturb_translation_m`` per axis and a rotation of at most ``perturb_rotation_deg`` about a
   uniform axis, kept only when their control points lie farther than ``hard_negative_margin_m``
   (mean L1 over the points, either finger order) from every good grasp of the object (4x
-  oversampled; short of those, bad cells fill in). Examples are a pure function of the step:
+  oversampled; short of those, bad cells fill in). With ``data.sampler_fraction`` > 0 that share
+  of the G grasps are instead the trained VAE's (``data.sampler_vae``) own samples on the
+  example's cloud, built as the estimator builds them (orthonormalised, opening = the object's
+  extent + ``data.sampler_width_margin_m``) and labelled by gsj's ground truth on the scene's
+  meshes (good = force closure at friction <= mu, no collision): the grasps the evaluator will
+  rank at test time (gsj's exact ground truth standing where the paper's simulator labelled).
+  Examples are a pure function of the step:
   global row r = step * batch + i takes item perm_epoch[r % n] with the rng (seed, 1, r).
 - **Steps.** Pure ``(state, batch) -> (state, metrics)``, state = {params, opt_state, step, lr,
   rng} (the trainer adds first_bad). VAE: per (cloud, grasp) the encoder, the reparameterised latent (noise keyed
@@ -64,7 +70,8 @@ TRAIN_RULES = {
     "model.latent_size": "int>0", "model.depth": ">0", "data.mu": ">0", "data.min_object_points": "int>0",
     "data.grasps_per_object": "int>0", "data.positive_fraction": "[0,1]", "data.perturb_translation_m": ">=0",
     "data.perturb_rotation_deg": ">=0", "data.hard_negative_margin_m": ">=0", "data.max_cells": "int>0",
-    "data.workers": "int>0", "loss.kl_weight": ">=0", "loss.confidence_weight": ">=0", "optim.lr": ">0",
+    "data.workers": "int>0", "data.sampler_fraction": "[0,1]", "data.sampler_width_margin_m": ">=0",
+    "loss.kl_weight": ">=0", "loss.confidence_weight": ">=0", "optim.lr": ">0",
     "optim.decay_epochs": ">=0", "optim.decay_factor": "(0,1]", "optim.b1": "[0,1)", "optim.b2": "[0,1)",
     "optim.eps": ">0", "optim.grad_clip_norm": ">=0",
 }
@@ -95,6 +102,32 @@ def check_config(cfg) -> None:
         raise GsjError(f"--config.data.depth={cfg.data.depth!r}: choose one of {', '.join(DEPTHS)}")
     if cfg.parallel not in ("jit", "pmap"):
         raise GsjError(f"--config.parallel={cfg.parallel!r}: choose jit or pmap")
+    if float(cfg.data.sampler_fraction) > 0:
+        if cfg.network != "evaluator":
+            raise GsjError(f"--config.data.sampler_fraction={cfg.data.sampler_fraction}: the sampler's samples "
+                           "train the evaluator; use it with --config.network=evaluator")
+        if not cfg.data.sampler_vae:
+            raise GsjError("--config.data.sampler_fraction > 0 needs --config.data.sampler_vae=DIR, a "
+                           "'gsj g6d-train --config.network=vae' workdir")
+
+
+def sampler_count(cfg) -> int:
+    """Grasps per evaluator example that are the VAE's samples: round(G * data.sampler_fraction)."""
+    if cfg.network != "evaluator":
+        return 0
+    return int(round(int(cfg.data.grasps_per_object) * float(cfg.data.sampler_fraction)))
+
+
+def load_sampler(cfg):
+    """(G6dConfig, params) of ``data.sampler_vae``; one-line GsjError when it is not a VAE export
+    or was trained for another cloud size or grasp depth than ``cfg.model``."""
+    vcfg, vparams, _ = g6d.load_export(cfg.data.sampler_vae, "vae", where="data.sampler_vae")
+    m = cfg.model
+    if (vcfg.num_points, vcfg.depth) != (int(m.num_points), float(m.depth)):
+        raise GsjError(f"data.sampler_vae={cfg.data.sampler_vae!r}: the VAE was trained on {vcfg.num_points} points "
+                       f"at grasp depth {vcfg.depth} m, this evaluator takes {int(m.num_points)} points at "
+                       f"{float(m.depth)} m; give a VAE of the same model.num_points and model.depth")
+    return vcfg, vparams
 
 
 # ----------------------------------------------------------------------------- labels -> grasps
@@ -229,11 +262,12 @@ def sample_cloud(points: np.ndarray, n: int, rng: np.random.Generator) -> np.nda
 
 
 def object_example(cloud, good_R, good_t, bad_R, bad_t, network: str, d, cp, num_points: int,
-                   rng: np.random.Generator) -> dict:
+                   rng: np.random.Generator, grasps: int | None = None) -> dict:
     """One example of fixed shapes from an object's camera-frame cloud (M, 3) and its good / bad
     grasps (camera frame): points (num_points, 3) centred float32, cp (G, 6, 3) float32 grasp
-    control points in the centred frame, label (G,) float32 (1 good, 0 bad), centre (3,)."""
-    G = int(d.grasps_per_object)
+    control points in the centred frame, label (G,) float32 (1 good, 0 bad), centre (3,).
+    G = ``grasps`` (default ``d.grasps_per_object``)."""
+    G = int(d.grasps_per_object) if grasps is None else int(grasps)
     pts = np.asarray(cloud, np.float64)[sample_cloud(cloud, num_points, rng)]
     centre = pts.mean(axis=0)
     ng = len(good_t)
@@ -280,7 +314,10 @@ class WorldObjects:
         self.cfg, self.items, self.skipped = cfg, list(items), dict(skipped)
         self.cp = model_config(cfg).control_points()
         self._views: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
+        self._meshes: "collections.OrderedDict[tuple, dict]" = collections.OrderedDict()
         self._lock = threading.Lock()
+        self.n_sampled = sampler_count(cfg)
+        self._sampler = load_sampler(cfg) if self.n_sampled else None
 
     def __len__(self):
         return len(self.items)
@@ -310,10 +347,60 @@ class WorldObjects:
                             max_cells=int(d.max_cells), seed=int(self.cfg.seed))[k]
         gR, gt = posed(cells.good_R, cells.good_t, view.poses[k])
         bR, bt = posed(cells.bad_R, cells.bad_t, view.poses[k])
+        G = int(d.grasps_per_object)
         ex = object_example(cloud, gR, gt, bR, bt, str(self.cfg.network), d, self.cp,
-                            int(self.cfg.model.num_points), rng)
-        ex.pop("centre")
+                            int(self.cfg.model.num_points), rng, grasps=G - self.n_sampled)
+        centre = ex.pop("centre")
+        if self.n_sampled:
+            cps, label = self.sampled(view, k, cloud, ex["points"], centre, rng)
+            ex["cp"] = np.concatenate([ex["cp"], cps])
+            ex["label"] = np.concatenate([ex["label"], label])
         return ex
+
+    def _scene_meshes(self, view) -> dict:
+        from gsj import graspnet
+
+        key = (int(view.scene), tuple(int(i) for i in view.object_ids))
+        with self._lock:
+            if key in self._meshes:
+                self._meshes.move_to_end(key)
+                return self._meshes[key]
+        meshes = graspnet.load_meshes(self.cfg.data.data_root, view.object_ids)
+        with self._lock:
+            self._meshes[key] = meshes
+            while len(self._meshes) > 8:
+                self._meshes.popitem(last=False)
+        return meshes
+
+    def sampled(self, view, k: int, cloud, points, centre, rng: np.random.Generator):
+        """The VAE's ``n_sampled`` samples on the example's centred cloud ``points``, as the
+        estimator builds them, labelled by the ground truth of the view's scene: (cp (n, 6, 3)
+        float32 centred frame, label (n,) float32)."""
+        import jax.numpy as jnp
+
+        from gsj.estimators import graspnet6dof as est
+        from gsj.grasps.array import make_grasps
+        from gsj.grasps.gripper import GripperModel
+        from gsj.labels import evaluate_view_grasps
+
+        vcfg, vparams = self._sampler
+        z = rng.standard_normal((self.n_sampled, int(vcfg.latent_size))).astype(np.float32)
+        fn = est.network_fn(vcfg, None, "sampler", 0, 0.01)
+        R, t, _ = fn(vparams, None, jnp.asarray(points, jnp.float32), jnp.asarray(z))
+        R, t = np.asarray(R, np.float64), np.asarray(t, np.float64)
+        if not (np.isfinite(R).all() and np.isfinite(t).all()):
+            raise GsjError(f"data.sampler_vae={self.cfg.data.sampler_vae!r}: the VAE decodes non-finite grasps; "
+                           "retrain it")
+        R = est.orthonormal(R)
+        t_cam = t + np.asarray(centre, np.float64)
+        grip, depth = GripperModel(), float(self.cfg.model.depth)
+        w = est.object_openings(cloud, R, t_cam, depth, grip, float(self.cfg.data.sampler_width_margin_m))
+        g = make_grasps(R, t_cam, w, scores=np.zeros(len(t)), heights=grip.height, depths=depth,
+                        object_ids=int(view.object_ids[k]))
+        r = evaluate_view_grasps(g, view, self._scene_meshes(view))
+        lad = np.asarray(r["min_friction_ladder"], np.float32)
+        good = (lad > 0) & (lad <= np.float32(self.cfg.data.mu)) & ~np.asarray(r["collision"], bool)
+        return control_points_np(R, t, self.cp).astype(np.float32), good.astype(np.float32)
 
 
 def object_cloud(view, k: int, kind: str = "clean") -> np.ndarray:
@@ -389,7 +476,14 @@ def world_sources(cfg, log=print):
 # ----------------------------------------------------------------------------- pure steps
 
 def init_state(cfg, network: str, mcfg: g6d.G6dConfig, tx, schedule) -> dict:
-    params = g6d.init_params(g6d.make_network(network, mcfg), mcfg, int(cfg.seed))
+    if cfg.init_from:   # fine-tune: the export's weights, a fresh optimiser
+        icfg, params, _ = g6d.load_export(cfg.init_from, network, where="init_from")
+        if icfg != mcfg:
+            raise GsjError(f"init_from={cfg.init_from!r}: its {network} has other sizes ({icfg}) than this "
+                           f"config's ({mcfg}); give a workdir of the same preset")
+        params = jax.tree_util.tree_map(jnp.asarray, params)
+    else:
+        params = g6d.init_params(g6d.make_network(network, mcfg), mcfg, int(cfg.seed))
     lr = schedule.state()
     if lr["boundaries"].size == 0:   # no decay: one boundary never reached (orbax stores no empty array)
         lr["boundaries"] = jnp.full((1,), np.iinfo(np.int32).max, jnp.int32)

@@ -102,7 +102,7 @@ def check_config(cfg) -> None:
         raise GsjError(f"--config.data.depth={cfg.data.depth!r}: choose one of {', '.join(DEPTHS)}")
     if cfg.parallel not in ("jit", "pmap"):
         raise GsjError(f"--config.parallel={cfg.parallel!r}: choose jit or pmap")
-    if float(cfg.data.sampler_fraction) > 0:
+    if float(cfg.data.get("sampler_fraction", 0.0)) > 0:
         if cfg.network != "evaluator":
             raise GsjError(f"--config.data.sampler_fraction={cfg.data.sampler_fraction}: the sampler's samples "
                            "train the evaluator; use it with --config.network=evaluator")
@@ -115,7 +115,7 @@ def sampler_count(cfg) -> int:
     """Grasps per evaluator example that are the VAE's samples: round(G * data.sampler_fraction)."""
     if cfg.network != "evaluator":
         return 0
-    return int(round(int(cfg.data.grasps_per_object) * float(cfg.data.sampler_fraction)))
+    return int(round(int(cfg.data.grasps_per_object) * float(cfg.data.get("sampler_fraction", 0.0))))
 
 
 def load_sampler(cfg):
@@ -476,10 +476,11 @@ def world_sources(cfg, log=print):
 # ----------------------------------------------------------------------------- pure steps
 
 def init_state(cfg, network: str, mcfg: g6d.G6dConfig, tx, schedule) -> dict:
-    if cfg.init_from:   # fine-tune: the export's weights, a fresh optimiser
-        icfg, params, _ = g6d.load_export(cfg.init_from, network, where="init_from")
+    init_from = cfg.get("init_from", "")
+    if init_from:   # fine-tune: the export's weights, a fresh optimiser
+        icfg, params, _ = g6d.load_export(init_from, network, where="init_from")
         if icfg != mcfg:
-            raise GsjError(f"init_from={cfg.init_from!r}: its {network} has other sizes ({icfg}) than this "
+            raise GsjError(f"init_from={init_from!r}: its {network} has other sizes ({icfg}) than this "
                            f"config's ({mcfg}); give a workdir of the same preset")
         params = jax.tree_util.tree_map(jnp.asarray, params)
     else:

@@ -13,6 +13,7 @@ import numpy as np
 
 from gsj import graspnet
 from gsj.eval.ap import ap_summary, precision_at_k
+from gsj.labels import good_grasps
 from gsj.labels.evaluate import evaluate_view_grasps
 
 TOP = 50
@@ -22,8 +23,7 @@ HEAD = ("| estimator | camera | depth | views | top-50 good | AP | overconfident
 
 def good_mask(r: dict) -> np.ndarray:
     """Good grasps of an ``evaluate_view_grasps`` result: force closure at mu <= 0.4, no collision."""
-    lad = np.asarray(r["min_friction_ladder"], np.float32)
-    return (lad > 0) & (lad <= 0.4) & ~np.asarray(r["collision"], bool)
+    return good_grasps(r, 0.4)
 
 
 def row_line(name, cam, kind, r) -> str:

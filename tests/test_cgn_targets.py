@@ -23,17 +23,8 @@ pytestmark = pytest.mark.xdist_group("cgn_targets")
 @pytest.fixture(scope="module")
 def box_world(tmp_path_factory):
     """1 scene x 2 views x 2 cameras of one generated box, labelled on the full 300 x 12 x 4 grid."""
-    from gsj import configlib
-    from gsj.world.generate import generate_world
-    from gsj.labelling.world_labels import label_world
-    from world_fixtures import REPO, tiny_config
-
-    cfg = tiny_config(num_scenes=1, num_models=1, min_objects=1, max_objects=1)
-    cfg.families = ("box",)
-    root = tmp_path_factory.mktemp("cgn_box") / "world"
-    generate_world(cfg, root, progress=False)
-    label_world(root, configlib.load_config(str(REPO / "configs" / "world_labels.py") + ":tiny"))
-    return root
+    from world_fixtures import labelled_box_world
+    return labelled_box_world(tmp_path_factory)
 
 
 # ------------------------------------------------------------------ a hand-made label file

@@ -155,3 +155,13 @@ def test_threshold_equality_in_float32_is_confident_and_ineligible():
     np.testing.assert_array_equal(label_overconfidence(est, fr, no, no), [0, -1, 1, 1])
     np.testing.assert_array_equal(label_overconfidence(est.astype(np.float64), fr.astype(np.float64), no, no),
                                   [0, -1, 1, 1])
+
+
+def test_good_grasps_is_force_closure_at_mu_without_collision_by_hand():
+    from gsj.labels import good_grasps
+
+    r = {"min_friction_ladder": np.array([-1.0, 0.2, 0.4, 0.6, 0.2, 0.1], np.float32),
+         "collision": np.array([False, False, False, False, True, False])}
+    # -1 = no force closure; float32 0.4 is good at mu 0.4 (compared as stored); a collision is never good
+    np.testing.assert_array_equal(good_grasps(r), [False, True, True, False, False, True])
+    np.testing.assert_array_equal(good_grasps(r, mu=0.15), [False, False, False, False, False, True])

@@ -39,3 +39,22 @@ def tiny_world(tmp_path_factory) -> Path:
         generate_world(tiny_config(), root, progress=False)
         _CACHE[key] = root
     return _CACHE[key]
+
+
+def labelled_box_world(tmp_path_factory) -> Path:
+    """Root of a 1 scene x 2 views x 2 cameras world of one generated box, labelled (dense labels on
+    the full 300 x 12 x 4 grid + collision labels; configs/world_labels.py:tiny), once per process.
+    Must not be modified."""
+    key = "box:" + str(tmp_path_factory.getbasetemp())
+    if key not in _CACHE:
+        from gsj import configlib
+        from gsj.labelling.world_labels import label_world
+        from gsj.world.generate import generate_world
+
+        cfg = tiny_config(num_scenes=1, num_models=1, min_objects=1, max_objects=1)
+        cfg.families = ("box",)
+        root = tmp_path_factory.mktemp("box_world") / "world"
+        generate_world(cfg, root, progress=False)
+        label_world(root, configlib.load_config(str(REPO / "configs" / "world_labels.py") + ":tiny"))
+        _CACHE[key] = root
+    return _CACHE[key]

@@ -322,20 +322,24 @@ class WorldObjects:
     def __len__(self):
         return len(self.items)
 
+    def _cached(self, store: collections.OrderedDict, key, make: Callable, cap: int):
+        """``store[key]``, made by ``make()`` on a miss; least recently used entries beyond ``cap``
+        dropped (thread-safe: input workers share it)."""
+        with self._lock:
+            if key in store:
+                store.move_to_end(key)
+                return store[key]
+        value = make()
+        with self._lock:
+            store[key] = value
+            while len(store) > cap:
+                store.popitem(last=False)
+        return value
+
     def _view(self, s, c, v):
         from gsj import graspnet
 
-        key = (s, c, v)
-        with self._lock:
-            if key in self._views:
-                self._views.move_to_end(key)
-                return self._views[key]
-        view = graspnet.load_view(self.cfg.data.data_root, s, c, v)
-        with self._lock:
-            self._views[key] = view
-            while len(self._views) > 64:
-                self._views.popitem(last=False)
-        return view
+        return self._cached(self._views, (s, c, v), lambda: graspnet.load_view(self.cfg.data.data_root, s, c, v), 64)
 
     def example(self, i: int, rng: np.random.Generator) -> dict:
         d = self.cfg.data
@@ -361,16 +365,7 @@ class WorldObjects:
         from gsj import graspnet
 
         key = (int(view.scene), tuple(int(i) for i in view.object_ids))
-        with self._lock:
-            if key in self._meshes:
-                self._meshes.move_to_end(key)
-                return self._meshes[key]
-        meshes = graspnet.load_meshes(self.cfg.data.data_root, view.object_ids)
-        with self._lock:
-            self._meshes[key] = meshes
-            while len(self._meshes) > 8:
-                self._meshes.popitem(last=False)
-        return meshes
+        return self._cached(self._meshes, key, lambda: graspnet.load_meshes(self.cfg.data.data_root, view.object_ids), 8)
 
     def sampled(self, view, k: int, cloud, points, centre, rng: np.random.Generator):
         """The VAE's ``n_sampled`` samples on the example's centred cloud ``points``, as the
@@ -381,7 +376,7 @@ class WorldObjects:
         from gsj.estimators import graspnet6dof as est
         from gsj.grasps.array import make_grasps
         from gsj.grasps.gripper import GripperModel
-        from gsj.labels import evaluate_view_grasps
+        from gsj.labels import evaluate_view_grasps, good_grasps
 
         vcfg, vparams = self._sampler
         z = rng.standard_normal((self.n_sampled, int(vcfg.latent_size))).astype(np.float32)
@@ -397,9 +392,7 @@ class WorldObjects:
         w = est.object_openings(cloud, R, t_cam, depth, grip, float(self.cfg.data.sampler_width_margin_m))
         g = make_grasps(R, t_cam, w, scores=np.zeros(len(t)), heights=grip.height, depths=depth,
                         object_ids=int(view.object_ids[k]))
-        r = evaluate_view_grasps(g, view, self._scene_meshes(view))
-        lad = np.asarray(r["min_friction_ladder"], np.float32)
-        good = (lad > 0) & (lad <= np.float32(self.cfg.data.mu)) & ~np.asarray(r["collision"], bool)
+        good = good_grasps(evaluate_view_grasps(g, view, self._scene_meshes(view)), float(self.cfg.data.mu))
         return control_points_np(R, t, self.cp).astype(np.float32), good.astype(np.float32)
 
 

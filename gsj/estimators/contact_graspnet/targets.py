@@ -473,13 +473,12 @@ def judge_grasps(view, grasps, mu: float = 0.4) -> tuple[np.ndarray, np.ndarray]
     """(good (G,), collision (G,)) of graspnetAPI grasps under gsj's ground truth: force closure
     at friction <= mu, no collision."""
     from gsj import graspnet
-    from gsj.labels import evaluate_view_grasps
+    from gsj.labels import evaluate_view_grasps, good_grasps
 
     if len(grasps) == 0:
         return np.zeros(0, bool), np.zeros(0, bool)
     r = evaluate_view_grasps(np.asarray(grasps, np.float32), view, graspnet.load_meshes(view.root, view.object_ids))
-    lad, col = np.asarray(r["min_friction_ladder"]), np.asarray(r["collision"], bool)
-    return (lad > 0) & (lad <= np.float32(mu)) & ~col, col
+    return good_grasps(r, mu), np.asarray(r["collision"], bool)
 
 
 def rebuilt_good(view, gt: dict, placement, width_bins=(), mu: float = 0.4) -> np.ndarray:

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/g6d_train.py [--steps 5] [--presets tiny,quick] [--paper] [--networks vae,evaluator]
 
 For each network (the VAE sampler, the evaluator) and preset of configs/graspnet6dof_train.py
-(``paper`` with ``--paper``: 1024 points, model_scale 1, 32 clouds x 64 grasps a step, an
+(``paper`` with ``--paper``: 1024 points, model_scale 1, 1 cloud x 64 grasps a step, an
 accelerator workload) it times the jitted train step of ``gsj.train.graspnet6dof`` (per cloud
 and grasp: PointNet++ over the object points with the grasp's control points, the VAE's encoder,
 reparameterised latent and decoder or the evaluator's logit, the loss, backward, Adam) on one

@@ -11,7 +11,8 @@ the inference export g6d.json + weights.npz the graspnet6dof estimator loads wit
 
 Presets:
   paper  the paper's network (model_scale 1: PointNet++ 128 / 32 centres, FC 1024, latent 2),
-         1024 object points, Adam 2e-4 (the PyTorch port's lr, beta1 0.9); an accelerator job.
+         1024 object points, 1 cloud x 64 grasps a step (both implementations' num_objects_per_batch
+         x num_grasps_per_object), Adam 2e-4 (the PyTorch port's lr, beta1 0.9); an accelerator job.
   quick  CPU-sized: 512 points, 64 / 16 centres, widths x 0.25, 8 clouds x 16 grasps a step.
   tiny   the unit tests' network: 128 points, 16 / 4 centres, widths x 0.125.
 Training data: per view and segmented object of the world's training scenes, the object's cloud
@@ -92,7 +93,10 @@ def get_config(preset=None):
     o.decay_factor = 1.0
 
     if preset == "paper":
-        c.batch_size = 32
+        # Both implementations' defaults: num_objects_per_batch 1 x num_grasps_per_object 64 (their
+        # batch_size = the product: 64 network runs a step). 32 clouds x 64 grasps (this preset until
+        # session 20) is 32x that and needs ~160 GB in one step, more than an 80 GB accelerator holds.
+        c.batch_size = 1
         c.data.grasps_per_object = 64
         c.max_steps = 100_000
         c.checkpoint_every_steps = 1000

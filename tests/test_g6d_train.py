@@ -267,3 +267,15 @@ def test_init_from_starts_from_the_exported_weights(tmp_path):
     with pytest.raises(GsjError, match="other sizes"):
         T.init_state(tiny_cfg(network="evaluator", init_from=str(tmp_path / "a"), **{"model.fc": 32}), "evaluator",
                      T.model_config(tiny_cfg(network="evaluator", **{"model.fc": 32})), tx, schedule)
+
+
+def test_paper_preset_is_the_implementations_step():
+    """configs/graspnet6dof_train.py:paper against the two implementations' defaults, written out
+    by hand (NVlabs/6dof-graspnet utils.make_parser, jsll/pytorch_6dof-graspnet options): one
+    object a batch with 64 grasps (batch_size = num_objects_per_batch x num_grasps_per_object = 64
+    network runs), 1,024 points, model_scale 1, 128 SA1 centres at 0.02 m, latent 2, kl 0.01,
+    Adam 2e-4 (the port's lr). 32 clouds x 64 grasps, the preset before, needed ~160 GB a step."""
+    cfg = configlib.load_config(str(Path(__file__).resolve().parents[1] / "configs/graspnet6dof_train.py:paper"))
+    got = (cfg.batch_size, cfg.data.grasps_per_object, cfg.model.num_points, cfg.model.scale, cfg.model.nclusters,
+           cfg.model.radius, cfg.model.latent_size, cfg.loss.kl_weight, cfg.optim.lr, cfg.optim.b1)
+    assert got == (1, 64, 1024, 1.0, 128, 0.02, 2, 0.01, 2e-4, 0.9)

@@ -31,6 +31,10 @@ MATMUL_N = 1024                # CPU default floor size (2 cores: 10-60 ms a rep
 MATMUL_N_ACCELERATOR = 8192    # GPU default (large enough to saturate an H100-class device)
 MATMUL_SIZES = (512, 1024, 2048)   # sizes make bench tries once (best median GFLOP/s wins)
 FLOOR_REP_S = 0.25             # one floor rep: matmuls for at least this long (median per call)
+# ... and at least this many calls: right after a large step (a paper-sized training step frees
+# GBs) one matmul can stall for ~0.5 s, longer than FLOOR_REP_S; with 1-3 calls that stall was the
+# median and the floor read 5-15 GFLOP/s instead of ~150-200 (fractions of matmul above 1).
+FLOOR_MIN_CALLS = 7
 
 
 def cpu_model() -> str:
@@ -130,10 +134,11 @@ def best_matmul_size(sizes=MATMUL_SIZES, reps: int = REPS) -> dict:
     return {"best_n": max(rates, key=rates.get), "flops_per_s": {str(n): r for n, r in rates.items()}}
 
 
-def matmul_rep(fn, min_s: float = FLOOR_REP_S, min_calls: int = 1) -> float:
+def matmul_rep(fn, min_s: float = FLOOR_REP_S, min_calls: int = FLOOR_MIN_CALLS) -> float:
     """One rep of the floor: fn() called until ``min_s`` seconds and ``min_calls`` calls have
     passed; the median seconds per call (a single 10 ms matmul would sample one instant of the
-    load beside a workload step that may take seconds)."""
+    load beside a workload step that may take seconds, and one stalled call must not be the
+    median)."""
     out, start = [], time.perf_counter()
     while len(out) < min_calls or time.perf_counter() - start < min_s:
         t0 = time.perf_counter()

@@ -285,10 +285,12 @@ def test_view_label_choice_by_hand():
 
 @settings(max_examples=25)
 @given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(0, 300), frac=st.floats(0.0, 1.0),
-       margin=st.sampled_from([0.0, 0.002, 0.01, 0.05]))
-def test_crop_near_objects_keeps_object_points_and_the_points_within_the_margin_of_one(seed, n, frac, margin):
+       margin=st.sampled_from([0.0, 0.002, 0.01, 0.05]), extent=st.sampled_from([0.1, 1.0]))
+def test_crop_near_objects_keeps_object_points_and_the_points_within_the_margin_of_one(seed, n, frac, margin,
+                                                                                      extent):
+    """Against the brute-force distance to every object point, in a 10 cm and a 1 m cloud."""
     rng = np.random.default_rng(seed)
-    points = rng.uniform(0, 0.1, (n, 3))
+    points = rng.uniform(0, extent, (n, 3))
     ids = np.where(rng.uniform(size=n) < frac, rng.integers(0, 3, n), -1)
     got = targets.crop_near_objects(points, ids, margin)
     on = ids >= 0

@@ -131,6 +131,12 @@ def get_config(preset=None):
     # thread, 1.59x on 2 threads of 2 cores).
     # Results do not depend on it (each batch is a function of its step); a resumed run may change it.
     d.workers = 1
+    # Views whose contact rows (drawn once per scene, each rebuilt and judged by the ground truth:
+    # ~0.2 s of an example's ~0.25 s here) stay in memory, least recently used dropped: ~1.1 MB a
+    # view of the cgn_train world, so w200's 1,270 training + 230 validation views take ~1.6 GB.
+    # The rows are a function of the view: results do not depend on it; a resumed run may change it.
+    # (64 until session 20: nearly every example of a 1,270-view world was a miss.)
+    d.cache_views = 2048
     d.max_grasps = 16000           # contact rows drawn per view (2 per good grasp; CGN: 8000 grasps), padded
     d.radius = 0.005               # a point is a positive contact within this of a good contact (CGN)
     # Which good grasp labels a contact point: 'nearest' (CGN: the nearest good contact's grasp,

@@ -5,6 +5,7 @@ point_targets against a brute-force distance matrix, missing labels named."""
 
 from __future__ import annotations
 
+import collections
 import shutil
 
 import numpy as np
@@ -524,3 +525,35 @@ def test_clean_noisy_and_mixed_depth_and_a_world_without_clean_depth_or_labels(b
     with pytest.raises(GsjError, match=r"no training views with dense labels: .*000_labels\.npz: grasp labels of "
                                        r"object 0 .* run 'gsj world-labels --root"):
         cgn.world_sources(cfg_for(root, **{"data.depth": "noisy"}), log=lambda s: None)
+
+
+def test_view_cache_keeps_the_last_n_views_and_a_hit_is_the_miss(box_world, monkeypatch):
+    """set_view_cache(n) (cgn-train's data.cache_views): the contact rows of the n views used last
+    stay in memory, an older one is recomputed; an example built from a hit equals one built from a
+    miss, array for array; below 1 is refused in one line."""
+    calls = []
+    real = targets.view_gt_grasps
+    monkeypatch.setattr(targets, "view_gt_grasps", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(targets, "_VIEW_CACHE", collections.OrderedDict())
+    old = targets.CACHE_VIEWS
+    cfg = dict(num_points=500, max_grasps=64, depth="clean", grasp_draw="scene")   # cgn-train's draw: cached
+    views = [(c, v) for c in ("kinect", "realsense") for v in (0, 1)]
+    try:
+        targets.set_view_cache(3)
+        miss = targets.view_example(box_world, 0, "kinect", 0, cfg, np.random.default_rng(5))
+        for c, v in views[1:3]:
+            targets.view_example(box_world, 0, c, v, cfg, 0)
+        assert len(calls) == 3
+        hit = targets.view_example(box_world, 0, "kinect", 0, cfg, np.random.default_rng(5))
+        assert len(calls) == 3                       # 3 views kept: kinect 0 is still there
+        for k in miss:
+            np.testing.assert_array_equal(miss[k], hit[k])
+        targets.view_example(box_world, 0, *views[3], cfg, 0)      # a 4th view drops the oldest (kinect 1)
+        targets.view_example(box_world, 0, "kinect", 1, cfg, 0)
+        assert len(calls) == 5
+        targets.set_view_cache(1)
+        assert len(targets._VIEW_CACHE) == 1
+        with pytest.raises(GsjError, match="cache_views=0: at least 1"):
+            targets.set_view_cache(0)
+    finally:
+        targets.set_view_cache(old)

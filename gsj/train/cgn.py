@@ -54,7 +54,7 @@ from gsj.train.workdir import require_family
 INITS = ("imported", "scratch", "trained")
 # init_from only decides the state before step 0 (a resumed run starts from its own checkpoint), and
 # workdirs written before the key existed must still resume: it may differ on resume.
-RESUMABLE_KEYS = loop.RESUMABLE_KEYS + ("init_from",)
+RESUMABLE_KEYS = loop.RESUMABLE_KEYS + ("init_from", "data.cache_views")
 SELF_LOOPS = ("cgn", "centre")
 DEPTHS = targets.DEPTH_KINDS   # 'noisy', 'clean', 'mixed' (each example one of the two, by its rng)
 # The fields of CgnConfig that decide the parameters' shapes (a checkpoint must agree on them).
@@ -63,7 +63,7 @@ PER_POINT = ("points", "contact", "baseline", "approach", "width") + cl.CANDIDAT
 TRAIN_RULES = {
     "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
     "keep_checkpoints": "int>0", "eval_every_steps": "int>=0", "num_devices": "int>=0", "data.num_points": "int>0", "data.max_grasps": "int>0",
-    "data.workers": "int>0", "data.mirror": "[0,1]", "data.roll_deg": ">=0",
+    "data.workers": "int>0", "data.cache_views": "int>0", "data.mirror": "[0,1]", "data.roll_deg": ">=0",
     "data.radius": ">0", "data.crop_margin": ">=0", "data.mu": ">0", "model.centers": "int>0", "model.max_neighbours": "int>0",
     "model.gripper_depth": ">0", "model.gripper_width": ">0", "model.width_scale": ">0", "model.head_dropout": "[0,1)",
     "inference.depth_m": ">0", "inference.tip_offset_m": ">=0", "inference.near_clearance_m": ">=0",
@@ -595,6 +595,7 @@ def train(cfg, workdir, *, log: Callable[[str], None] = print, sources=None) -> 
 
     # --- workdir, config, data (a workdir that never made a checkpoint is replaced: gsj.train.workdir)
     wd.check(workdir, cfg, "cgn", RESUMABLE_KEYS)
+    targets.set_view_cache(int(cfg.data.get("cache_views", targets.CACHE_VIEWS)))
     train_src, val_src = sources if sources is not None else make_sources(cfg, log)
     train_src = augmented(train_src, cfg)   # training views only: validation sees the views as they are
     if len(train_src) == 0:

@@ -545,6 +545,20 @@ def sample_cloud(points: np.ndarray, num_points: int, rng: np.random.Generator) 
     return np.concatenate([rng.permutation(m), rng.integers(0, m, num_points - m)])
 
 
+def set_view_cache(n: int) -> None:
+    """Keep at most ``n`` views' contact rows in memory (``_view_rows``, least recently used
+    dropped first). A hit is the array a miss computes (they are pure functions of the view and
+    the key), so results never depend on it; cgn-train sets it from ``data.cache_views``."""
+    global CACHE_VIEWS
+    n = int(n)
+    if n < 1:
+        raise GsjError(f"cache_views={n}: at least 1 (views whose contact rows are kept in memory)")
+    with _LOCK:
+        CACHE_VIEWS = n
+        while len(_VIEW_CACHE) > CACHE_VIEWS:
+            _VIEW_CACHE.popitem(last=False)
+
+
 def _view_rows(v, mu, gripper_depth, label_rows, grasp_draw, label_seed, positives, placement, width_bins, rng):
     """The view's contact rows (``view_gt_grasps``) for one example: drawn from ``rng``
     (grasp_draw 'step') or once per scene from (label_seed, scene) ('scene', cached per view),

@@ -22,7 +22,12 @@ points, 8000 grasps = 16,000 contact rows):
            with min(4, cores) threads: views/s of each, the speedup (the work releases the GIL
            for most of its time; on an accelerator the paper step needs more than one thread)
 
-warm and forward are interleaved (``_common.interleaved``); cold is timed in its own reps.
+  miss/hit cgn-train's own example (configs/cgn_train.py:quick's data section: rows drawn once per
+           scene, positives whose rebuilt grasp is good, its crop and 4,096 points) with the
+           scene and view caches cleared, and with the view's rows cached (``data.cache_views``):
+           what a training example costs before and after its view is in the cache
+
+warm and forward are interleaved (``_common.interleaved``), miss and hit too; cold is timed in its own reps.
 ratio = warm / forward (< 1: the pipeline costs less than a fraction of a step, and one input
 worker keeps up). Prints one JSON line (last line).
 """
@@ -117,6 +122,23 @@ def main() -> None:
             p.close()
             return n_ex / (time.perf_counter() - t)
         vps = {w: _common.median([through(w) for _ in range(3)]) for w in sorted({1, n_thr})}
+
+        from gsj import configlib
+        from gsj.train import cgn as cgn_train
+        tcfg = configlib.load_config(str(ROOT / "configs/cgn_train.py:quick"))
+        tdata = dict(tcfg.data.to_dict(), width_bins=tuple(tcfg.model.width_bins))
+        tplace = cgn_train.placement_of(tcfg)
+
+        def train_example():
+            return targets.view_example(root, scene, args.camera, views[0], tdata, rng, placement=tplace)
+
+        def miss():
+            targets._CACHE.clear()
+            targets._VIEW_CACHE.clear()
+            return train_example()
+        train_example()
+        cache_t = _common.interleaved({"miss": miss, "hit": train_example}, reps=args.reps)
+        miss_s, hit_s = _common.median(cache_t["miss"]), _common.median(cache_t["hit"])
         _common.emit("cgn_targets", {
             "warm_s_per_view": round(warm, 4), "cold_s_per_view": round(cold_s, 4),
             "views_per_s_warm": round(1.0 / warm, 2), "num_points": args.num_points,
@@ -124,10 +146,12 @@ def main() -> None:
             "positive_points_first_view": int(ex["contact"].sum()),
             "views_per_s_1_thread": round(vps[1], 2), f"views_per_s_{n_thr}_threads": round(vps[n_thr], 2),
             "thread_speedup": round(vps[n_thr] / vps[1], 2),
+            "train_example_miss_s": round(miss_s, 4), "train_example_hit_s": round(hit_s, 4),
             "world": str(args.root or "tiny (generated)"), "camera": args.camera, "views": len(views),
             "timing_wall_s": round(time.perf_counter() - t0, 1)},
             {"forward_s": round(fw, 4), "what": "Contact-GraspNet forward pass (paper sizes) on the same cloud"},
-            {"warm_over_forward": round(warm / fw, 3), "cold_over_forward": round(cold_s / fw, 3)})
+            {"warm_over_forward": round(warm / fw, 3), "cold_over_forward": round(cold_s / fw, 3),
+             "train_example_hit_over_miss": round(hit_s / miss_s, 3)})
 
 
 if __name__ == "__main__":

@@ -193,3 +193,26 @@ def test_cgn_train_quality_forward_passes_rows_and_bad_count():
                         "--forward-passes", "1", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode == 2 and "--forward-passes [1, 0]: each must be >= 1" in r.stderr
     assert "Traceback" not in r.stderr and r.stdout == ""
+
+
+def test_a_floor_rep_is_not_its_one_stalled_call(monkeypatch):
+    """benchmarks/_common.matmul_rep: a rep's first call stalls 0.3 s (past FLOOR_REP_S, what a
+    paper-sized step left behind), the rest take ~0 s; the rep still holds >= FLOOR_MIN_CALLS calls,
+    so its median is a fast call, not the stall (with one call it read the stall: fractions of
+    matmul above 1)."""
+    import sys
+    import time
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    sys.modules.pop("_common", None)
+    import _common
+
+    calls = []
+
+    def fn():
+        calls.append(1)
+        if len(calls) == 1:
+            time.sleep(0.3)
+    assert _common.FLOOR_REP_S < 0.3
+    assert _common.matmul_rep(fn) < 0.01
+    assert len(calls) >= _common.FLOOR_MIN_CALLS >= 3

@@ -16,6 +16,12 @@ top-50 good; antipodal is scored once on the same views for reference. Training 
 --max-steps. Choices are made on these validation scenes only; the test scenes are scored once,
 afterwards, by benchmarks/cgn_train_quality.py.
 
+--one-process: one cgn-train process to --max-steps instead of one per segment (a process keeps
+its views' contact rows cached, data.cache_views, so only its first epoch pays for them; separate
+segments each re-pay it). Each export (every --every steps) is copied to RUN/at/.STEP.snap/ as it
+appears, and the snapshots are scored after the process ends: the same curve and rule, applied to
+the finished run (it does not stop the run early).
+
 Rerunning resumes: finished segments and evaluations are kept (RUN/at/STEP/val.json). Writes
 RUN/curve.json (step, wall seconds of the segment, validation figures; the plateau step and the
 best step) and RUN/curve.png, and prints a line per evaluation.
@@ -43,6 +49,7 @@ from gsj import atomic  # noqa: E402
 from gsj.errors import GsjError  # noqa: E402
 
 PRESET = "configs/cgn_train.py:quick"
+POLL_S = 5.0   # --one-process: how often the run's cgn.json is read (exports are minutes apart)
 
 
 def score(est, root, scenes) -> dict:
@@ -83,6 +90,8 @@ def main(argv=None) -> int:
     ap.add_argument("--min-gain", type=float, default=0.005)
     ap.add_argument("--max-steps", type=int, default=4000)
     ap.add_argument("--val-first", type=int, default=6)
+    ap.add_argument("--one-process", action="store_true",
+                    help="one cgn-train process to --max-steps; its exports scored afterwards")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                     help="another cgn-train config value (--config.KEY=VALUE), e.g. data.depth=mixed")
     args = ap.parse_args(argv)
@@ -91,6 +100,57 @@ def main(argv=None) -> int:
     except GsjError as e:
         print(f"train_to_plateau: {e}", file=sys.stderr)
         return 2
+
+
+def train_cmd(run: Path, root: Path, step: int, every: int, sets) -> list:
+    return [str(_REPO / ".venv" / "bin" / "gsj"), "cgn-train", "--config", PRESET, "--workdir", str(run),
+            f"--config.data.data_root={root}", "--config.init=scratch", f"--config.max_steps={step}",
+            f"--config.checkpoint_every_steps={every}", "--config.progress=false",
+            *[f"--config.{s}" for s in sets]]
+
+
+def snapshot_name(step: int) -> str:
+    return f".{step}.snap"
+
+
+def train_one_process(args, root: Path, run: Path) -> int:
+    """One cgn-train process to args.max_steps; each export copied to RUN/at/.STEP.snap/ as it
+    appears (weights/ is written before cgn.json, each atomically: a cgn.json at STEP means the
+    weights beside it are STEP's, and the next export is --every steps away)."""
+    wanted = list(range(args.every, args.max_steps + 1, args.every))
+    have = lambda s: (run / "at" / str(s) / "val.json").is_file() or (run / "at" / snapshot_name(s)).is_dir()
+    if all(have(s) for s in wanted):
+        return 0
+    proc = subprocess.Popen(train_cmd(run, root, args.max_steps, args.every, args.sets), cwd=_REPO)
+    last_t = time.time()
+
+    def poll():
+        nonlocal last_t
+        meta = run / "cgn.json"
+        try:
+            step = int(json.loads(meta.read_text()).get("step", -1))
+        except (OSError, ValueError):
+            return
+        if step not in wanted or have(step):
+            return
+        tmp = run / "at" / f".{step}.copying"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        shutil.copytree(run / "weights", tmp / "weights")
+        shutil.copy2(meta, tmp / "cgn.json")
+        now = time.time()
+        atomic.write_json(tmp / "seconds.json", dict(train_s=round(now - last_t, 1)))
+        last_t = now
+        os.replace(tmp, run / "at" / snapshot_name(step))
+        print(f"step {step}: export kept for scoring", flush=True)
+
+    while proc.poll() is None:
+        poll()
+        time.sleep(POLL_S)
+    poll()
+    if proc.returncode != 0:
+        print(f"train_to_plateau: cgn-train failed (exit {proc.returncode})", file=sys.stderr)
+    return proc.returncode
 
 
 def run_to_plateau(args) -> int:
@@ -104,17 +164,25 @@ def run_to_plateau(args) -> int:
     antipodal = json.loads(ref.read_text())
     print(f"antipodal: {antipodal}", flush=True)
 
-    curve, best, since_best, step = [], None, 0, 0
-    while step < args.max_steps and since_best < args.patience:
+    if args.one_process:
+        rc = train_one_process(args, root, run)
+        if rc != 0:
+            return rc
+    curve, best, since_best, step, fired_at = [], None, 0, 0, None
+    while step < args.max_steps and (args.one_process or since_best < args.patience):
         step = min(step + args.every, args.max_steps)
         at = run / "at" / str(step)
-        if not (at / "val.json").is_file():
+        snap = run / "at" / snapshot_name(step)
+        if not (at / "val.json").is_file() and args.one_process:
+            if not snap.is_dir():
+                print(f"train_to_plateau: no export of step {step} in {run / 'at'} (the run's exports are every "
+                      f"--every steps: rerun with the --every it was trained with)", file=sys.stderr)
+                return 2
+            tmp = snap
+            seconds = json.loads((snap / "seconds.json").read_text())["train_s"]
+        elif not (at / "val.json").is_file():
             t0 = time.time()
-            cmd = [str(_REPO / ".venv" / "bin" / "gsj"), "cgn-train", "--config", PRESET, "--workdir", str(run),
-                   f"--config.data.data_root={root}", "--config.init=scratch", f"--config.max_steps={step}",
-                   f"--config.checkpoint_every_steps={args.every}", "--config.progress=false",
-                   *[f"--config.{s}" for s in args.sets]]
-            r = subprocess.run(cmd, cwd=_REPO)
+            r = subprocess.run(train_cmd(run, root, step, args.every, args.sets), cwd=_REPO)
             if r.returncode != 0:
                 print(f"train_to_plateau: cgn-train failed at step {step} (exit {r.returncode})", file=sys.stderr)
                 return r.returncode
@@ -124,6 +192,7 @@ def run_to_plateau(args) -> int:
             tmp.mkdir()
             shutil.copytree(run / "weights", tmp / "weights")
             shutil.copy2(run / "cgn.json", tmp / "cgn.json")
+        if not (at / "val.json").is_file():
             t1 = time.time()
             val = score(estimators({"trained": tmp}, imported=False, antipodal=False)[0]["trained"], root, scenes)
             atomic.write_json(tmp / "val.json", dict(step=step, train_s=round(seconds, 1),
@@ -136,15 +205,17 @@ def run_to_plateau(args) -> int:
             best, since_best = rec, 0
         else:
             since_best += 1
+        if fired_at is None and since_best >= args.patience:
+            fired_at = step
         print(f"step {step}: validation top-50 good {rec['val']} (segment {rec['train_s']:.0f} s); "
               f"best step {best['step']}", flush=True)
-    plateau = since_best >= args.patience
+    plateau = fired_at is not None
     atomic.write_json(run / "curve.json", dict(
         validation_scenes=scenes, antipodal=antipodal, curve=curve, best_step=best["step"], plateau=plateau,
-        stopped_at=step, rule=dict(every=args.every, patience=args.patience, min_gain=args.min_gain,
+        stopped_at=step, rule_fired_at=fired_at, one_process=args.one_process, rule=dict(every=args.every, patience=args.patience, min_gain=args.min_gain,
                                    max_steps=args.max_steps), sets=args.sets))
     plot(curve, antipodal, run / "curve.png")
-    print(f"{'plateau' if plateau else 'max steps'} at step {step}; best validation step {best['step']} "
+    print(f"{'plateau' if plateau else 'max steps'} at step {fired_at or step}; best validation step {best['step']} "
           f"({best['val']}) -> {run / 'curve.json'}", flush=True)
     return 0
 

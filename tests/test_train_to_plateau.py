@@ -1,0 +1,103 @@
+"""experiments/cgn-world/train_to_plateau.py --one-process: one training process, each of its
+exports kept as it appears and scored afterwards, with the plateau rule applied to the finished
+curve. A stand-in trainer writes exports the way gsj cgn-train does (weights/ then cgn.json, each
+atomically), each export's weights holding its own step, so a snapshot taken late or early is
+caught; the scorer reads a hand table keyed by that step."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+
+import pytest
+
+from world_fixtures import REPO
+
+FAKE_TRAINER = r"""
+import json, os, sys, time
+from pathlib import Path
+run, every, total = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+start = json.loads((run / "cgn.json").read_text())["step"] if (run / "cgn.json").is_file() else 0
+for step in range(start + every, total + 1, every):
+    time.sleep(0.4)
+    tmp = run / ".weights.tmp"
+    tmp.mkdir(exist_ok=True)
+    (tmp / "step.txt").write_text(str(step))
+    if (run / "weights").exists():
+        os.rename(run / "weights", run / ".weights.old")
+    os.rename(tmp, run / "weights")
+    if (run / ".weights.old").exists():
+        import shutil; shutil.rmtree(run / ".weights.old")
+    (run / ".cgn.json.tmp").write_text(json.dumps({"step": step}))
+    os.replace(run / ".cgn.json.tmp", run / "cgn.json")
+"""
+
+# validation top-50 good (both cameras) of the export at each step: hand table
+TABLE = {400: 0.10, 800: 0.20, 1200: 0.20, 1600: 0.203, 2000: 0.30}
+
+
+@pytest.fixture
+def ttp(monkeypatch, tmp_path):
+    spec = importlib.util.spec_from_file_location("ttp", REPO / "experiments" / "cgn-world" / "train_to_plateau.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    fake = tmp_path / "fake_trainer.py"
+    fake.write_text(FAKE_TRAINER)
+    calls = []
+
+    def train_cmd(run, root, step, every, sets):
+        calls.append(step)
+        return [sys.executable, str(fake), str(run), str(every), str(step)]
+
+    def score(est, root, scenes):
+        step = int((est / "weights" / "step.txt").read_text())
+        v = TABLE[step]
+        return {"kinect": v, "realsense": v, "mean": v, "ap": 100 * v}
+
+    monkeypatch.setattr(mod, "train_cmd", train_cmd)
+    monkeypatch.setattr(mod, "score", score)
+    monkeypatch.setattr(mod, "estimators", lambda named, **kw: (named,))
+    monkeypatch.setattr(mod, "held_out", lambda root, split: [7, 8])
+    monkeypatch.setattr(mod, "plot", lambda *a, **k: None)
+    monkeypatch.setattr(mod, "POLL_S", 0.02)
+    run = tmp_path / "run"
+    (run / "at").mkdir(parents=True)
+    (run / "at" / "antipodal_val.json").write_text(json.dumps({"kinect": 0.5, "realsense": 0.5, "mean": 0.5}))
+    return mod, run, calls
+
+
+def test_one_process_scores_every_export_and_applies_the_rule_afterwards(ttp):
+    mod, run, calls = ttp
+    rc = mod.main(["--data-root", "W", "--workdir", str(run), "--one-process", "--every", "400",
+                   "--max-steps", "2000", "--patience", "2"])
+    assert rc == 0
+    assert calls == [2000]                      # one process, to the last step
+    curve = json.loads((run / "curve.json").read_text())
+    got = {c["step"]: c["val"]["mean"] for c in curve["curve"]}
+    assert got == TABLE                         # each step scored on its own export
+    # 800 best; 1200 and 1600 within 0.005 of it: the rule fires at 1600; the run goes on to 2000
+    assert curve["rule_fired_at"] == 1600 and curve["plateau"] is True
+    assert curve["best_step"] == 2000 and curve["stopped_at"] == 2000
+    assert not list((run / "at").glob(".*"))    # every snapshot scored and renamed
+
+
+def test_one_process_resumes_without_retraining_scored_steps(ttp):
+    mod, run, calls = ttp
+    args = ["--data-root", "W", "--workdir", str(run), "--one-process", "--every", "400", "--max-steps", "800"]
+    assert mod.main(args) == 0
+    assert mod.main(args) == 0
+    assert calls == [800]                       # the second call finds every step scored
+    assert mod.main(args[:-1] + ["2000"]) == 0  # a longer run resumes from the export at 800
+    assert calls == [800, 2000]
+    got = {c["step"]: c["val"]["mean"] for c in json.loads((run / "curve.json").read_text())["curve"]}
+    assert got == TABLE
+
+
+def test_segments_mode_still_stops_at_the_plateau(ttp):
+    mod, run, calls = ttp
+    assert mod.main(["--data-root", "W", "--workdir", str(run), "--every", "400", "--max-steps", "2000",
+                     "--patience", "2"]) == 0
+    assert calls == [400, 800, 1200, 1600]      # one process a segment, stopped by the rule
+    curve = json.loads((run / "curve.json").read_text())
+    assert curve["rule_fired_at"] == 1600 and curve["best_step"] == 800

@@ -20,7 +20,7 @@ from pathlib import Path
 run, every, total = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 start = json.loads((run / "cgn.json").read_text())["step"] if (run / "cgn.json").is_file() else 0
 for step in range(start + every, total + 1, every):
-    time.sleep(0.4)
+    time.sleep(0.05)
     tmp = run / ".weights.tmp"
     tmp.mkdir(exist_ok=True)
     (tmp / "step.txt").write_text(str(step))
@@ -31,6 +31,12 @@ for step in range(start + every, total + 1, every):
         import shutil; shutil.rmtree(run / ".weights.old")
     (run / ".cgn.json.tmp").write_text(json.dumps({"step": step}))
     os.replace(run / ".cgn.json.tmp", run / "cgn.json")
+    # real exports are minutes apart; before writing the next one, wait (<= 5 s) for the poller so
+    # a loaded machine cannot make it miss one (a poller that never snapshots while the run goes on
+    # still loses every export but the last, which the final poll after the exit takes)
+    t = time.time()
+    while step + every <= total and time.time() - t < 5 and not any((run / "at" / n).exists() for n in (f".{step}.snap", str(step))):
+        time.sleep(0.01)
 """
 
 # validation top-50 good (both cameras) of the export at each step: hand table

@@ -3,7 +3,7 @@
 Run (after make_world.sh W):
   .venv/bin/python experiments/cgn-world/train_to_plateau.py --data-root W --workdir RUN \\
       [--every 200] [--patience 2] [--min-gain 0.005] [--max-steps 4000] [--val-first 6] \\
-      [--set KEY=VALUE ...]
+      [--one-process] [--set KEY=VALUE ...]
 
 `gsj cgn-train --config configs/cgn_train.py:quick --config.init=scratch` (clean depth, the
 fixed recipe) runs in segments of --every steps: each segment resumes the workdir's orbax
@@ -109,6 +109,15 @@ def train_cmd(run: Path, root: Path, step: int, every: int, sets) -> list:
             *[f"--config.{s}" for s in sets]]
 
 
+def copy_export(run: Path, dest: Path) -> Path:
+    """dest (replaced): a copy of the run's current export, weights/ + cgn.json."""
+    shutil.rmtree(dest, ignore_errors=True)
+    dest.mkdir()
+    shutil.copytree(run / "weights", dest / "weights")
+    shutil.copy2(run / "cgn.json", dest / "cgn.json")
+    return dest
+
+
 def snapshot_name(step: int) -> str:
     return f".{step}.snap"
 
@@ -133,11 +142,7 @@ def train_one_process(args, root: Path, run: Path) -> int:
             return
         if step not in wanted or have(step):
             return
-        tmp = run / "at" / f".{step}.copying"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        shutil.copytree(run / "weights", tmp / "weights")
-        shutil.copy2(meta, tmp / "cgn.json")
+        tmp = copy_export(run, run / "at" / f".{step}.copying")
         now = time.time()
         atomic.write_json(tmp / "seconds.json", dict(train_s=round(now - last_t, 1)))
         last_t = now
@@ -187,11 +192,7 @@ def run_to_plateau(args) -> int:
                 print(f"train_to_plateau: cgn-train failed at step {step} (exit {r.returncode})", file=sys.stderr)
                 return r.returncode
             seconds = time.time() - t0
-            tmp = run / "at" / f".{step}.tmp"
-            shutil.rmtree(tmp, ignore_errors=True)
-            tmp.mkdir()
-            shutil.copytree(run / "weights", tmp / "weights")
-            shutil.copy2(run / "cgn.json", tmp / "cgn.json")
+            tmp = copy_export(run, run / "at" / f".{step}.tmp")
         if not (at / "val.json").is_file():
             t1 = time.time()
             val = score(estimators({"trained": tmp}, imported=False, antipodal=False)[0]["trained"], root, scenes)

@@ -56,6 +56,8 @@ def get_config(preset=None):
     s.forward_passes = 1        # > 1: that many clouds drawn from the view, their grasps pooled before NMS
     #                             (NVlabs' --forward_passes: more contact points from one view)
     s.min_score = 0.0
+    s.collision_check = False   # true: drop grasps holding a point of the observed cloud (NVlabs: no such test)
+    s.scene_voxel_m = 0.004     # the observed cloud's voxel for that check (antipodal's scene_voxel_m)
     s.nms = True
     s.nms_translation_m = 0.03
     s.nms_rotation_deg = 30.0

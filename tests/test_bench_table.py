@@ -189,6 +189,7 @@ def test_cgn_train_quality_forward_passes_rows_and_bad_count():
     import cgn_train_quality as q
 
     assert [q.row_name("s1600", p) for p in (1, 2, 4)] == ["s1600", "s1600 x2", "s1600 x4"]
+    assert q.row_name("s1600", 8, True) == "s1600 x8+cc" and q.row_name("s1600", 1, True) == "s1600+cc"
     r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "cgn_train_quality.py"), "--data-root", "/nonexistent",
                         "--forward-passes", "1", "0"], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode == 2 and "--forward-passes [1, 0]: each must be >= 1" in r.stderr

@@ -169,6 +169,28 @@ def test_forward_passes_pool_the_grasps_of_successive_clouds_before_nms(imported
         make_estimator("contact_graspnet", _config(cache, forward_passes=0))
 
 
+def test_collision_check_drops_exactly_the_grasps_whose_gripper_holds_an_observed_point(imported, world_root):
+    """collision_check=true keeps the grasps of the unchecked run (same seed: the check draws
+    nothing) whose fingers and palm hold no point of the view's observed cloud (graspnetAPI's
+    boxes, transcribed independently in tests/gripper_oracle.py); off (NVlabs' default) keeps all."""
+    from gripper_oracle import observed_cloud_hits
+    from gsj.graspnet import load_view
+    _, cache = imported
+    view = load_view(world_root, 0, "kinect", 0)
+    off_est = make_estimator(None, _config(cache, nms="false", max_per_view=0, forward_passes=2, objects_only="false"))
+    assert off_est.s.collision_check is False
+    off = off_est(view, np.random.default_rng(11))
+    on_est = make_estimator(None, _config(cache, nms="false", max_per_view=0, forward_passes=2, objects_only="false",
+                                             collision_check="true"))
+    on = on_est(view, np.random.default_rng(11))
+    hit = observed_cloud_hits(off, view)
+    assert 0 < hit.sum() < len(off)                               # the view tests both outcomes
+    assert on_est.last_collisions == int(hit.sum()) and off_est.last_collisions == 0
+    np.testing.assert_array_equal(on, off[~hit])
+    with pytest.raises(GsjError, match=r"scene_voxel_m=0.0: the collision check's voxel must be > 0 m"):
+        make_estimator(None, _config(cache, collision_check="true", scene_voxel_m=0))
+
+
 def test_estimator_defaults_objects_only_nms_and_determinism(imported, world_root):
     from gsj.grasps.nms import nms_grasps
     from gsj.graspnet import load_view

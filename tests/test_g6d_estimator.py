@@ -134,8 +134,7 @@ def test_collision_check_drops_exactly_the_grasps_whose_gripper_holds_an_observe
     whose fingers and palm hold no point of the view's observed cloud, by graspnetAPI's boxes
     transcribed here as one dense NumPy test; off (the paper's default) keeps them all."""
     from gsj.estimators import make_estimator
-    from gsj.estimators.antipodal import observed_scene_points
-    from gsj.grasps.array import DEPTH, WIDTH
+    from gripper_oracle import observed_cloud_hits
 
     loose = dict(mode="sampler", max_per_object=1000, max_per_view=100000, nms_translation_m=0.0,
                  nms_rotation_deg=0.0, num_samples=64)
@@ -145,16 +144,7 @@ def test_collision_check_drops_exactly_the_grasps_whose_gripper_holds_an_observe
     off = off_est(view, np.random.default_rng(5))
     on_est = make_estimator(None, settings(exports, collision_check=True, **loose))
     on = on_est(view, np.random.default_rng(5))
-    depth = np.asarray(view.depth_m, np.float64)
-    scene = observed_scene_points(np.where(np.isfinite(depth), depth, 0.0), np.asarray(view.K, np.float64), 0.004)
-    R = off[:, ROTATION].reshape(-1, 3, 3).astype(np.float64)
-    local = np.einsum("kji,mj->kmi", R, scene) - np.einsum("kji,kj->ki", R, off[:, TRANSLATION].astype(np.float64))[:, None]
-    x, y, z = local[..., 0], local[..., 1], local[..., 2]
-    half, d = off[:, WIDTH, None].astype(np.float64) / 2, off[:, DEPTH, None].astype(np.float64)
-    slab = np.abs(z) < 0.01                                       # height 0.02
-    finger = slab & (x > -0.02) & (x < d) & (np.abs(y) > half) & (np.abs(y) < half + 0.01)
-    palm = slab & (x > -0.03) & (x < -0.02) & (np.abs(y) < half + 0.01)
-    hit = (finger | palm).any(axis=1)
+    hit = observed_cloud_hits(off, view)
     assert 0 < hit.sum() < len(off)                               # the view tests both outcomes
     assert on_est.last_collisions == int(hit.sum()) and off_est.last_collisions == 0
     np.testing.assert_array_equal(on, off[~hit])

@@ -58,6 +58,17 @@ def observed_scene_points(depth_m: np.ndarray, K: np.ndarray, voxel_m: float) ->
     return geometry.voxel_downsample(pts, voxel_m)
 
 
+def scene_collisions(g: np.ndarray, depth_m: np.ndarray, K: np.ndarray, gripper, voxel_m: float) -> np.ndarray:
+    """(N,) bool: the grasps of ``g`` whose fingers or base hold a point of the view's observed
+    scene cloud (``depth_m`` > 0 and finite, voxel-averaged at ``voxel_m``), graspnetAPI's boxes
+    (``gsj.labels.collision.points_in_gripper``). The model-free check an estimator that sees only
+    its objects' points (graspnet6dof) or no clutter test of its own (contact_graspnet) can run
+    after it; graspnet-baseline's ModelFreeCollisionDetector plays this part there."""
+    depth = np.asarray(depth_m, np.float64)
+    scene = observed_scene_points(np.where(np.isfinite(depth), depth, 0.0), np.asarray(K, np.float64), float(voxel_m))
+    return np.asarray(points_in_gripper(g, scene, gripper)["collision"], bool)
+
+
 def fit_support_plane(depth_m: np.ndarray, K: np.ndarray, label: np.ndarray, *, min_points: int = 200,
                       inlier_m: float = 0.01, rounds: int = 3, max_points: int = 20000):
     """Unit normal (3,) of the table plane from the observed background pixels, facing the camera.

@@ -200,13 +200,10 @@ class GraspNet6DofEstimator:
 
     def collision_free(self, g: np.ndarray, depth: np.ndarray, K) -> np.ndarray:
         """The grasps of ``g`` whose fingers and base hold no point of the observed scene cloud
-        (``depth`` > 0, voxel-averaged at ``scene_voxel_m``); sets ``last_collisions``."""
-        from gsj.estimators.antipodal import observed_scene_points
-        from gsj.labels.collision import points_in_gripper
+        (``antipodal.scene_collisions`` at ``scene_voxel_m``); sets ``last_collisions``."""
+        from gsj.estimators.antipodal import scene_collisions
 
-        scene = observed_scene_points(np.where(np.isfinite(depth), depth, 0.0), np.asarray(K, np.float64),
-                                      float(self.s.scene_voxel_m))
-        hit = points_in_gripper(g, scene, self.gripper)["collision"]
+        hit = scene_collisions(g, depth, K, self.gripper, float(self.s.scene_voxel_m))
         self.last_collisions = int(hit.sum())
         return g[~hit]
 

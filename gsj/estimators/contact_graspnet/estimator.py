@@ -19,8 +19,11 @@ Per view:
    0.1034); opening = relu(clamped width) + ``width_margin_m`` (at most the gripper's max
    width), or ``opening_m`` for every grasp if > 0 (a robot opening fully before closing);
    score = sigmoid(logit); object id = the contact pixel's label - 1;
-5. contacts on the table/background dropped (``objects_only``), ``min_score``, pose NMS,
-   ``max_per_view`` best. With ``forward_passes`` = k > 1 (NVlabs' ``--forward_passes``), steps
+5. contacts on the table/background dropped (``objects_only``), ``min_score``; with
+   ``collision_check`` (off by default: NVlabs' inference has no clutter test) the grasps whose
+   fingers or base hold a point of the view's observed cloud (voxel ``scene_voxel_m``) dropped,
+   ``antipodal.scene_collisions``, the test antipodal and graspnet6dof run (count in
+   ``last_collisions``); pose NMS, ``max_per_view`` best. With ``forward_passes`` = k > 1 (NVlabs' ``--forward_passes``), steps
    2-4 run on k clouds drawn one after the other from the view's rng and their grasps are pooled
    before step 5: more contact points (FPS centres) on one view.
 
@@ -86,6 +89,10 @@ class ContactGraspNetEstimator:
                            "crop_margin_m >= 0")
         if int(s.get("forward_passes", 1)) < 1:
             raise GsjError(f"contact_graspnet.forward_passes={s.forward_passes}: must be >= 1 (clouds drawn per view)")
+        if not isinstance(s.get("collision_check", False), bool):
+            raise GsjError(f"contact_graspnet.collision_check={s.collision_check!r}: give true or false")
+        if s.get("collision_check", False) and not float(s.get("scene_voxel_m", 0.004)) > 0:
+            raise GsjError(f"contact_graspnet.scene_voxel_m={s.scene_voxel_m}: the collision check's voxel must be > 0 m")
         self.s = s
         self.gripper = gripper_from_config(gripper_cfg) if gripper_cfg is not None else None
         where = "contact_graspnet"   # where the settings checked below come from
@@ -108,6 +115,7 @@ class ContactGraspNetEstimator:
         self.cfg = dataclasses.replace(model_cfg, gripper_depth=float(s.gripper_depth_m),
                                        gripper_width=float(s.gripper_width_m))
         self.variables = variables
+        self.last_collisions = 0
 
     def _network(self, n: int):
         """The jitted grouping + network (one per network config, shared by all estimators;
@@ -132,6 +140,7 @@ class ContactGraspNetEstimator:
         from gsj.grasps.nms import nms_grasps
 
         s = self.s
+        self.last_collisions = 0
         pts_cam, ids = observed_points(view, per_object=True)
         parts = [self._one_pass(view, pts_cam, ids, rng) for _ in range(int(s.get("forward_passes", 1)))]
         parts = [p for p in parts if p is not None]
@@ -142,6 +151,8 @@ class ContactGraspNetEstimator:
         if self.gripper is not None:
             kw["heights"] = self.gripper.height
         g = make_grasps(R[keep], t[keep], widths[keep], **kw)
+        if s.get("collision_check", False) and g.shape[0]:
+            g = self.collision_free(g, view)
         if s.nms and g.shape[0]:
             g = g[nms_grasps(g, float(s.nms_translation_m), float(s.nms_rotation_deg))]
         else:
@@ -149,6 +160,15 @@ class ContactGraspNetEstimator:
         if int(s.max_per_view) > 0:
             g = g[: int(s.max_per_view)]
         return g.astype(np.float32)
+
+    def collision_free(self, g: np.ndarray, view) -> np.ndarray:
+        """The grasps of ``g`` that hold no point of the view's observed cloud (step 5)."""
+        from gsj.estimators.antipodal import scene_collisions
+        from gsj.grasps.gripper import GripperModel
+
+        hit = scene_collisions(g, view.depth_m, view.K, self.gripper or GripperModel(), float(self.s.scene_voxel_m))
+        self.last_collisions = int(hit.sum())
+        return g[~hit]
 
     def _one_pass(self, view, pts_cam, ids, rng):
         """Steps 2-4 on one cloud drawn from the view: (R, t, widths, scores, object ids, keep) per

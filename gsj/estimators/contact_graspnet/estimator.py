@@ -23,9 +23,10 @@ Per view:
    ``collision_check`` (off by default: NVlabs' inference has no clutter test) the grasps whose
    fingers or base hold a point of the view's observed cloud (voxel ``scene_voxel_m``) dropped,
    ``antipodal.scene_collisions``, the test antipodal and graspnet6dof run (count in
-   ``last_collisions``); pose NMS, ``max_per_view`` best. With ``forward_passes`` = k > 1 (NVlabs' ``--forward_passes``), steps
-   2-4 run on k clouds drawn one after the other from the view's rng and their grasps are pooled
-   before step 5: more contact points (FPS centres) on one view.
+   ``last_collisions``); pose NMS, ``max_per_view`` best. With ``forward_passes`` = k > 1
+   (NVlabs' ``--forward_passes``), steps 2-4 run on k clouds drawn one after the other from the
+   view's rng and their grasps are pooled before step 5: more contact points (FPS centres) on one
+   view.
 
 Weights come from ``gsj cgn-import`` (``cache_dir``, default ``$GSJ_CACHE/cgn`` or
 ``~/.cache/gsj/cgn``); without them the estimator refuses with a message saying so. With

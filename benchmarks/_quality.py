@@ -17,6 +17,10 @@ from gsj.labels import good_grasps
 from gsj.labels.evaluate import evaluate_view_grasps
 
 TOP = 50
+# --collision-check of the quality benchmarks: the estimator's observed-cloud collision check off,
+# on, or both (one row each; a checked row's name ends in CHECKED_SUFFIX)
+COLLISION_CHECKS = {"off": (False,), "on": (True,), "both": (False, True)}
+CHECKED_SUFFIX = "+cc"
 HEAD = ("| estimator | camera | depth | views | top-50 good | AP | overconfident (> 0.4) | of which collide "
         "| views/s |\n|---|---|---|---|---|---|---|---|---|")
 

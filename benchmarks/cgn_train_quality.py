@@ -39,7 +39,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import _common  # noqa: E402
-from _quality import quality  # noqa: E402
+from _quality import CHECKED_SUFFIX, COLLISION_CHECKS, quality  # noqa: E402
 
 from gsj import atomic, configlib, graspnet  # noqa: E402
 from gsj.errors import GsjError  # noqa: E402
@@ -59,10 +59,7 @@ def held_out(data_root, split: str) -> list[int]:
 def row_name(name: str, passes: int, checked: bool = False) -> str:
     """A checkpoint's row: its NAME, with ' xP' when it pools P forward passes, '+cc' when its
     grasps pass the observed-cloud collision check."""
-    return (name if int(passes) == 1 else f"{name} x{int(passes)}") + ("+cc" if checked else "")
-
-
-CHECKS = {"off": (False,), "on": (True,), "both": (False, True)}
+    return (name if int(passes) == 1 else f"{name} x{int(passes)}") + (CHECKED_SUFFIX if checked else "")
 
 
 def estimators(specs: dict, imported: bool, antipodal: bool, passes=(1,), checks=(False,)) -> tuple[dict, str]:
@@ -105,7 +102,7 @@ def main(argv=None) -> int:
     ap.add_argument("--forward-passes", type=int, nargs="+", default=[1], metavar="P",
                     help="each checkpoint once per P (contact_graspnet.forward_passes: P clouds of the view, "
                          "grasps pooled before the NMS); rows 'NAME xP' (choose P on --split val)")
-    ap.add_argument("--collision-check", choices=tuple(CHECKS), default="off",
+    ap.add_argument("--collision-check", choices=tuple(COLLISION_CHECKS), default="off",
                     help="contact_graspnet.collision_check for each checkpoint (default off, as NVlabs; "
                          "rows 'NAME xP+cc' when on; choose on --split val)")
     ap.add_argument("--label", default="")
@@ -126,7 +123,7 @@ def main(argv=None) -> int:
         if not scenes:
             raise GsjError(f"{args.data_root}: no {args.split} scenes; pass --scenes")
         ests, why = estimators(specs, not args.no_imported, not args.no_antipodal, tuple(args.forward_passes),
-                               CHECKS[args.collision_check])
+                               COLLISION_CHECKS[args.collision_check])
         if why:
             print(f"cgn_train_quality: imported checkpoint left out: {why}", flush=True)
         print(f"scenes {scenes[0]}-{scenes[-1]} ({len(scenes)}), {args.split if not args.scenes else 'given'}",

@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import _common  # noqa: E402
-from _quality import HEAD, good_mask, quality, row_line  # noqa: E402,F401  (g6d_quality.quality: the oracles')
+from _quality import CHECKED_SUFFIX, COLLISION_CHECKS, HEAD, good_mask, quality, row_line  # noqa: E402,F401  (g6d_quality.quality: the oracles')
 
 from gsj import configlib  # noqa: E402
 from gsj.estimators import make_estimator  # noqa: E402
@@ -51,9 +51,9 @@ def estimators(args):
         s = c.graspnet6dof
         s.vae, s.evaluator = args.vae, args.evaluator
         s.num_samples, s.refine_steps = int(args.samples), int(args.refine_steps)
-        for cc in {"off": (False,), "on": (True,), "both": (False, True)}[args.collision_check]:
+        for cc in COLLISION_CHECKS[args.collision_check]:
             s.collision_check = cc
-            out[f"g6d_{mode}" + ("+cc" if cc else "")] = make_estimator(None, c)
+            out[f"g6d_{mode}" + (CHECKED_SUFFIX if cc else "")] = make_estimator(None, c)
     if "antipodal" in args.modes:
         out["antipodal"] = make_estimator("antipodal", configlib.load_config(str(REPO / "configs" / "estimator.py")))
     return out
@@ -71,7 +71,7 @@ def main(argv=None) -> int:
                     help="graspnet6dof modes and/or antipodal (default: all four)")
     ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--refine-steps", type=int, default=10)
-    ap.add_argument("--collision-check", choices=("off", "on", "both"), default="off",
+    ap.add_argument("--collision-check", choices=tuple(COLLISION_CHECKS), default="off",
                     help="graspnet6dof.collision_check for the g6d modes (default off, the paper)")
     ap.add_argument("--label", default="")
     args = ap.parse_args(argv)

@@ -1,7 +1,9 @@
 """The held-out quality table of a grasp estimator against gsj's ground truth, shared by
 benchmarks/g6d_quality.py and benchmarks/cgn_train_quality.py: per (estimator, camera, depth) the
 top-50 good per view, AP (graspnetAPI's protocol), the overconfident fraction of est score > 0.4
-and the collision share of those, views/s.
+and the collision share of those, views/s; and each view's top-50 good with its scene
+(``top50_per_view``, ``scene_per_view``) for a paired comparison (gsj.eval.paired,
+experiments/cgn-world/paired.py).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def quality(ests: dict, data_root, scenes, cameras=("kinect", "realsense"), dept
         for cam in cameras:
             per = {k: dict(top=[], score=[], lad=[], view=[], obj=[], over=0, over_coll=0, n_hi=0, secs=0.0)
                    for k in ests}
-            vi = 0
+            vi, view_scene = 0, []
             for s in scenes:
                 for v in graspnet.view_ids(data_root, s, cam):
                     view = graspnet.load_view(data_root, s, cam, v)
@@ -72,6 +74,7 @@ def quality(ests: dict, data_root, scenes, cameras=("kinect", "realsense"), dept
                         p["n_hi"] += int(hi.sum()); p["over"] += int((hi & ~good).sum())
                         p["over_coll"] += int((hi & ~good & np.asarray(r["collision"], bool)).sum())
                     vi += 1
+                    view_scene.append(int(s))
             for name, p in per.items():
                 prec = precision_at_k(np.concatenate(p["score"]), np.concatenate(p["lad"]),
                                       np.concatenate(p["view"]), np.concatenate(p["obj"]), num_views=vi)
@@ -80,7 +83,8 @@ def quality(ests: dict, data_root, scenes, cameras=("kinect", "realsense"), dept
                     views=vi, top50_good=float(np.mean(p["top"])), ap=100.0 * float(apd["ap"]),
                     overconfident=(p["over"] / p["n_hi"]) if p["n_hi"] else None,
                     collision_share=(p["over_coll"] / p["over"]) if p["over"] else None,
-                    views_per_s=vi / max(p["secs"], 1e-9))
+                    views_per_s=vi / max(p["secs"], 1e-9),
+                    top50_per_view=[round(x, 4) for x in p["top"]], scene_per_view=list(view_scene))
                 if out:
                     out(row_line(name, cam, kind, rows[(name, cam, kind)]))
     return rows

@@ -7,9 +7,10 @@ label of the nearest positive point of ANOTHER draw of the view) and its candida
 same with the old recipe (CGN's per-step draw, contact positives, one label per point).
 
     PYTHONPATH=. .venv/bin/python experiments/cgn-recipe/recipe_oracle.py W [--preset quick] [--far 0.010]
-        [--views kinect:0,kinect:1 | --views SCENE:CAMERA:VIEW,...] [--depths clean,noisy]
+        [--views kinect:0,kinect:1 | --views SCENE:CAMERA:VIEW,...] [--depths clean,noisy] [--collision-check]
 
-Prints one JSON line per view and depth. Used by one_view_fit.py (the oracle top-50 it compares to).
+--collision-check: the post-processing first drops the grasps holding a point of the observed cloud
+of the depth the network saw, as the estimator's ``contact_graspnet.collision_check`` does. Prints one JSON line per view and depth. Used by one_view_fit.py (the oracle top-50 it compares to).
 """
 from __future__ import annotations
 
@@ -54,11 +55,25 @@ def draw(cfg, root, key, seed, depth):
     return out, centre, fps, ex["point_object"][j]
 
 
-def top50(view, g, score, obj):
-    """The estimator's post-processing of per-centre grasps -> (top-50 good, #kept)."""
+def collision_free(g, depth_view):
+    """The grasps of ``g`` the estimator's collision check keeps on ``depth_view`` (its depth_m:
+    the depth the network saw), with the estimator's default voxel."""
+    from gsj.estimators.antipodal import scene_collisions
+    from gsj.estimators.contact_graspnet.estimator import default_settings
+    from gsj.grasps.gripper import GripperModel
+
+    voxel = float(default_settings().scene_voxel_m)
+    return g[~scene_collisions(g, depth_view.depth_m, depth_view.K, GripperModel(), voxel)]
+
+
+def top50(view, g, score, obj, check_view=None):
+    """The estimator's post-processing of per-centre grasps -> (top-50 good, #kept); with
+    ``check_view`` (the view with the depth the network saw) the collision check first."""
     keep = obj >= 0
     g = g[keep].copy()
     g[:, SCORE] = score[keep]
+    if check_view is not None and len(g):
+        g = collision_free(g, check_view)
     if len(g) == 0:
         return 0.0, 0
     k = nms_grasps(g, 0.03, 30.0)[:100]
@@ -81,21 +96,30 @@ def perfect(cfg, root, key, depth, seed):
     return ex, centre, fps, obj, q, lab, pos, g, conf
 
 
-def pooled_top50(cfg, root, key, depth, seeds) -> float:
+def depth_view(view, depth):
+    """``view`` with the depth the network saw ('clean': its noise-free depth)."""
+    import dataclasses
+
+    return dataclasses.replace(view, depth_m=view.depth_clean_m) if depth == "clean" else view
+
+
+def pooled_top50(cfg, root, key, depth, seeds, collision_check=False) -> float:
     """The oracle's top-50 good with its grasps of several draws (``seeds``) pooled before the
     post-processing: what an estimator with forward_passes = len(seeds) would give."""
     parts = [perfect(cfg, root, key, depth, s) for s in seeds]
     g, conf, obj = (np.concatenate([p[i] for p in parts]) for i in (7, 8, 3))
-    return top50(graspnet.load_view(root, *key), g, conf, obj)[0]
-
-
-def oracle(cfg, root, key, depth, seed=0):
     view = graspnet.load_view(root, *key)
+    return top50(view, g, conf, obj, depth_view(view, depth) if collision_check else None)[0]
+
+
+def oracle(cfg, root, key, depth, seed=0, collision_check=False):
+    view = graspnet.load_view(root, *key)
+    check = depth_view(view, depth) if collision_check else None
     ex, centre, fps, obj, q, lab, pos, g, conf = perfect(cfg, root, key, depth, seed)
     placement, bins = cgn.placement_of(cfg), tuple(cfg.model.width_bins)
     c = ex["points"][fps]
     good, col = targets.judge_grasps(view, g[pos])
-    t50, kept = top50(view, g, conf, obj)
+    t50, kept = top50(view, g, conf, obj, check)
     # memoriser: at each centre the label of the nearest positive point of ANOTHER draw of the view
     ex1, centre1, fps1, _ = draw(cfg, root, key, seed + 1, depth)
     p1 = np.flatnonzero(ex1["contact"] > 0)
@@ -109,7 +133,7 @@ def oracle(cfg, root, key, depth, seed=0):
                                 cand["cand_width"], cand["cand_valid"], float(cfg.model.gripper_depth))
     gm = targets.perfect_grasps(q, dict(lab, **mem), placement, bins, obj)
     mgood, _ = targets.judge_grasps(view, gm[pos])
-    m50, _ = top50(view, gm, conf, obj)
+    m50, _ = top50(view, gm, conf, obj, check)
     r3 = lambda x: round(float(x), 3)  # noqa: E731
     return dict(view=list(key), depth=depth, centres=int(len(q)), on_objects=int((obj >= 0).sum()),
                 positives=int(pos.sum()), positives_rebuilt_good=r3(good.mean()) if pos.any() else None,
@@ -128,6 +152,8 @@ def main(argv=None):
     ap.add_argument("--depths", default="clean,noisy")
     ap.add_argument("--old", action="store_true", help="the old recipe (per-step draw, contact positives)")
     ap.add_argument("--set", nargs="*", default=[], help="config overrides key=value")
+    ap.add_argument("--collision-check", action="store_true",
+                    help="drop the grasps holding an observed point before the NMS, as the estimator's check")
     a = ap.parse_args(argv)
     over = dict(kv.split("=", 1) for kv in a.set)
     cfg = recipe_cfg(a.preset, a.old, **over)
@@ -136,8 +162,8 @@ def main(argv=None):
         parts = spec.split(":")
         scene, cam, v = (0, *parts) if len(parts) == 2 else parts
         for depth in a.depths.split(","):
-            r = oracle(cfg, a.root, (int(scene), cam, int(v)), depth)
-            r.update(recipe="old" if a.old else "issue27", seconds=round(time.time() - t0, 1), **over)
+            r = oracle(cfg, a.root, (int(scene), cam, int(v)), depth, collision_check=a.collision_check)
+            r.update(recipe="old" if a.old else "issue27", collision_check=a.collision_check, seconds=round(time.time() - t0, 1), **over)
             print(json.dumps(r), flush=True)
 
 

@@ -6,7 +6,8 @@ good, its Student-t interval, the views above / level / below).
 
 A.json / B.json: a results file of benchmarks/cgn_train_quality.py (--out) or a log whose last JSON
 line holds benchmarks/g6d_quality.py's "rows"; ROW_A / ROW_B: the estimators' row names (e.g.
-'restart x16+cc', 'antipodal'). One line per camera and depth both files hold, then one JSON line.
+'restart x16+cc', 'antipodal'). One line per camera and depth both files hold, one per depth with
+the cameras pooled ('both': each scene's views of both cameras), then one JSON line.
 The files must have run on the same views (the same scenes of the same world).
 """
 
@@ -70,6 +71,12 @@ def main(argv=None) -> int:
         print(f"| camera | depth | scenes / views | {args.a_row} | {args.b_row} | difference "
               f"({100 * args.level:.0f}% interval over scenes) | p | views above / level / below |")
         print("|---|---|---|---|---|---|---|---|")
+        for depth in dict.fromkeys(d for _, d in common):
+            cams = [c for c, d in common if d == depth]
+            if len(cams) > 1:
+                common.append(("both", depth))
+                for x in (a, b):
+                    x[("both", depth)] = tuple(sum((list(x[(c, depth)][i]) for c in cams), []) for i in (0, 1))
         for cam, depth in common:
             (ta, sa), (tb, sb) = a[(cam, depth)], b[(cam, depth)]
             if list(sa) != list(sb):

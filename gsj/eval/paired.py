@@ -36,7 +36,7 @@ def paired_by_scene(a, b, scenes, level: float = 0.95) -> dict:
     if s > 1:
         se = float(d.std(ddof=1)) / np.sqrt(s)
         half = float(stats.t.ppf(0.5 + level / 2.0, s - 1)) * se
-        low, high = diff - half, diff + half
+        low, high = float(diff - half), float(diff + half)
         if se > 0:
             p = float(2.0 * stats.t.sf(abs(diff) / se, s - 1))
     return dict(scenes=int(s), views=int(a.size),

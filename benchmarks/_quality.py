@@ -1,8 +1,8 @@
 """The held-out quality table of a grasp estimator against gsj's ground truth, shared by
 benchmarks/g6d_quality.py and benchmarks/cgn_train_quality.py: per (estimator, camera, depth) the
 top-50 good per view, AP (graspnetAPI's protocol), the overconfident fraction of est score > 0.4
-and the collision share of those, views/s; and each view's top-50 good with its scene
-(``top50_per_view``, ``scene_per_view``) for a paired comparison (gsj.eval.paired,
+and the collision share of those, views/s; and each view's top-50 good and AP with its scene
+(``top50_per_view``, ``ap_per_view``, ``scene_per_view``) for a paired comparison (gsj.eval.paired,
 experiments/cgn-world/paired.py).
 """
 
@@ -84,7 +84,9 @@ def quality(ests: dict, data_root, scenes, cameras=("kinect", "realsense"), dept
                     overconfident=(p["over"] / p["n_hi"]) if p["n_hi"] else None,
                     collision_share=(p["over_coll"] / p["over"]) if p["over"] else None,
                     views_per_s=vi / max(p["secs"], 1e-9),
-                    top50_per_view=[round(x, 4) for x in p["top"]], scene_per_view=list(view_scene))
+                    top50_per_view=[round(x, 4) for x in p["top"]],
+                    ap_per_view=[round(100.0 * float(x), 3) for x in prec.mean(axis=(1, 2))],
+                    scene_per_view=list(view_scene))
                 if out:
                     out(row_line(name, cam, kind, rows[(name, cam, kind)]))
     return rows

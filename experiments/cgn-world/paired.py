@@ -1,8 +1,9 @@
 """Two estimators on the same held-out views, compared view by view with the scene as the unit
 (gsj.eval.paired.paired_by_scene: the mean over scenes of the per-scene mean difference in top-50
-good, its Student-t interval, the views above / level / below).
+good, or with --figure ap in AP (graspnetAPI's, per view), its Student-t interval, the views above /
+level / below).
 
-    .venv/bin/python experiments/cgn-world/paired.py A.json ROW_A B.json ROW_B [--level 0.95]
+    .venv/bin/python experiments/cgn-world/paired.py A.json ROW_A B.json ROW_B [--level 0.95] [--figure top50|ap]
 
 A.json / B.json: a results file of benchmarks/cgn_train_quality.py (--out) or a log whose last JSON
 line holds benchmarks/g6d_quality.py's "rows"; ROW_A / ROW_B: the estimators' row names (e.g.
@@ -37,16 +38,16 @@ def load_rows(path: str) -> dict:
     raise GsjError(f"{path}: no quality results in it (a JSON object with 'rows', as cgn_train_quality.py --out writes)")
 
 
-def per_view(rows: dict, path: str, name: str) -> dict:
-    """{(camera, depth): (top50_per_view, scene_per_view)} of row ``name``."""
+def per_view(rows: dict, path: str, name: str, figure: str = "top50") -> dict:
+    """{(camera, depth): (FIGURE_per_view, scene_per_view)} of row ``name``."""
     out = {}
     for key, r in rows.items():
         est, _, rest = key.partition("/")
         if est == name:
-            if "top50_per_view" not in r:
-                raise GsjError(f"{path}: row {key!r} has no per-view figures (written before they were kept); "
+            if f"{figure}_per_view" not in r:
+                raise GsjError(f"{path}: row {key!r} has no per-view {figure} (written before they were kept); "
                                "rerun its benchmark")
-            out[tuple(rest.split("/"))] = (r["top50_per_view"], r["scene_per_view"])
+            out[tuple(rest.split("/"))] = (r[f"{figure}_per_view"], r["scene_per_view"])
     if not out:
         names = sorted({k.partition("/")[0] for k in rows})
         raise GsjError(f"{path}: no row {name!r}; it has {', '.join(names)}")
@@ -60,15 +61,16 @@ def main(argv=None) -> int:
     ap.add_argument("b_file")
     ap.add_argument("b_row")
     ap.add_argument("--level", type=float, default=0.95)
+    ap.add_argument("--figure", choices=("top50", "ap"), default="top50", help="top-50 good or AP (%%) per view")
     args = ap.parse_args(argv)
     try:
-        a = per_view(load_rows(args.a_file), args.a_file, args.a_row)
-        b = per_view(load_rows(args.b_file), args.b_file, args.b_row)
+        a = per_view(load_rows(args.a_file), args.a_file, args.a_row, args.figure)
+        b = per_view(load_rows(args.b_file), args.b_file, args.b_row, args.figure)
         common = [k for k in a if k in b]
         if not common:
             raise GsjError(f"{args.a_file} and {args.b_file}: no camera and depth in common")
         res = {}
-        print(f"| camera | depth | scenes / views | {args.a_row} | {args.b_row} | difference "
+        print(f"| camera | depth ({args.figure}) | scenes / views | {args.a_row} | {args.b_row} | difference "
               f"({100 * args.level:.0f}% interval over scenes) | p | views above / level / below |")
         print("|---|---|---|---|---|---|---|---|")
         for depth in dict.fromkeys(d for _, d in common):
@@ -91,7 +93,8 @@ def main(argv=None) -> int:
     except GsjError as e:
         print(f"paired: {e}", file=sys.stderr)
         return 2
-    print(json.dumps(dict(a=[args.a_file, args.a_row], b=[args.b_file, args.b_row], level=args.level, pairs=res)))
+    print(json.dumps(dict(a=[args.a_file, args.a_row], b=[args.b_file, args.b_row], figure=args.figure,
+                          level=args.level, pairs=res)))
     return 0
 
 

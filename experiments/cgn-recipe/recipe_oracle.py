@@ -10,7 +10,8 @@ same with the old recipe (CGN's per-step draw, contact positives, one label per 
         [--views kinect:0,kinect:1 | --views SCENE:CAMERA:VIEW,...] [--depths clean,noisy] [--collision-check]
 
 --collision-check: the post-processing first drops the grasps holding a point of the observed cloud
-of the depth the network saw, as the estimator's ``contact_graspnet.collision_check`` does. Prints one JSON line per view and depth. Used by one_view_fit.py (the oracle top-50 it compares to).
+of the depth the network saw, as the estimator's ``contact_graspnet.collision_check`` does.
+Prints one JSON line per view and depth. Used by one_view_fit.py (the oracle top-50 it compares to).
 """
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ from gsj.grasps.array import SCORE
 from gsj.grasps.nms import nms_grasps
 from gsj.models import cgn_ops as ops
 from gsj.train import cgn
+
+from _cgn import with_depth  # noqa: E402  (this folder's shared pieces)
 
 
 def recipe_cfg(preset="quick", old=False, **over):
@@ -96,25 +99,18 @@ def perfect(cfg, root, key, depth, seed):
     return ex, centre, fps, obj, q, lab, pos, g, conf
 
 
-def depth_view(view, depth):
-    """``view`` with the depth the network saw ('clean': its noise-free depth)."""
-    import dataclasses
-
-    return dataclasses.replace(view, depth_m=view.depth_clean_m) if depth == "clean" else view
-
-
 def pooled_top50(cfg, root, key, depth, seeds, collision_check=False) -> float:
     """The oracle's top-50 good with its grasps of several draws (``seeds``) pooled before the
     post-processing: what an estimator with forward_passes = len(seeds) would give."""
     parts = [perfect(cfg, root, key, depth, s) for s in seeds]
     g, conf, obj = (np.concatenate([p[i] for p in parts]) for i in (7, 8, 3))
     view = graspnet.load_view(root, *key)
-    return top50(view, g, conf, obj, depth_view(view, depth) if collision_check else None)[0]
+    return top50(view, g, conf, obj, with_depth(view, depth) if collision_check else None)[0]
 
 
 def oracle(cfg, root, key, depth, seed=0, collision_check=False):
     view = graspnet.load_view(root, *key)
-    check = depth_view(view, depth) if collision_check else None
+    check = with_depth(view, depth) if collision_check else None
     ex, centre, fps, obj, q, lab, pos, g, conf = perfect(cfg, root, key, depth, seed)
     placement, bins = cgn.placement_of(cfg), tuple(cfg.model.width_bins)
     c = ex["points"][fps]

@@ -32,7 +32,7 @@ from gsj.grasps.nms import nms_grasps
 from gsj.models import cgn_ops as ops
 from gsj.train import cgn
 
-from _cgn import with_depth  # noqa: E402  (this folder's shared pieces)
+from _cgn import with_depth  # this folder's shared pieces
 
 
 def recipe_cfg(preset="quick", old=False, **over):

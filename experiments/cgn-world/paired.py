@@ -87,7 +87,7 @@ def main(argv=None) -> int:
             r = paired_by_scene(ta, tb, sa, args.level)
             res[f"{cam}/{depth}"] = r
             ci = "n/a" if r["low"] is None else f"{r['low']:+.3f} .. {r['high']:+.3f}"
-            p = "n/a" if r["p"] is None else f"{r['p']:.2f}"
+            p = "n/a" if r["p"] is None else f"{r['p']:.2g}"
             print(f"| {cam} | {depth} | {r['scenes']} / {r['views']} | {r['mean_a']:.3f} | {r['mean_b']:.3f} | "
                   f"{r['diff']:+.3f} ({ci}) | {p} | {r['views_above']} / {r['views_level']} / {r['views_below']} |")
     except GsjError as e:

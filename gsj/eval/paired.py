@@ -1,6 +1,6 @@
 """Paired comparison of two estimators on the same held-out views, with the scene as the unit.
 
-The quality tables (benchmarks/_quality.py) give each estimator's top-50 good per view. Two
+The quality tables (benchmarks/_quality.py) give each estimator's top-50 good and AP per view. Two
 estimators run on the same views are compared view by view, but views of one scene share its
 objects and clutter: their differences are not independent draws. So the differences are first
 averaged within each scene (d_s, one per scene), and the mean difference gets a Student-t

@@ -28,6 +28,8 @@ def load_rows(path: str) -> dict:
         text = open(path, encoding="utf-8").read()
     except OSError as e:
         raise GsjError(f"{path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError:
+        raise GsjError(f"{path}: not a text file (give a quality results JSON)") from None
     for chunk in [text] + text.splitlines()[::-1]:
         try:
             d = json.loads(chunk)
@@ -63,6 +65,8 @@ def main(argv=None) -> int:
     ap.add_argument("--level", type=float, default=0.95)
     ap.add_argument("--figure", choices=("top50", "ap"), default="top50", help="top-50 good or AP (%%) per view")
     args = ap.parse_args(argv)
+    if not 0.0 < args.level < 1.0:
+        ap.error(f"--level {args.level}: give a confidence level in (0, 1)")
     try:
         a = per_view(load_rows(args.a_file), args.a_file, args.a_row, args.figure)
         b = per_view(load_rows(args.b_file), args.b_file, args.b_row, args.figure)

@@ -93,6 +93,11 @@ def get_config(preset=None):
     # 0-8 cm); the width is the most likely bin's value (midpoint; the last bin's upper edge) and
     # carries no ADD-S gradient. () = cgn-pytorch's regression head (width_scale, loss.width_unit).
     m.width_bins = NVLABS_WIDTH_BINS
+    # Pose hypotheses per centre (gsj, not NVlabs): each head outputs this many (confidence,
+    # baseline, approach, width) per centre, each one grasp through the estimator; 1 = NVlabs'
+    # network. A centre's good grasps differ by ~35 degrees; one regressed pose keeps one of them.
+    # Pair it with loss.coverage > 0, or the hypotheses may all choose one candidate.
+    m.hypotheses = 1
 
     d = c.data = ml_collections.ConfigDict()
     d.data_root = ""               # a world with dense labels (gsj world + gsj world-labels) or GraspNet-1Billion
@@ -181,6 +186,10 @@ def get_config(preset=None):
     # from the other jaw at width 0) needed the negative widths that width_min 0 and the bins remove.
     lo.baseline = 0.0
     lo.approach = 0.0
+    # gsj (model.hypotheses > 1, adds_gt 'candidates'): each of a centre's candidates pulls the
+    # nearest of its hypotheses (control-point distance), mean over the candidates, per centre
+    # with candidates; the ADD-S term pulls each hypothesis to ITS nearest candidate. 0 = off.
+    lo.coverage = 0.0
     lo.bin_weights = NVLABS_BIN_WEIGHTS   # NVlabs DATA.labels.bin_weights: per-bin cross-entropy weights
     # The ADD-S mean: 'points' over all M centres (CGN), 'positives' per positive centre.
     lo.adds_divisor = "points"

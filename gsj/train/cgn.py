@@ -58,7 +58,7 @@ RESUMABLE_KEYS = loop.RESUMABLE_KEYS + ("init_from", "data.cache_views")
 SELF_LOOPS = ("cgn", "centre")
 DEPTHS = targets.DEPTH_KINDS   # 'noisy', 'clean', 'mixed' (each example one of the two, by its rng)
 # The fields of CgnConfig that decide the parameters' shapes (a checkpoint must agree on them).
-SHAPE_FIELDS = ("mlps", "sa_final", "fp_mlps", "head_hidden", "out_dims")
+SHAPE_FIELDS = ("mlps", "sa_final", "fp_mlps", "head_hidden", "out_dims", "hypotheses")
 PER_POINT = ("points", "contact", "baseline", "approach", "width") + cl.CANDIDATE_KEYS
 TRAIN_RULES = {
     "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
@@ -89,7 +89,8 @@ def model_config(cfg) -> CgnConfig:
                      gripper_depth=float(m.gripper_depth), gripper_width=float(m.gripper_width),
                      width_min=None if m.get("width_min") is None else float(m.width_min),
                      width_scale=float(m.get("width_scale", 1.0)), self_loop=str(m.get("self_loop", "cgn")),
-                     width_bins=tuple(float(e) for e in (m.get("width_bins") or ())))
+                     width_bins=tuple(float(e) for e in (m.get("width_bins") or ())),
+                     hypotheses=int(m.get("hypotheses", 1)))
 
 
 def make_model(cfg) -> ContactGraspNet:
@@ -129,6 +130,12 @@ def check_config(cfg) -> None:
     if pose_targets == "matched" and cfg.loss.adds_gt == "view":
         raise GsjError("--config.loss.pose_targets=matched needs --config.loss.adds_gt=points (the matched grasp is a "
                        "prediction point's label grasp)")
+    nh = cfg.model.get("hypotheses", 1)
+    if not isinstance(nh, int) or isinstance(nh, bool) or nh < 1:
+        raise GsjError(f"--config.model.hypotheses={nh!r}: a whole number >= 1 of pose hypotheses per centre")
+    if float(cfg.loss.get("coverage", 0.0)) != 0.0 and cfg.loss.adds_gt != "candidates":
+        raise GsjError(f"--config.loss.coverage={cfg.loss.coverage}: the coverage term needs "
+                       "--config.loss.adds_gt=candidates (it runs over each centre's candidates)")
     c = model_config(cfg)
     if len(c.centers) != 3 or not int(c.centers[0]) >= int(c.centers[1]) >= int(c.centers[2]):
         raise GsjError(f"--config.model.centers={list(c.centers)}: three decreasing centre counts")
@@ -476,7 +483,10 @@ def loss_settings(cfg) -> dict:
     lo = cfg.loss
     bins = tuple(float(e) for e in (cfg.model.get("width_bins") or ()))
     bw = lo.get("bin_weights") or None
-    return dict(weights={k: float(lo[k]) for k in cl.DEFAULT_WEIGHTS}, topk=int(lo.topk), adds_gt=str(lo.adds_gt),
+    nh = int(cfg.model.get("hypotheses", 1))
+    # topk counts rows: with H hypotheses a centre is H rows, so the mined share stays the same
+    return dict(weights={k: float(lo.get(k, v)) for k, v in cl.DEFAULT_WEIGHTS.items()}, topk=int(lo.topk) * nh,
+                adds_gt=str(lo.adds_gt), hypotheses=nh,
                 gripper_depth=float(cfg.model.gripper_depth), width_unit=float(lo.get("width_unit", 1.0)),
                 pose_targets=str(lo.get("pose_targets", "point")), width_bins=bins,
                 bin_weights=None if bw is None else tuple(float(x) for x in bw),

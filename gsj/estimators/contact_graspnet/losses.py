@@ -33,8 +33,15 @@ section. All terms live at the M prediction points (the network's FPS centres):
    in the ADD-S term.
 4. **baseline / approach**: 1 - cosine on the positives / max(#positives, 1); the approach label
    is first orthogonalised to the predicted baseline (CGN). Weight 0 in both configs (defaults).
+5. **coverage** (gsj, with ``hypotheses`` > 1 pose hypotheses per centre and ``adds_gt='candidates'``;
+   weight 0 by default): the ADD-S term pulls each hypothesis towards the candidate nearest to
+   it, so nothing stops a centre's hypotheses from all choosing one candidate; this term runs the
+   other way: each candidate pulls the nearest of its centre's hypotheses (control-point distance,
+   symmetric gripper included), mean over the centre's candidates, summed over the centres with
+   candidates / max(#such centres, 1). Hypotheses then spread over a centre's distinct good grasps.
 
-``total = conf * w_conf + adds * w_adds + width * w_width + baseline * w_base + approach * w_appr``
+``total = conf * w_conf + adds * w_adds + width * w_width + baseline * w_base + approach * w_appr
++ coverage * w_cov``
 (NVlabs' config.yaml: score_ce 1, adds 10, offset 1; its base / approach terms are off).
 with CGN's weights 1, 10, 1, 0, 0 by default.
 
@@ -62,7 +69,7 @@ PANDA_CONTROL_POINTS = np.concatenate([np.zeros((1, 3), np.float32), _CP]).astyp
 # The symmetric gripper (the fingers swapped): [0, 0, 0], rows 1, 0, -1, -2.
 PANDA_CONTROL_POINTS_SYM = np.stack([np.zeros(3, np.float32), _CP[1], _CP[0], _CP[3], _CP[2]]).astype(np.float32)
 
-DEFAULT_WEIGHTS = {"confidence": 1.0, "adds": 10.0, "width": 1.0, "baseline": 0.0, "approach": 0.0}
+DEFAULT_WEIGHTS = {"confidence": 1.0, "adds": 10.0, "width": 1.0, "baseline": 0.0, "approach": 0.0, "coverage": 0.0}
 ADDS_GT = ("points", "view", "candidates")
 # NVlabs config.yaml DATA.labels.bin_weights (the 10 width bins' cross-entropy weights)
 NVLABS_BIN_WEIGHTS = (0.16652107, 0.21488856, 0.37031708, 0.55618503, 0.75124664, 0.93943357, 1.07824539,
@@ -145,6 +152,30 @@ def candidate_adds(pred_poses, contacts, cand_baseline, cand_approach, cand_widt
     return dist, (j % k).astype(jnp.int32), j >= k
 
 
+def coverage_adds(pred_poses, contacts, cand_baseline, cand_approach, cand_width, cand_valid, gripper_depth: float,
+                  hypotheses: int):
+    """Per candidate of each centre, the control-point distance to the NEAREST of that centre's
+    hypotheses (or its symmetric gripper): rows are centre-major (row m * H + h; the candidates
+    of a centre's H rows are the same, its first row's are used): pred (M H, 4, 4), contacts
+    (M H, 3), cand_* (M H, K, ...) -> (dist (M, K) metres, 0 at invalid candidates; valid (M, K))."""
+    h = int(hypotheses)
+    mh, k = cand_valid.shape
+    m = mh // h
+    first = jnp.arange(m) * h
+    valid = cand_valid[first]
+    c = jnp.broadcast_to(contacts[first][:, None, :], (m, k, 3)).reshape(m * k, 3)
+    gtp = label_poses(c, jnp.where(valid[..., None], cand_baseline[first], 0.0).reshape(m * k, 3),
+                      cand_approach[first].reshape(m * k, 3), cand_width[first].reshape(m * k), gripper_depth)
+    g = jnp.stack([control_points(gtp).reshape(m, k, 15), control_points(gtp, symmetric=True).reshape(m, k, 15)], 2)
+    g = jax.lax.stop_gradient(jnp.where(valid[..., None, None], g, 0.0))           # (M, K, 2, 15)
+    p = control_points(pred_poses).reshape(m, h, 1, 1, 15)
+    d2 = jnp.sum((p - g[:, None]) ** 2, axis=-1).reshape(m, h, k * 2)               # (M, H, K * 2)
+    d2 = jnp.min(d2.reshape(m, h, k, 2), axis=-1)                                   # either gripper
+    j = jax.lax.stop_gradient(jnp.argmin(d2, axis=1))                               # (M, K) nearest hypothesis
+    best = jnp.take_along_axis(d2, j[:, None, :], 1)[:, 0]
+    return jnp.where(valid, _safe_sqrt(best), 0.0), valid
+
+
 def width_bin_loss(width_logits, width, labels, edges, bin_weights, divisor):
     """NVlabs' width loss: sigmoid cross-entropy of each bin's logit against the one-hot bin of the
     label width (``width_bin_index``), times the bin's weight, mean over the bins, summed over the
@@ -167,7 +198,8 @@ def confidence_loss(logits, labels, topk: int):
 
 def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt: str = "points",
                gripper_depth: float = 0.1034, width_unit: float = 1.0, pose_targets: str = "point",
-               width_bins=(), bin_weights=None, adds_divisor: str = "points", adds_negatives: str = "none") -> tuple:
+               width_bins=(), bin_weights=None, adds_divisor: str = "points", adds_negatives: str = "none",
+               hypotheses: int = 1) -> tuple:
     """All terms on one cloud -> (total loss, dict of the terms and diagnostics).
 
     pred (network outputs at the M prediction points): logits (M,), pose (M, 4, 4), width_raw (M,),
@@ -178,6 +210,9 @@ def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt:
     'point' (CGN) its own label grasp; 'matched' the label grasp its ADD-S term matched (the
     nearest positive's, baseline negated where the symmetric gripper was the nearer), so the
     three terms pull towards the grasp the ADD-S term pulls towards (``adds_gt='points'`` only).
+    ``hypotheses``: pose hypotheses per centre (rows centre-major); the coverage term needs
+    ``adds_gt='candidates'`` (it is 0 otherwise, and with one hypothesis it is the ADD-S term's
+    reverse at the positive centres).
     """
     w = dict(DEFAULT_WEIGHTS, **(weights or {}))
     if adds_gt not in ADDS_GT:
@@ -238,7 +273,15 @@ def cgn_losses(pred: dict, tgt: dict, *, weights=None, topk: int = 512, adds_gt:
     baseline = jnp.sum(labels * (1.0 - jnp.sum(reg["baseline"] * pred["baseline"], -1))) / divisor
     appr_lbl = _unit(reg["approach"] - jnp.sum(pred["baseline"] * reg["approach"], -1, keepdims=True) * pred["baseline"])
     approach = jnp.sum(labels * (1.0 - jnp.sum(appr_lbl * pred["approach"], -1))) / divisor
-    terms = {"confidence": conf, "adds": adds, "width": width, "baseline": baseline, "approach": approach}
+    coverage = jnp.zeros((), jnp.float32)
+    if adds_gt == "candidates" and float(w["coverage"]) != 0.0:
+        cd, cv = coverage_adds(pred["pose"], pred["contacts"], cand["cand_baseline"], cand["cand_approach"],
+                               cand["cand_width"], cand["cand_valid"], gripper_depth, hypotheses)
+        has = jnp.any(cv, axis=1)
+        per_centre = jnp.sum(cd, axis=1) / jnp.maximum(jnp.sum(cv, axis=1), 1)
+        coverage = jnp.sum(jnp.where(has, per_centre, 0.0)) / jnp.maximum(jnp.sum(has), 1)
+    terms = {"confidence": conf, "adds": adds, "width": width, "baseline": baseline, "approach": approach,
+             "coverage": coverage}
     total = sum(float(w[k]) * terms[k] for k in DEFAULT_WEIGHTS)
     terms = dict(terms, positives=n_pos, adds_positives=jnp.sum(labels * dist) / divisor)
     return total, terms

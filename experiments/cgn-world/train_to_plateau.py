@@ -20,7 +20,9 @@ afterwards, by benchmarks/cgn_train_quality.py.
 its views' contact rows cached, data.cache_views, so only its first epoch pays for them; separate
 segments each re-pay it). Each export (every --every steps) is copied to RUN/at/.STEP.snap/ as it
 appears, and the snapshots are scored after the process ends: the same curve and rule, applied to
-the finished run (it does not stop the run early).
+the finished run (it does not stop the run early). A run stopped by hand after an export is
+scored by rerunning with that export's step as --max-steps (every wanted snapshot then exists, so
+nothing is trained again).
 
 Rerunning resumes: finished segments and evaluations are kept (RUN/at/STEP/val.json). Writes
 RUN/curve.json (step, wall seconds of the segment, validation figures; the plateau step and the

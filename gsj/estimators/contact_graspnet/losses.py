@@ -38,7 +38,7 @@ section. All terms live at the M prediction points (the network's FPS centres):
    it, so nothing stops a centre's hypotheses from all choosing one candidate; this term runs the
    other way: each candidate pulls the nearest of its centre's hypotheses (control-point distance,
    symmetric gripper included), mean over the centre's candidates, summed over the centres with
-   candidates / max(#such centres, 1). Hypotheses then spread over a centre's distinct good grasps.
+   candidates / max(#such centres, 1): it pushes a centre's hypotheses towards different candidates.
 
 ``total = conf * w_conf + adds * w_adds + width * w_width + baseline * w_base + approach * w_appr
 + coverage * w_cov``
@@ -131,6 +131,18 @@ def label_poses(contacts, baseline, approach, width, gripper_depth: float):
     return build_6d_grasps(contacts, b, a, width, gripper_depth)
 
 
+def candidate_points(contacts, cand_baseline, cand_approach, cand_width, cand_valid, gripper_depth: float):
+    """The control points of each point's candidates rebuilt at the point (as CGN rebuilds its
+    labels) and of their symmetric grippers, constants of the loss: contacts (M, 3), cand_*
+    (M, K, ...) -> (M, 2, K, 15) ([:, 0] the grippers, [:, 1] the symmetric ones; 0 at invalid)."""
+    m, k = cand_valid.shape
+    c = jnp.broadcast_to(contacts[:, None, :], (m, k, 3)).reshape(m * k, 3)
+    gtp = label_poses(c, jnp.where(cand_valid[..., None], cand_baseline, 0.0).reshape(m * k, 3),
+                      cand_approach.reshape(m * k, 3), cand_width.reshape(m * k), gripper_depth)
+    g = jnp.stack([control_points(gtp).reshape(m, k, 15), control_points(gtp, symmetric=True).reshape(m, k, 15)], 1)
+    return jax.lax.stop_gradient(jnp.where(cand_valid[:, None, :, None], g, 0.0))
+
+
 def candidate_adds(pred_poses, contacts, cand_baseline, cand_approach, cand_width, cand_valid, gripper_depth: float):
     """Per prediction point, the control-point distance to the nearest of ITS candidate grasps
     (the good grasps whose contact lies within the label radius of the point, each rebuilt at the
@@ -138,12 +150,8 @@ def candidate_adds(pred_poses, contacts, cand_baseline, cand_approach, cand_widt
     (M, 3), cand_* (M, K, ...), cand_valid (M, K) -> (dist (M,) metres, 0 without a candidate;
     k (M,) int32 the matched candidate; sym (M,) bool, True where its symmetric gripper was nearer)."""
     m, k = cand_valid.shape
-    c = jnp.broadcast_to(contacts[:, None, :], (m, k, 3)).reshape(m * k, 3)
-    gtp = label_poses(c, jnp.where(cand_valid[..., None], cand_baseline, 0.0).reshape(m * k, 3),
-                      cand_approach.reshape(m * k, 3), cand_width.reshape(m * k), gripper_depth)
-    g = jnp.concatenate([control_points(gtp).reshape(m, k, 15), control_points(gtp, symmetric=True).reshape(m, k, 15)],
-                        axis=1)                                       # (M, 2K, 15)
-    g = jax.lax.stop_gradient(jnp.where(jnp.concatenate([cand_valid, cand_valid], 1)[..., None], g, 0.0))
+    g = candidate_points(contacts, cand_baseline, cand_approach, cand_width, cand_valid,
+                         gripper_depth).reshape(m, 2 * k, 15)          # (M, 2K, 15): K grippers, then K symmetric
     p = control_points(pred_poses).reshape(m, 1, 15)
     d2 = jnp.sum((p - g) ** 2, axis=-1)                               # exact differences: 0 at the truth
     valid2 = jnp.concatenate([cand_valid, cand_valid], 1)
@@ -159,18 +167,13 @@ def coverage_adds(pred_poses, contacts, cand_baseline, cand_approach, cand_width
     of a centre's H rows are the same, its first row's are used): pred (M H, 4, 4), contacts
     (M H, 3), cand_* (M H, K, ...) -> (dist (M, K) metres, 0 at invalid candidates; valid (M, K))."""
     h = int(hypotheses)
-    mh, k = cand_valid.shape
-    m = mh // h
+    m = cand_valid.shape[0] // h
     first = jnp.arange(m) * h
     valid = cand_valid[first]
-    c = jnp.broadcast_to(contacts[first][:, None, :], (m, k, 3)).reshape(m * k, 3)
-    gtp = label_poses(c, jnp.where(valid[..., None], cand_baseline[first], 0.0).reshape(m * k, 3),
-                      cand_approach[first].reshape(m * k, 3), cand_width[first].reshape(m * k), gripper_depth)
-    g = jnp.stack([control_points(gtp).reshape(m, k, 15), control_points(gtp, symmetric=True).reshape(m, k, 15)], 2)
-    g = jax.lax.stop_gradient(jnp.where(valid[..., None, None], g, 0.0))           # (M, K, 2, 15)
+    g = candidate_points(contacts[first], cand_baseline[first], cand_approach[first], cand_width[first], valid,
+                         gripper_depth)                                             # (M, 2, K, 15)
     p = control_points(pred_poses).reshape(m, h, 1, 1, 15)
-    d2 = jnp.sum((p - g[:, None]) ** 2, axis=-1).reshape(m, h, k * 2)               # (M, H, K * 2)
-    d2 = jnp.min(d2.reshape(m, h, k, 2), axis=-1)                                   # either gripper
+    d2 = jnp.min(jnp.sum((p - g[:, None]) ** 2, axis=-1), axis=2)                   # (M, H, K), either gripper
     j = jax.lax.stop_gradient(jnp.argmin(d2, axis=1))                               # (M, K) nearest hypothesis
     best = jnp.take_along_axis(d2, j[:, None, :], 1)[:, 0]
     return jnp.where(valid, _safe_sqrt(best), 0.0), valid

@@ -52,6 +52,8 @@ def get_config(preset=None):
     m.fc = 1024
     m.latent_size = 2              # the paper's latent
     m.depth = 0.02                 # canonical grasp depth of every grasp (metres)
+    m.frame = "object"             # evaluator's cloud: 'object' (paper: object + posed gripper points) or
+                                   # 'grasp' (the same cloud in the grasp's frame; not the paper's)
 
     d = c.data = ml_collections.ConfigDict()
     d.data_root = ""

@@ -40,6 +40,8 @@ jsll/pytorch_6dof-graspnet), rewritten for gsj's grasp frame:
 - **Evaluator** (``GraspEvaluator``): one cloud holding the object points and the six gripper
   control points, with a fourth per-point feature 1 on object points and 0 on gripper points
   (the PyTorch port's ``merge_pc_and_gripper_pc``) -> PointNet++ -> one success logit.
+  With ``frame="grasp"`` (not the paper's) the same cloud is first expressed in the grasp's frame
+  (``to_grasp_frame``): the network then judges the object around a fixed gripper.
 - **Refinement** (``refine``): the PyTorch port's ``improve_grasps_gradient_based``: the gradient
   of the evaluator's success probability with respect to the translation and a rotation
   increment (a rotation vector applied on the left; the port uses Euler angles), one step size
@@ -71,6 +73,7 @@ INPUT_UNIT_M = 0.05
 # to use it (posterior collapse on the box test at every KL weight tried, 1e-4 to 1e-2).
 LOGVAR_OFFSET = -4.0
 NUM_CONTROL_POINTS = 6
+FRAMES = ("object", "grasp")     # the evaluator's cloud (G6dConfig.frame)
 PRECISION = jax.lax.Precision.HIGHEST
 
 
@@ -139,6 +142,9 @@ class G6dConfig:
     sa3: tuple = (256, 256, 512)
     fc: int = 1024
     latent_size: int = 2
+    # the evaluator's cloud: "object" (the paper's: object points + posed control points) or "grasp"
+    # (the same cloud seen from the grasp: see to_grasp_frame)
+    frame: str = "object"
     # the gripper (gsj's graspnetAPI gripper; see control_points)
     depth: float = 0.02             # canonical grasp depth (metres) of every grasp of the network
     width: float = 0.1              # the opening of the control points (the gripper's max width)
@@ -265,10 +271,30 @@ class GraspEvaluator(nn.Module):
 
     @nn.compact
     def __call__(self, points, cp):
+        if self.cfg.frame == "grasp":
+            points, cp = to_grasp_frame(points, cp, self.cfg.depth)
         pos = jnp.concatenate([points, cp], axis=0)
         flag = jnp.concatenate([jnp.ones((points.shape[0], 1), points.dtype), jnp.zeros((cp.shape[0], 1), points.dtype)])
         h = PointNet2(self.cfg, name="base")(pos, jnp.concatenate([pos / INPUT_UNIT_M, flag], axis=-1))
         return nn.Dense(1, precision=PRECISION, name="logit")(h)[0]
+
+
+def to_grasp_frame(points, cp, depth: float):
+    """The cloud (N, 3) and the posed control points (6, 3) seen from the grasp they draw: the pose
+    (R, t) read off the control points (x = finger bases -> fingertips, y = the -y finger base -> the
+    +y one, z = x cross y; t = the fingertips' midpoint - depth * x, ``control_points``' layout),
+    then R^T (p - t) for every point. The control points come back as the canonical ones, so the
+    evaluator's input no longer depends on where the grasp is, only on the object around it (the
+    supervisor's and PointNetGPD's grasp-frame clouds). Differentiable in cp (refinement)."""
+    tips = 0.5 * (cp[4] + cp[5])
+    x = tips - 0.5 * (cp[2] + cp[3])
+    x = x / jnp.maximum(jnp.linalg.norm(x), 1e-12)
+    y = cp[2] - cp[3]
+    y = y - jnp.dot(y, x) * x
+    y = y / jnp.maximum(jnp.linalg.norm(y), 1e-12)
+    R = jnp.stack([x, y, jnp.cross(x, y)], axis=-1)          # columns: the grasp's axes
+    t = tips - float(depth) * x
+    return (points - t) @ R, (cp - t) @ R
 
 
 # ----------------------------------------------------------------------------- losses
@@ -409,7 +435,7 @@ def make_network(network: str, cfg: G6dConfig) -> nn.Module:
 
 __all__ = ["G6dConfig", "GraspVAE", "GraspEvaluator", "control_points", "transform_control_points",
            "quaternion_to_matrix", "rotation_from_vector", "vae_loss", "evaluator_loss", "sample_grasps",
-           "evaluate_grasps", "refine", "init_params", "make_network"]
+           "evaluate_grasps", "refine", "to_grasp_frame", "init_params", "make_network"]
 
 
 # ----------------------------------------------------------------------------- the inference export

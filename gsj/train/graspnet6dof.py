@@ -61,6 +61,7 @@ step_rows, step_batch, training_scenes = trainer.step_rows, trainer.step_batch, 
 FAMILY = "graspnet6dof"
 NETWORKS = g6d.NETWORKS
 DEPTHS = ("clean", "noisy", "mixed")
+FRAMES = g6d.FRAMES
 RESUMABLE_KEYS = loop.RESUMABLE_KEYS
 TRAIN_RULES = {
     "batch_size": "int>0", "max_steps": "int>0", "log_every_steps": "int>0", "checkpoint_every_steps": "int>=0",
@@ -88,7 +89,8 @@ def model_config(cfg) -> g6d.G6dConfig:
     return g6d.G6dConfig(num_points=int(m.num_points), nclusters=int(m.nclusters), radius=float(m.radius),
                          nsample=int(m.nsample), nclusters2=int(m.nclusters2), radius2=float(m.radius2),
                          nsample2=int(m.nsample2), scale=float(m.scale), fc=int(m.fc),
-                         latent_size=int(m.latent_size), depth=float(m.depth), width=float(grip.max_width),
+                         latent_size=int(m.latent_size), depth=float(m.depth),
+                         frame=str(m.get("frame", "object")), width=float(grip.max_width),
                          depth_base=float(grip.depth_base))
 
 
@@ -102,6 +104,12 @@ def check_config(cfg) -> None:
         raise GsjError(f"--config.data.depth={cfg.data.depth!r}: choose one of {', '.join(DEPTHS)}")
     if cfg.parallel not in ("jit", "pmap"):
         raise GsjError(f"--config.parallel={cfg.parallel!r}: choose jit or pmap")
+    if cfg.model.get("frame", "object") not in FRAMES:
+        raise GsjError(f"--config.model.frame={cfg.model.frame!r}: choose one of {', '.join(FRAMES)} (the "
+                       "evaluator's cloud: the object's, as the paper, or seen from the grasp)")
+    if cfg.model.get("frame", "object") != "object" and cfg.network != "evaluator":
+        raise GsjError(f"--config.model.frame={cfg.model.frame!r} shapes the evaluator's cloud, not the VAE's; "
+                       "use it with --config.network=evaluator")
     if float(cfg.data.get("sampler_fraction", 0.0)) > 0:
         if cfg.network != "evaluator":
             raise GsjError(f"--config.data.sampler_fraction={cfg.data.sampler_fraction}: the sampler's samples "

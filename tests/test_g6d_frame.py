@@ -1,0 +1,82 @@
+"""The evaluator's grasp-frame cloud (``model.frame=grasp``): the pose read off the control points
+equals a hand computation and SciPy's rotations, the evaluator then scores a grasp the same wherever
+the object and the grasp stand together (the paper's object frame does not), and bad settings are
+one-line errors."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from _g6d_box import TINY
+from test_g6d_train import tiny_cfg
+from gsj.errors import GsjError
+from gsj.models import graspnet6dof as g6d
+from gsj.train import graspnet6dof as T
+
+CP = g6d.control_points(0.02, 0.1, 0.02)
+
+
+def test_grasp_frame_of_a_hand_computed_grasp():
+    # approach x -> +y, closing y -> -x (90 deg about z), grasp point t = (0.1, 0.2, 0.3)
+    R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    t = np.array([0.1, 0.2, 0.3])
+    posed = CP @ R.T + t
+    # a point 1 cm along the approach and 5 mm up, one 2 cm towards the +y finger (-x in the camera)
+    pts = np.array([[0.1, 0.21, 0.305], [0.08, 0.2, 0.3]])
+    lp, lcp = g6d.to_grasp_frame(jnp.asarray(pts, jnp.float32), jnp.asarray(posed, jnp.float32), 0.02)
+    np.testing.assert_allclose(np.asarray(lp), [[0.01, 0, 0.005], [0, 0.02, 0]], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(lcp), CP, atol=1e-6)
+
+
+def test_grasp_frame_inverts_random_poses_and_the_swapped_fingers():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(40, 3)) * 0.03
+    for seed in range(5):
+        R = Rotation.random(random_state=seed).as_matrix()
+        t = rng.normal(size=3) * 0.05
+        posed = CP @ R.T + t
+        lp, lcp = g6d.to_grasp_frame(jnp.asarray(pts), jnp.asarray(posed), 0.02)
+        np.testing.assert_allclose(np.asarray(lp), (pts - t) @ R, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(lcp), CP, atol=1e-6)
+        # the same gripper with its fingers swapped is the grasp turned half a turn about its approach
+        sp, scp = g6d.to_grasp_frame(jnp.asarray(pts), g6d.symmetric_control_points(jnp.asarray(posed)), 0.02)
+        np.testing.assert_allclose(np.asarray(sp), ((pts - t) @ R) * [1, -1, -1], atol=1e-6)
+        np.testing.assert_allclose(np.asarray(scp), CP, atol=1e-6)
+
+
+@pytest.mark.parametrize("frame", ["grasp", "object"])
+def test_grasp_frame_evaluator_scores_a_grasp_the_same_wherever_it_stands(frame):
+    cfg = g6d.G6dConfig(**TINY, frame=frame)
+    ev = g6d.GraspEvaluator(cfg)
+    params = g6d.init_params(ev, cfg, seed=3)
+    rng = np.random.default_rng(1)
+    pts = (rng.normal(size=(128, 3)) * 0.03).astype(np.float32)
+    R0 = Rotation.random(random_state=7).as_matrix()
+    cp = (cfg.control_points() @ R0.T + [0.01, 0.0, 0.02]).astype(np.float32)
+
+    def logit(p, c):
+        return float(ev.apply({"params": params}, jnp.asarray(p), jnp.asarray(c)))
+
+    base = logit(pts, cp)
+    moved = []
+    for seed in range(3):     # the object and its grasp moved together
+        M = Rotation.random(random_state=20 + seed).as_matrix()
+        d = rng.normal(size=3) * 0.05
+        moved.append(logit(pts @ M.T + d, cp @ M.T + d))
+    spread = max(abs(m - base) for m in moved)
+    if frame == "grasp":
+        assert spread < 1e-4 * max(1.0, abs(base)), (base, moved)
+    else:                     # the paper's cloud: where the pair stands is part of the input
+        assert spread > 1e-3, (base, moved)
+
+
+def test_frame_settings_refused_in_one_line():
+    with pytest.raises(GsjError, match="model.frame='camera': choose one of object, grasp"):
+        T.check_config(tiny_cfg(network="evaluator", **{"model.frame": "camera"}))
+    with pytest.raises(GsjError, match="shapes the evaluator's cloud, not the VAE's"):
+        T.check_config(tiny_cfg(network="vae", **{"model.frame": "grasp"}))
+    T.check_config(tiny_cfg(network="evaluator", **{"model.frame": "grasp"}))
+    assert T.model_config(tiny_cfg(network="evaluator", **{"model.frame": "grasp"})).frame == "grasp"

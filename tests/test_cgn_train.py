@@ -535,10 +535,14 @@ def test_fine_tuning_a_trained_workdir_starts_from_every_exported_array(tmp_path
     d = json.loads(text)
     d.pop("init_from")
     d["data"].pop("mirror"), d["data"].pop("roll_deg")   # nor the augmentation keys (their 0 = no augmentation)
+    d["model"].pop("hypotheses"), d["loss"].pop("coverage")   # nor the hypotheses (1 = NVlabs' network)
     (old / "config.json").write_text(json.dumps(d))
     assert wd.check(old, tiny_cfg(init="scratch"), "cgn", cgn.RESUMABLE_KEYS) == "resume"
     with pytest.raises(GsjError, match=r"data.mirror: 0.0 there, 0.5 now"):
         wd.check(old, tiny_cfg(init="scratch", **{"data.mirror": 0.5}), "cgn", cgn.RESUMABLE_KEYS)
+    with pytest.raises(GsjError, match=r"model.hypotheses: 1 there, 4 now"):
+        wd.check(old, tiny_cfg(init="scratch", **{"model.hypotheses": 4, "loss.coverage": 1.0}), "cgn",
+                 cgn.RESUMABLE_KEYS)
 
 
 def _unit(v):

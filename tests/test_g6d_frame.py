@@ -12,9 +12,11 @@ from scipy.spatial.transform import Rotation
 
 from _g6d_box import TINY
 from test_g6d_train import tiny_cfg
+from gsj import configlib
 from gsj.errors import GsjError
 from gsj.models import graspnet6dof as g6d
 from gsj.train import graspnet6dof as T
+from gsj.train import workdir as wd
 
 CP = g6d.control_points(0.02, 0.1, 0.02)
 
@@ -80,3 +82,30 @@ def test_frame_settings_refused_in_one_line():
         T.check_config(tiny_cfg(network="vae", **{"model.frame": "grasp"}))
     T.check_config(tiny_cfg(network="evaluator", **{"model.frame": "grasp"}))
     assert T.model_config(tiny_cfg(network="evaluator", **{"model.frame": "grasp"})).frame == "grasp"
+
+
+def test_a_workdir_from_before_the_frame_key_resumes_as_the_object_frame(tmp_path):
+    import json
+
+    old = tmp_path / "old"
+    (old / "checkpoints" / "5").mkdir(parents=True)
+    d = json.loads(configlib.config_to_json(tiny_cfg(network="evaluator")))
+    d["model"].pop("frame")                       # a config.json written before the key existed
+    (old / "config.json").write_text(json.dumps(d))
+    assert wd.check(old, tiny_cfg(network="evaluator"), T.FAMILY, T.RESUMABLE_KEYS) == "resume"
+    with pytest.raises(GsjError, match=r"model.frame: 'object' there, 'grasp' now"):
+        wd.check(old, tiny_cfg(network="evaluator", **{"model.frame": "grasp"}), T.FAMILY, T.RESUMABLE_KEYS)
+
+
+def test_an_export_of_an_unknown_frame_is_refused_in_one_line(tmp_path):
+    import json
+
+    cfg = g6d.G6dConfig(**TINY, frame="grasp")
+    ev = g6d.GraspEvaluator(cfg)
+    g6d.save_export(tmp_path, "evaluator", cfg, g6d.init_params(ev, cfg), {})
+    assert g6d.load_export(tmp_path, "evaluator")[0].frame == "grasp"
+    meta = json.loads((tmp_path / g6d.EXPORT_META).read_text())
+    meta["model"]["frame"] = "camera"
+    (tmp_path / g6d.EXPORT_META).write_text(json.dumps(meta))
+    with pytest.raises(GsjError, match="model frame 'camera' is none of object, grasp"):
+        g6d.load_export(tmp_path, "evaluator")

@@ -482,6 +482,8 @@ def load_export(directory, network: str, where: str = "checkpoint"):
         raise GsjError(f"{meta_path}: holds the {meta.get('network')!r} network, {where} wants the {network!r} "
                        f"one ({what}); give the workdir of a --config.network={network} run")
     cfg = G6dConfig.from_dict(meta.get("model", {}))
+    if cfg.frame not in FRAMES:
+        raise GsjError(f"{meta_path}: model frame {cfg.frame!r} is none of {', '.join(FRAMES)}; {todo}")
     want = flatten_params(jax.eval_shape(lambda: init_params_shapes(make_network(network, cfg), cfg)))
     try:
         with np.load(directory / EXPORT_WEIGHTS, allow_pickle=False) as f:

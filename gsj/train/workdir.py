@@ -37,9 +37,9 @@ FAMILIES = {
 }
 # Keys a family gained after workdirs were written, with the value that reproduces the runs before
 # them: a stored config without such a key compares as that value (those workdirs still resume).
-ADDED_KEYS = {"cgn": {"data.mirror": 0.0, "data.roll_deg": 0.0},
+ADDED_KEYS = {"cgn": {"data.mirror": 0.0, "data.roll_deg": 0.0, "model.hypotheses": 1, "loss.coverage": 0.0},
               "graspnet6dof": {"init_from": "", "data.sampler_vae": "", "data.sampler_fraction": 0.0,
-                               "data.sampler_width_margin_m": 0.01}}
+                               "data.sampler_width_margin_m": 0.01, "model.frame": "object"}}
 _WHAT = {"supervisor": "a supervisor config", "cgn": "a Contact-GraspNet training config",
          "detector": "a rectangle-detector config", "graspnet6dof": "a 6-DOF GraspNet training config"}
 

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -107,3 +109,64 @@ def test_segments_mode_still_stops_at_the_plateau(ttp):
     assert calls == [400, 800, 1200, 1600]      # one process a segment, stopped by the rule
     curve = json.loads((run / "curve.json").read_text())
     assert curve["rule_fired_at"] == 1600 and curve["best_step"] == 800
+
+
+SLEEPER = r"""
+import os, sys, time
+open(sys.argv[1] + ".tmp", "w").write(str(os.getpid()))
+os.replace(sys.argv[1] + ".tmp", sys.argv[1])
+time.sleep(120)
+"""
+
+PARENT = r"""
+import argparse, importlib.util, sys
+from pathlib import Path
+spec = importlib.util.spec_from_file_location("ttp", sys.argv[1])
+mod = importlib.util.module_from_spec(spec); spec.loader.exec_module(mod)
+mod.train_cmd = lambda run, root, step, every, sets: [sys.executable, sys.argv[2], sys.argv[3]]
+mod.exit_on_sigterm()
+run = Path(sys.argv[4]); (run / "at").mkdir(parents=True)
+mod.train_one_process(argparse.Namespace(every=400, max_steps=800, sets=[]), Path("W"), run)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    return "\nState:\tZ" not in state      # a zombie has exited (reparented; nobody reaped it yet)
+
+
+def test_sigterm_stops_the_training_process_too(tmp_path):
+    """Session 25 stopped the script by hand at 3,600 steps and its cgn-train child trained on to 4,800
+    unseen; now SIGTERM (and Ctrl-C) stop the child with it, in one line, exit 143."""
+    import signal
+    import subprocess
+    import time
+    (tmp_path / "sleeper.py").write_text(SLEEPER)
+    (tmp_path / "parent.py").write_text(PARENT)
+    pidfile = tmp_path / "child.pid"
+    parent = subprocess.Popen([sys.executable, str(tmp_path / "parent.py"),
+                               str(REPO / "experiments" / "cgn-world" / "train_to_plateau.py"),
+                               str(tmp_path / "sleeper.py"), str(pidfile), str(tmp_path / "run")],
+                              stderr=(tmp_path / "stderr.txt").open("w"))   # a file: the child inherits it
+    t = time.time()
+    while not pidfile.is_file():
+        assert time.time() - t < 60 and parent.poll() is None, "the stand-in trainer never started"
+        time.sleep(0.05)
+    child = int(pidfile.read_text())
+    assert _alive(child)
+    parent.send_signal(signal.SIGTERM)
+    parent.wait(timeout=60)
+    err = (tmp_path / "stderr.txt").read_text()
+    assert parent.returncode == 143
+    assert "Traceback" not in err and "stopped by SIGTERM" in err and len(err.strip().splitlines()) == 1
+    t = time.time()
+    while _alive(child) and time.time() - t < 30:
+        time.sleep(0.05)
+    try:
+        assert not _alive(child), "the training process outlived train_to_plateau"
+    finally:
+        if _alive(child):
+            os.kill(child, signal.SIGKILL)

@@ -24,7 +24,8 @@ the finished run (it does not stop the run early). A run stopped by hand after a
 scored by rerunning with that export's step as --max-steps (every wanted snapshot then exists, so
 nothing is trained again).
 
-Rerunning resumes: finished segments and evaluations are kept (RUN/at/STEP/val.json). Writes
+Stopping the script (Ctrl-C, or SIGTERM: `kill PID`) stops its training process with it, in one
+line. Rerunning resumes: finished segments and evaluations are kept (RUN/at/STEP/val.json). Writes
 RUN/curve.json (step, wall seconds of the segment, validation figures; the plateau step and the
 best step) and RUN/curve.png, and prints a line per evaluation.
 """
@@ -35,6 +36,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -151,9 +153,20 @@ def train_one_process(args, root: Path, run: Path) -> int:
         os.replace(tmp, run / "at" / snapshot_name(step))
         print(f"step {step}: export kept for scoring", flush=True)
 
-    while proc.poll() is None:
-        poll()
-        time.sleep(POLL_S)
+    try:
+        while proc.poll() is None:
+            poll()
+            time.sleep(POLL_S)
+    finally:
+        # stopped by hand (Ctrl-C, or SIGTERM via exit_on_sigterm): stop the training process with us,
+        # else it trains on and writes the workdir unseen (session 25's 3,600-step stop ran on to 4,800)
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
     poll()
     if proc.returncode != 0:
         print(f"train_to_plateau: cgn-train failed (exit {proc.returncode})", file=sys.stderr)
@@ -223,5 +236,20 @@ def run_to_plateau(args) -> int:
     return 0
 
 
+def exit_on_sigterm() -> None:
+    """SIGTERM (kill PID) ends this script as Ctrl-C does: cleanly, its training process stopped with it."""
+    def stop(signum, frame):
+        print("train_to_plateau: stopped by SIGTERM; the training process was stopped too (rerun the "
+              "same command to resume from its last checkpoint)", file=sys.stderr, flush=True)
+        sys.exit(143)
+    signal.signal(signal.SIGTERM, stop)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_on_sigterm()
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:
+        print("train_to_plateau: interrupted; the training process was stopped too (rerun the same command "
+              "to resume from its last checkpoint)", file=sys.stderr)
+        sys.exit(130)

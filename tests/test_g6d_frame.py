@@ -5,6 +5,8 @@ one-line errors."""
 
 from __future__ import annotations
 
+import json
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -85,8 +87,6 @@ def test_frame_settings_refused_in_one_line():
 
 
 def test_a_workdir_from_before_the_frame_key_resumes_as_the_object_frame(tmp_path):
-    import json
-
     old = tmp_path / "old"
     (old / "checkpoints" / "5").mkdir(parents=True)
     d = json.loads(configlib.config_to_json(tiny_cfg(network="evaluator")))
@@ -98,8 +98,6 @@ def test_a_workdir_from_before_the_frame_key_resumes_as_the_object_frame(tmp_pat
 
 
 def test_an_export_of_an_unknown_frame_is_refused_in_one_line(tmp_path):
-    import json
-
     cfg = g6d.G6dConfig(**TINY, frame="grasp")
     ev = g6d.GraspEvaluator(cfg)
     g6d.save_export(tmp_path, "evaluator", cfg, g6d.init_params(ev, cfg), {})

@@ -9,7 +9,10 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -118,15 +121,19 @@ os.replace(sys.argv[1] + ".tmp", sys.argv[1])
 time.sleep(120)
 """
 
+# the command line's entry (cli: SIGTERM handler, main, run_to_plateau, train_one_process) with a
+# stand-in trainer; the signal arrives while it trains
 PARENT = r"""
-import argparse, importlib.util, sys
+import importlib.util, sys
 from pathlib import Path
-spec = importlib.util.spec_from_file_location("ttp", sys.argv[1])
+path, sleeper, pidfile, run = sys.argv[1:5]
+spec = importlib.util.spec_from_file_location("ttp", path)
 mod = importlib.util.module_from_spec(spec); spec.loader.exec_module(mod)
-mod.train_cmd = lambda run, root, step, every, sets: [sys.executable, sys.argv[2], sys.argv[3]]
-mod.exit_on_sigterm()
-run = Path(sys.argv[4]); (run / "at").mkdir(parents=True)
-mod.train_one_process(argparse.Namespace(every=400, max_steps=800, sets=[]), Path("W"), run)
+mod.train_cmd = lambda *a: [sys.executable, sleeper, pidfile]
+mod.held_out = lambda root, split: [7]
+(Path(run) / "at").mkdir(parents=True)
+(Path(run) / "at" / "antipodal_val.json").write_text('{"kinect": 0.5, "realsense": 0.5, "mean": 0.5}')
+sys.exit(mod.cli(["--data-root", "W", "--workdir", run, "--one-process", "--every", "400", "--max-steps", "800"]))
 """
 
 
@@ -141,16 +148,13 @@ def _alive(pid: int) -> bool:
 def test_sigterm_stops_the_training_process_too(tmp_path):
     """Session 25 stopped the script by hand at 3,600 steps and its cgn-train child trained on to 4,800
     unseen; now SIGTERM (and Ctrl-C) stop the child with it, in one line, exit 143."""
-    import signal
-    import subprocess
-    import time
     (tmp_path / "sleeper.py").write_text(SLEEPER)
     (tmp_path / "parent.py").write_text(PARENT)
     pidfile = tmp_path / "child.pid"
-    parent = subprocess.Popen([sys.executable, str(tmp_path / "parent.py"),
-                               str(REPO / "experiments" / "cgn-world" / "train_to_plateau.py"),
-                               str(tmp_path / "sleeper.py"), str(pidfile), str(tmp_path / "run")],
-                              stderr=(tmp_path / "stderr.txt").open("w"))   # a file: the child inherits it
+    with (tmp_path / "stderr.txt").open("w") as err:       # a file, not a pipe: the child inherits it
+        parent = subprocess.Popen([sys.executable, str(tmp_path / "parent.py"),
+                                   str(REPO / "experiments" / "cgn-world" / "train_to_plateau.py"),
+                                   str(tmp_path / "sleeper.py"), str(pidfile), str(tmp_path / "run")], stderr=err)
     t = time.time()
     while not pidfile.is_file():
         assert time.time() - t < 60 and parent.poll() is None, "the stand-in trainer never started"

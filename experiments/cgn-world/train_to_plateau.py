@@ -236,20 +236,29 @@ def run_to_plateau(args) -> int:
     return 0
 
 
+class Stopped(BaseException):
+    """Raised by the SIGTERM handler: unwinds like Ctrl-C, so the finally-clauses stop the training process."""
+
+
 def exit_on_sigterm() -> None:
     """SIGTERM (kill PID) ends this script as Ctrl-C does: cleanly, its training process stopped with it."""
     def stop(signum, frame):
-        print("train_to_plateau: stopped by SIGTERM; the training process was stopped too (rerun the "
-              "same command to resume from its last checkpoint)", file=sys.stderr, flush=True)
-        sys.exit(143)
+        raise Stopped()
     signal.signal(signal.SIGTERM, stop)
 
 
-if __name__ == "__main__":
+def cli(argv=None) -> int:
+    """main() as the command line runs it: Ctrl-C and SIGTERM end it in one line, after the finally-clauses
+    have stopped the training process."""
     exit_on_sigterm()
     try:
-        sys.exit(main())
-    except KeyboardInterrupt:
-        print("train_to_plateau: interrupted; the training process was stopped too (rerun the same command "
-              "to resume from its last checkpoint)", file=sys.stderr)
-        sys.exit(130)
+        return main(argv)
+    except (KeyboardInterrupt, Stopped) as e:
+        how, code = ("stopped by SIGTERM", 143) if isinstance(e, Stopped) else ("interrupted", 130)
+        print(f"train_to_plateau: {how}; the training process was stopped too (rerun the same command to "
+              f"resume from its last checkpoint)", file=sys.stderr)
+        return code
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

@@ -6,6 +6,7 @@ caught; the scorer reads a hand table keyed by that step."""
 
 from __future__ import annotations
 
+import errno
 import importlib.util
 import json
 import os
@@ -135,6 +136,31 @@ mod.held_out = lambda root, split: [7]
 (Path(run) / "at" / "antipodal_val.json").write_text('{"kinect": 0.5, "realsense": 0.5, "mean": 0.5}')
 sys.exit(mod.cli(["--data-root", "W", "--workdir", run, "--one-process", "--every", "400", "--max-steps", "800"]))
 """
+
+
+def test_a_disk_error_while_keeping_an_export_is_one_line_and_stops_the_trainer(ttp, monkeypatch, capsys):
+    """A full disk while an export is copied (session 26 noticed this ended in a traceback): one line
+    naming the path, exit 1, and the training process is not left running."""
+    mod, run, calls = ttp
+    started = []
+    real_popen = mod.subprocess.Popen
+
+    def popen(*a, **k):
+        p = real_popen(*a, **k)
+        started.append(p)
+        return p
+
+    def full(run_, dest):
+        raise OSError(errno.ENOSPC, "No space left on device", str(dest))
+
+    monkeypatch.setattr(mod.subprocess, "Popen", popen)
+    monkeypatch.setattr(mod, "copy_export", full)
+    rc = mod.main(["--data-root", "W", "--workdir", str(run), "--one-process", "--every", "400", "--max-steps", "2000"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert "No space left on device" in err and ".400.copying" in err
+    assert started and all(p.poll() is not None for p in started)   # the trainer was stopped, not orphaned
 
 
 def _alive(pid: int) -> bool:

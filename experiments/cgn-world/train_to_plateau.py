@@ -104,9 +104,9 @@ def main(argv=None) -> int:
     except GsjError as e:
         print(f"train_to_plateau: {e}", file=sys.stderr)
         return 2
-    except OSError as e:  # a full disk or a permission error while copying or writing: one line
+    except OSError as e:  # a full disk or a permission error while copying, writing or reading: one line
         where = e.filename or args.workdir
-        print(f"train_to_plateau: cannot write {where}: {e.strerror or e} (free space or fix the "
+        print(f"train_to_plateau: {where}: {e.strerror or e} (free space or fix the "
               f"permissions, then rerun the same command to resume from the last checkpoint)", file=sys.stderr)
         return 1
 
